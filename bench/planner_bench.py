@@ -1,0 +1,112 @@
+"""`densepack bench planner`: the three planners and ablations A1-A3 on the paper's sequences.
+
+Runs kinematic episodes in one process and prints utilisation, objects packed, median and max
+planner seconds per object, and the process's peak memory.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+from core.catalog import Catalog
+from core.config import DensepackConfig
+from core.episode import run_episode
+from core.sequencing import SEQUENCES
+
+CONFIGS: tuple[tuple[str, str, str], ...] = (
+    # label, planner, ablation
+    ("CMA (A0)", "cma", "A0"),
+    ("HM_Low", "hm-low", "A0"),
+    ("HM_High", "hm-high", "A0"),
+    ("A1 prism", "cma", "A1"),
+    ("A2 no push", "cma", "A2"),
+    ("A3 no gripper", "cma", "A3"),
+)
+
+
+def peak_memory_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_planner_bench(
+    catalog: Catalog,
+    config: DensepackConfig,
+    sequences: tuple[str, ...] = ("optimized", "random1", "random2"),
+    configs: tuple[tuple[str, str, str], ...] = CONFIGS,
+    seed: int = 0,
+    json_path: str | Path | None = None,
+    log=print,
+) -> list[dict[str, Any]]:
+    rows = []
+    for seq in sequences:
+        for label, planner, ablation in configs:
+            t0 = time.perf_counter()
+            result = run_episode(catalog, list(SEQUENCES[seq]), config, planner=planner, ablation=ablation, seed=seed)  # type: ignore[arg-type]
+            s = result.summary
+            secs = s["planner_seconds"]
+            row = {
+                "sequence": seq,
+                "config": label,
+                "planner": planner,
+                "ablation": ablation,
+                "utilization": s["utilization"],
+                "objects_packed": s["objects_packed"],
+                "objects_total": s["objects_total"],
+                "planner_s_median": statistics.median(secs),
+                "planner_s_max": max(secs),
+                "failures": s["failures"],
+                "gripper_collisions": s["gripper_collisions"],
+                "episode_s": time.perf_counter() - t0,
+                "peak_mb": peak_memory_mb(),
+            }
+            rows.append(row)
+            log(format_row(row))
+    if json_path:
+        Path(json_path).write_text(json.dumps(rows, indent=2))
+    log(summary_lines(rows))
+    return rows
+
+
+HEADER = (
+    f"{'sequence':<10} {'config':<14} {'util %':>7} {'packed':>7} {'s/obj med':>10} {'s/obj max':>10} "
+    f"{'peak MB':>8}  notes"
+)
+
+
+def format_row(r: dict[str, Any]) -> str:
+    notes = ", ".join(f"{k}: {v}" for k, v in r["failures"].items())
+    if r["ablation"] == "A3":
+        notes = (notes + "; " if notes else "") + f"gripper collides in {r['gripper_collisions']} placements"
+    return (
+        f"{r['sequence']:<10} {r['config']:<14} {100 * r['utilization']:>7.1f} "
+        f"{r['objects_packed']:>3}/{r['objects_total']:<3} {r['planner_s_median']:>10.3f} "
+        f"{r['planner_s_max']:>10.3f} {r['peak_mb']:>8.0f}  {notes}"
+    )
+
+
+def summary_lines(rows: list[dict[str, Any]]) -> str:
+    by = {(r["sequence"], r["config"]): r for r in rows}
+    out = ["", "summary"]
+    cma = [r["planner_s_median"] for r in rows if r["config"] == "CMA (A0)"]
+    hmh = [r["planner_s_median"] for r in rows if r["config"] == "HM_High"]
+    hml = [r["planner_s_median"] for r in rows if r["config"] == "HM_Low"]
+    if cma and hmh:
+        c, h = statistics.median(cma), statistics.median(hmh)
+        out.append(
+            f"CMA median s/obj {c:.3f}; HM_High {h:.3f}; HM_Low {statistics.median(hml):.3f}; "
+            f"CMA / HM_High = {c / h:.2f}"
+        )
+    for seq in {r["sequence"] for r in rows}:
+        a, h, lo = by.get((seq, "CMA (A0)")), by.get((seq, "HM_High")), by.get((seq, "HM_Low"))
+        if a and h and lo:
+            out.append(
+                f"{seq}: CMA {100 * a['utilization']:.1f} vs HM_High {100 * h['utilization']:.1f} "
+                f"({100 * (a['utilization'] - h['utilization']):+.1f} pts), HM_Low {100 * lo['utilization']:.1f}"
+            )
+    out.append(f"peak memory {peak_memory_mb():.0f} MB")
+    return "\n".join(out)

@@ -1,0 +1,150 @@
+"""The `densepack` command: thin wrappers over core and bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from core.catalog import CatalogError, catalog_summary, load_catalog
+from core.config import ConfigError, load_config
+from core.sequencing import SEQUENCES
+
+OBJECTS = Path(__file__).resolve().parents[1] / "core" / "objects"
+PRINTED = OBJECTS / "printed" / "catalog.yaml"
+YCB = OBJECTS / "ycb" / "catalog.yaml"
+
+
+def _catalog(args: argparse.Namespace, config):
+    path = args.catalog or (YCB if getattr(args, "sequence", None) == "ycb" else PRINTED)
+    return load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
+
+
+def cmd_pack(args: argparse.Namespace) -> int:
+    from bench.figures import render_packing
+    from core.episode import run_episode
+
+    config = load_config(args.config)
+    catalog = _catalog(args, config)
+    order = list(SEQUENCES[args.sequence]) if args.sequence else [s.strip() for s in args.order.split(",") if s.strip()]
+    try:
+        catalog.resolve(order)
+    except KeyError as err:
+        print(f"error: {err.args[0]}", file=sys.stderr)
+        return 2
+
+    def show(p) -> None:
+        status = "placed" if p.placed else f"FAILED ({p.failure})"
+        pushes = ", ".join(f"{q['axis']}: {q['reason']} {q['distance'] * 1000:.0f} mm" for q in p.pushes)
+        print(
+            f"{p.object_id:<16} {status:<30} xyz(mm) {[round(v * 1000) for v in p.final_xyz]!s:<16} "
+            f"plan {p.planner_seconds:5.2f} s  gens {p.generations:3d}  {pushes}",
+            flush=True,
+        )
+
+    print(f"packing {len(order)} objects, planner {args.planner}, ablation {args.ablation}, seed {args.seed}")
+    result = run_episode(
+        catalog,
+        order,
+        config,
+        planner=args.planner,
+        ablation=args.ablation,
+        seed=args.seed,
+        on_placement=show,
+    )
+    s = result.summary
+    print(
+        f"\nutilization {100 * s['utilization']:.1f} %   fill density {100 * s['fill_density']:.1f} %   "
+        f"objects packed {s['objects_packed']}/{s['objects_total']}   "
+        f"planner s/object median {s['planner_seconds_median']:.2f} max {s['planner_seconds_max']:.2f}"
+    )
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result.to_json(), indent=2))
+        print(f"json: {args.json}")
+    if args.png:
+        title = (
+            f"{args.sequence or 'order'} / {args.planner} / {args.ablation}: utilization {100 * s['utilization']:.1f} %"
+        )
+        print(f"picture: {render_packing(catalog, result.final_poses, config, args.png, title)}")
+    return 0
+
+
+def cmd_catalog_show(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    catalog = load_catalog(args.path, config.container, config.gripper, config.geometry.cloud_spacing)
+    print(f"{'id':<18} {'extents (mm)':<22} {'volume cm3':>10} {'grasp':>10} {'tcp xyz (mm)':<24} {'jaw mm':>7}")
+    rows = catalog_summary(catalog)
+    for r in rows:
+        ext = " x ".join(f"{e:.0f}" for e in r["extents_mm"])
+        xyz = ", ".join(f"{v:.1f}" for v in r["grasp_xyz_mm"])
+        print(f"{r['id']:<18} {ext:<22} {r['volume_cm3']:>10.1f} {r['grasp']:>10} {xyz:<24} {r['jaw_width_mm']:>7.1f}")
+    W, D, H = config.container.inner
+    total = sum(o.volume for o in catalog.objects.values())
+    boxes = sum(float(o.extents.prod()) for o in catalog.objects.values())
+    print(
+        f"\n{len(rows)} objects; volume {total * 1e6:.0f} cm3; bounding boxes {boxes * 1e6:.0f} cm3 = "
+        f"{100 * boxes / (W * D * H):.0f} % of the container's {W * D * H * 1e6:.0f} cm3"
+    )
+    return 0
+
+
+def cmd_bench_planner(args: argparse.Namespace) -> int:
+    from bench.planner_bench import CONFIGS, HEADER, run_planner_bench
+
+    config = load_config(args.config)
+    catalog = load_catalog(args.catalog or PRINTED, config.container, config.gripper, config.geometry.cloud_spacing)
+    sequences = tuple(args.sequences.split(","))
+    print(HEADER)
+    run_planner_bench(catalog, config, sequences, CONFIGS, seed=args.seed, json_path=args.json)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="densepack", description="Gripper-aware dense packing of irregular objects")
+    p.add_argument("--config", help="YAML config (default: config/default.yaml)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    pack = sub.add_parser("pack", help="run a kinematic packing episode")
+    pack.add_argument(
+        "--catalog", help="catalog.yaml (default: the printed-like set; the YCB-like set for --sequence ycb)"
+    )
+    which = pack.add_mutually_exclusive_group(required=True)
+    which.add_argument("--sequence", choices=sorted(SEQUENCES))
+    which.add_argument("--order", help="comma-separated catalog ids")
+    pack.add_argument("--planner", choices=["cma", "hm-low", "hm-high"], default="cma")
+    pack.add_argument("--ablation", choices=["A0", "A1", "A2", "A3"], default="A0")
+    pack.add_argument("--seed", type=int, default=0)
+    pack.add_argument("--json", help="write placements and summary here")
+    pack.add_argument("--png", help="write a picture of the final packing here")
+    pack.set_defaults(func=cmd_pack)
+
+    cat = sub.add_parser("catalog", help="inspect catalogs")
+    cat_sub = cat.add_subparsers(dest="catalog_command", required=True)
+    show = cat_sub.add_parser("show", help="print each object's extents, volume and grasp")
+    show.add_argument("path")
+    show.set_defaults(func=cmd_catalog_show)
+
+    bench = sub.add_parser("bench", help="benchmarks")
+    bench_sub = bench.add_subparsers(dest="bench_command", required=True)
+    planner = bench_sub.add_parser("planner", help="planners and ablations on the paper's sequences")
+    planner.add_argument("--catalog")
+    planner.add_argument("--sequences", default="optimized,random1,random2")
+    planner.add_argument("--seed", type=int, default=0)
+    planner.add_argument("--json", help="write the rows here")
+    planner.set_defaults(func=cmd_bench_planner)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (ConfigError, CatalogError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

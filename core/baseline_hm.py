@@ -1,0 +1,120 @@
+"""Wang & Hauser heightmap minimisation (the paper's HM baseline), vectorised over positions.
+
+Per yaw: bottom and top heightmaps Hb, Ht of the rotated object on the HM grid; for every grid
+offset, Z = max over the footprint of (h - Hb); the resulting heightmap is max(h, Ht + Z);
+score = sum of that heightmap + c * (i + j) (bottom-left tie-break); lowest wins. Candidates
+are then checked, best first, with the planner's own composite-body collision and bounds test
+as a hard filter, so a comparison with CMA-ES isolates search and scoring.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from numpy.lib.stride_tricks import sliding_window_view
+
+from core.config import DensepackConfig, HMGrid
+from core.heightmap import heightmap_from_points
+from core.objective import Objective
+from core.planner import PlanResult, finish
+from core.scene import ContainerState
+
+
+def object_heightmaps(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bottom and top heightmaps of an object cloud on a grid anchored at its xy minimum.
+
+    points: (N, 3), already rotated, object-origin frame -> Hb, Ht: (fa, fb) metres, NaN
+    where the footprint is empty; and the anchor (2,) = xy minimum.
+    """
+    lo = points[:, :2].min(axis=0)
+    ij = np.floor((points[:, :2] - lo) / cell).astype(np.int64)
+    fa, fb = ij.max(axis=0) + 1
+    Hb = np.full((fa, fb), np.inf)
+    Ht = np.full((fa, fb), -np.inf)
+    np.minimum.at(Hb, (ij[:, 0], ij[:, 1]), points[:, 2])
+    np.maximum.at(Ht, (ij[:, 0], ij[:, 1]), points[:, 2])
+    empty = ~np.isfinite(Hb)
+    Hb[empty], Ht[empty] = np.nan, np.nan
+    return Hb, Ht, lo
+
+
+def _yaw(points: np.ndarray, psi: float) -> np.ndarray:
+    c, s = np.cos(psi), np.sin(psi)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    return points @ R.T
+
+
+def hm_candidates(
+    cloud: np.ndarray, state: ContainerState, config: DensepackConfig, grid: HMGrid
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (yaw, grid offset) inside the container, scored by HM.
+
+    cloud: (N, 3) object cloud in its frame. -> x: (K, 5) search vectors (x, y, 0, 0, yaw),
+    z: (K,) HM heights, score: (K,).
+    """
+    W, D, _ = config.container.inner
+    h = heightmap_from_points(state.cloud, (W, D), grid.cell)
+    nx, ny = h.shape
+    base = h.sum()
+    xs, zs, scores = [], [], []
+    for psi in np.arange(grid.yaws) * (2 * np.pi / grid.yaws):
+        pts = _yaw(cloud, psi)
+        Hb, Ht, lo = object_heightmaps(pts, grid.cell)
+        fa, fb = Hb.shape
+        if fa > nx or fb > ny:
+            continue
+        win = sliding_window_view(h, (fa, fb))  # (nx - fa + 1, ny - fb + 1, fa, fb)
+        Z = np.nanmax(np.where(np.isnan(Hb), -np.inf, win - Hb), axis=(2, 3))
+        raised = np.where(np.isnan(Ht), 0.0, np.maximum(win, Ht + Z[:, :, None, None]) - win)
+        i, j = np.meshgrid(np.arange(Z.shape[0]), np.arange(Z.shape[1]), indexing="ij")
+        score = base + raised.sum(axis=(2, 3)) + config.hm.tie_break * (i + j)
+        # the true object extent must lie inside the planform and below the height limit
+        ox = i * grid.cell - lo[0]
+        oy = j * grid.cell - lo[1]
+        ext = pts[:, :2].max(axis=0) - lo
+        inside = (ox + lo[0] >= 0) & (ox + lo[0] + ext[0] <= W) & (oy + lo[1] + ext[1] <= D)
+        inside &= Z + pts[:, 2].max() <= config.container.height_limit
+        k = inside.ravel()
+        n = int(k.sum())
+        xs.append(np.c_[ox.ravel()[k], oy.ravel()[k], np.zeros((n, 2)), np.full(n, psi)])
+        zs.append(Z.ravel()[k])
+        scores.append(score.ravel()[k])
+    if not xs:
+        return np.zeros((0, 5)), np.zeros(0), np.zeros(0)
+    return np.concatenate(xs), np.concatenate(zs), np.concatenate(scores)
+
+
+def plan_hm(
+    objective: Objective,
+    object_id: str,
+    cloud: np.ndarray,
+    state: ContainerState,
+    config: DensepackConfig,
+    grid: HMGrid,
+    name: str,
+) -> PlanResult:
+    """HM's best candidate that passes the composite-body hard filter."""
+    t0 = time.perf_counter()
+    x, z, score = hm_candidates(cloud, state, config, grid)
+    order = np.argsort(score, kind="stable")
+    tol = config.objective.feasible_tolerance
+    cone = config.objective.cone_half_angle if objective.use_orientation else None
+    batch = config.hm.filter_batch
+    checked = 0
+    for s in range(0, len(order), batch):
+        idx = order[s : s + batch]
+        with torch.no_grad():
+            ev = objective.evaluate(torch.as_tensor(x[idx], dtype=torch.float32), torch.as_tensor(z[idx]))
+        checked += len(idx)
+        ok = ev.feasible(tol, cone).cpu().numpy()
+        if ok.any():
+            k = idx[int(np.argmax(ok))]
+            return finish(objective, object_id, name, x[k], time.perf_counter() - t0, 1, checked, z=float(z[k]))
+    # nothing passes: report HM's own best so the failure can be inspected
+    k = order[0] if len(order) else None
+    if k is None:
+        W, D, _ = config.container.inner
+        return finish(objective, object_id, name, np.array([W / 2, D / 2, 0, 0, 0]), time.perf_counter() - t0, 1, 0)
+    return finish(objective, object_id, name, x[k], time.perf_counter() - t0, 1, checked, z=float(z[k]))

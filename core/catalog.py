@@ -1,0 +1,278 @@
+"""catalog.yaml loading: meshes, volumes, sampled clouds and grasps (given or generated).
+
+Format (paths relative to the catalog file, lengths in metres after `scale`):
+
+    objects:
+      - id: duck
+        mesh: meshes/duck.stl        # any format trimesh reads
+        scale: 1.0                   # optional, default 1.0
+        mass: 0.12                   # kg
+        friction: 0.6
+        grasp:                       # optional: TCP pose in the object frame + jaw width
+          xyz: [0.0, 0.0, 0.03]
+          rpy: [3.14159, 0.0, 0.0]   # extrinsic x-y-z, radians; tcp +z is the approach direction
+          width: 0.05
+
+The mesh frame's +z is taken as the object's up direction; it need not be centred or aligned.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from core.config import ContainerConfig, GripperConfig
+from core.geometry import pose_matrix, xyz_rpy_to_matrix
+from core.gripper import FinRayGripper, sample_surface
+
+
+class CatalogError(ValueError):
+    """A catalog that cannot be used; the message names the file and the entry."""
+
+
+class CatalogWarning(UserWarning):
+    """Something in a catalog entry that loads but deserves a look."""
+
+
+class GraspEntry(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    xyz: tuple[float, float, float]
+    rpy: tuple[float, float, float]
+    width: float = Field(ge=0)
+
+
+class ObjectEntry(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    id: str = Field(min_length=1)
+    mesh: str
+    scale: float = Field(default=1.0, gt=0)
+    mass: float = Field(gt=0)
+    friction: float = Field(ge=0)
+    grasp: GraspEntry | None = None
+
+
+class CatalogFile(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    objects: list[ObjectEntry] = Field(min_length=1)
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """T_obj_tcp: (4, 4) TCP pose in the object frame; width: jaw gap, metres."""
+
+    T_obj_tcp: np.ndarray
+    width: float
+    generated: bool
+
+
+@dataclass(frozen=True)
+class CatalogObject:
+    id: str
+    mesh_path: Path
+    mesh: trimesh.Trimesh  # scaled, in the object frame
+    mass: float
+    friction: float
+    grasp: Grasp
+    volume: float  # m^3
+    watertight: bool
+    cloud: np.ndarray = field(repr=False)  # (N, 3) surface samples in the object frame
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) axis-aligned bounds in the object frame."""
+        return np.asarray(self.mesh.bounds)
+
+    @property
+    def extents(self) -> np.ndarray:
+        return self.bounds[1] - self.bounds[0]
+
+
+@dataclass(frozen=True)
+class Catalog:
+    path: Path
+    objects: dict[str, CatalogObject]
+
+    def __getitem__(self, object_id: str) -> CatalogObject:
+        try:
+            return self.objects[object_id]
+        except KeyError:
+            raise KeyError(f"unknown object id {object_id!r}; known ids: {', '.join(self.ids)}") from None
+
+    @property
+    def ids(self) -> list[str]:
+        return list(self.objects)
+
+    def resolve(self, ids: list[str]) -> list[CatalogObject]:
+        """Look up an order; unknown ids raise one error listing them and the known ones."""
+        unknown = [i for i in ids if i not in self.objects]
+        if unknown:
+            raise KeyError(f"unknown object id(s) {', '.join(unknown)}; known ids: {', '.join(self.ids)}")
+        return [self.objects[i] for i in ids]
+
+
+def load_catalog(
+    path: str | Path,
+    container: ContainerConfig | None = None,
+    gripper: GripperConfig | None = None,
+    cloud_spacing: float = 0.003,
+) -> Catalog:
+    path = Path(path)
+    container = container or ContainerConfig()
+    hand = FinRayGripper(gripper or GripperConfig())
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise CatalogError(f"catalog file not found: {path}") from None
+    except yaml.YAMLError as err:
+        raise CatalogError(f"{path}: not valid YAML: {err}") from None
+    entries = raw.get("objects") if isinstance(raw, dict) else None
+    if not isinstance(entries, list) or not entries:
+        raise CatalogError(f"{path}: expected a top-level 'objects:' list with at least one entry")
+    objects: dict[str, CatalogObject] = {}
+    for n, item in enumerate(entries, start=1):
+        name = item.get("id", f"#{n}") if isinstance(item, dict) else f"#{n}"
+        where = f"{path}: object {name!r} (entry {n})"
+        try:
+            entry = ObjectEntry.model_validate(item)
+        except ValidationError as err:
+            detail = "; ".join(f"'{'.'.join(map(str, e['loc']))}': {e['msg']}" for e in err.errors())
+            raise CatalogError(f"{where}: {detail}") from None
+        if entry.id in objects:
+            raise CatalogError(f"{where}: duplicate id {entry.id!r}")
+        objects[entry.id] = _load_object(entry, path.parent, where, container, hand, cloud_spacing)
+    return Catalog(path, objects)
+
+
+def _load_object(
+    entry: ObjectEntry,
+    root: Path,
+    where: str,
+    container: ContainerConfig,
+    hand: FinRayGripper,
+    spacing: float,
+) -> CatalogObject:
+    mesh_path = (root / entry.mesh).resolve()
+    if not mesh_path.is_file():
+        raise CatalogError(f"{where}: mesh file not found: {mesh_path}")
+    try:
+        mesh = trimesh.load(mesh_path, force="mesh")
+    except Exception as err:  # trimesh raises many types for unreadable files
+        raise CatalogError(f"{where}: cannot read mesh {mesh_path}: {err}") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise CatalogError(f"{where}: mesh {mesh_path} has no triangles")
+    mesh = mesh.copy()
+    mesh.apply_scale(entry.scale)
+    _check_fits(mesh, container, where)
+    watertight = bool(mesh.is_watertight)
+    if watertight:
+        volume = float(abs(mesh.volume))
+    else:
+        volume = _fallback_volume(mesh)
+        warnings.warn(
+            f"{where}: mesh is not watertight; volume {volume * 1e6:.1f} cm^3 estimated (patched, voxel fill or hull)",
+            CatalogWarning,
+            stacklevel=3,
+        )
+    cloud = sample_surface(mesh, spacing)
+    if entry.grasp is None:
+        grasp = generate_grasp(mesh, cloud, hand, where)
+    else:
+        if entry.grasp.width > hand.config.max_opening:
+            raise CatalogError(
+                f"{where}: grasp width {entry.grasp.width * 1000:.1f} mm exceeds the gripper's "
+                f"opening {hand.config.max_opening * 1000:.1f} mm"
+            )
+        grasp = Grasp(xyz_rpy_to_matrix(entry.grasp.xyz, entry.grasp.rpy), entry.grasp.width, generated=False)
+    return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud)
+
+
+def _check_fits(mesh: trimesh.Trimesh, container: ContainerConfig, where: str) -> None:
+    box = (*container.inner[:2], container.height_limit)
+    extents = np.sort(np.asarray(mesh.bounding_box_oriented.primitive.extents))
+    if np.any(extents > np.sort(box) + 1e-9):
+        raise CatalogError(
+            f"{where}: object ({' x '.join(f'{e * 1000:.0f}' for e in extents)} mm) is larger than "
+            f"the container ({' x '.join(f'{b * 1000:.0f}' for b in box)} mm)"
+        )
+
+
+def _fallback_volume(mesh: trimesh.Trimesh) -> float:
+    """Volume of an open mesh: patch small holes and measure, else fill voxels, else the hull."""
+    patched = mesh.copy()
+    patched.fill_holes()
+    if patched.is_watertight:
+        return float(abs(patched.volume))
+    pitch = max(float(mesh.extents.max()) / 48, 1e-4)
+    try:
+        volume = float(mesh.voxelized(pitch).fill().points.shape[0]) * pitch**3
+    except Exception:  # voxelisation of degenerate meshes can fail in many ways
+        volume = 0.0
+    hull = float(mesh.convex_hull.volume)
+    # a leaking fill only marks the shell: fall back to the hull then
+    return volume if volume > 0.3 * hull else hull
+
+
+def generate_grasp(mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper, where: str) -> Grasp:
+    """A top-down antipodal grasp through the centroid, across the narrowest horizontal extent.
+
+    The fingers span from the palm to the tips; the jaw width is the object's extent along the
+    jaw axis over that whole span, within the finger's width of the grasp line.
+    """
+    c = hand.config
+    center = np.asarray(mesh.center_mass if mesh.is_watertight else cloud.mean(axis=0))
+    zmin, zmax = cloud[:, 2].min(), cloud[:, 2].max()
+    reach = c.finger_length - c.pad_offset  # tcp to palm face
+    z_tcp = float(np.clip(center[2], zmax - reach + 0.005, zmax - 0.005))
+    z_tcp = max(z_tcp, zmin + c.pad_offset + 0.003)
+    band = cloud[(cloud[:, 2] > z_tcp - c.pad_offset - 0.003) & (cloud[:, 2] < z_tcp + reach)]
+    best: tuple[float, float, float] | None = None
+    for yaw in np.linspace(0.0, np.pi, 90, endpoint=False):
+        d = np.array([np.cos(yaw), np.sin(yaw)])
+        perp = np.array([-d[1], d[0]])
+        rel = band[:, :2] - center[:2]
+        sel = np.abs(rel @ perp) <= c.finger_width / 2
+        if sel.sum() < 3:
+            continue
+        proj = rel[sel] @ d
+        width = float(proj.max() - proj.min())
+        if width <= c.max_opening and (best is None or width < best[0] - 1e-6):
+            best = (width, float(yaw), float((proj.max() + proj.min()) / 2))
+    if best is None:
+        extent = np.ptp(cloud[:, :2], axis=0).min()
+        raise CatalogError(
+            f"{where}: no top-down grasp: the narrowest horizontal extent ({extent * 1000:.1f} mm) "
+            f"exceeds the gripper's opening {c.max_opening * 1000:.1f} mm; give a grasp in the catalog"
+        )
+    width, yaw, mid = best
+    y_axis = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    z_axis = np.array([0.0, 0.0, -1.0])
+    x_axis = np.cross(y_axis, z_axis)
+    position = np.array([center[0], center[1], z_tcp]) + mid * y_axis
+    return Grasp(pose_matrix(np.stack([x_axis, y_axis, z_axis], axis=1), position), width, generated=True)
+
+
+def catalog_summary(catalog: Catalog) -> list[dict[str, Any]]:
+    """One row per object for `densepack catalog show`."""
+    rows = []
+    for obj in catalog.objects.values():
+        t = obj.grasp.T_obj_tcp[:3, 3]
+        rows.append(
+            {
+                "id": obj.id,
+                "extents_mm": [round(float(e) * 1000, 1) for e in obj.extents],
+                "volume_cm3": round(obj.volume * 1e6, 1),
+                "mass_kg": obj.mass,
+                "grasp": "generated" if obj.grasp.generated else "given",
+                "grasp_xyz_mm": [round(float(v) * 1000, 1) for v in t],
+                "jaw_width_mm": round(obj.grasp.width * 1000, 1),
+                "watertight": obj.watertight,
+            }
+        )
+    return rows

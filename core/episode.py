@@ -1,0 +1,209 @@
+"""A kinematic packing episode: plan, place exactly at the plan, push, rebuild C_k, repeat.
+
+Each object goes exactly to its planned pose when the plan is feasible; the consolidation push
+is modelled geometrically (core/push.py); the next C_k is the placed objects' surface clouds.
+The physics station (robot/) replaces placement and push with real execution.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from core.baseline_hm import plan_hm
+from core.catalog import Catalog, CatalogObject
+from core.config import DensepackConfig
+from core.geometry import matrix_to_xyz_rpy, transform_points
+from core.metrics import fill_density, inside_container, utilisation
+from core.objective import Objective
+from core.planner import PlanResult, Progress, plan_cma
+from core.push import PushOutcome, consolidate
+from core.scene import ContainerState, PlanningBody, build_body, build_container_state
+
+Planner = Literal["cma", "hm-low", "hm-high"]
+Ablation = Literal["A0", "A1", "A2", "A3"]
+ABLATIONS = ("A0", "A1", "A2", "A3")
+PLANNERS = ("cma", "hm-low", "hm-high")
+
+
+@dataclass
+class Placement:
+    object_id: str
+    planner: str
+    feasible: bool
+    placed: bool
+    failure: str | None
+    planned_xyz: list[float]
+    planned_rpy: list[float]
+    final_xyz: list[float]
+    final_rpy: list[float]
+    z_star: float
+    score: float
+    terms: dict[str, float]
+    planner_seconds: float
+    scene_seconds: float
+    generations: int
+    evaluations: int
+    pushes: list[dict[str, Any]] = field(default_factory=list)
+    gripper_collision: bool = False  # A3: the gripper, put back, collides at the planned pose
+    T_ws_obj: list[list[float]] = field(default_factory=list)
+
+
+@dataclass
+class EpisodeResult:
+    placements: list[Placement]
+    summary: dict[str, Any]
+    final_poses: dict[str, np.ndarray]  # object id -> T_ws_obj of what ended up in the container
+
+    def to_json(self) -> dict[str, Any]:
+        return {"placements": [asdict(p) for p in self.placements], "summary": self.summary}
+
+
+class BodyCache:
+    """Planning bodies are built once per object and variant (ablation), then reused."""
+
+    def __init__(self, config: DensepackConfig) -> None:
+        self.config = config
+        self._cache: dict[tuple[str, bool, bool], PlanningBody] = {}
+
+    def get(self, obj: CatalogObject, *, prism: bool = False, with_gripper: bool = True) -> PlanningBody:
+        key = (obj.id, prism, with_gripper)
+        if key not in self._cache:
+            self._cache[key] = build_body(obj, self.config, prism=prism, with_gripper=with_gripper)
+        return self._cache[key]
+
+
+def plan_one(
+    obj: CatalogObject,
+    state: ContainerState,
+    config: DensepackConfig,
+    bodies: BodyCache,
+    *,
+    planner: Planner = "cma",
+    ablation: Ablation = "A0",
+    seed: int = 0,
+    progress: Progress | None = None,
+) -> tuple[PlanResult, Objective]:
+    """Plan one placement against C_k with the chosen planner and ablation."""
+    no_gripper = ablation == "A3"
+    body = bodies.get(obj, prism=ablation == "A1", with_gripper=not no_gripper)
+    objective = Objective(body, state, config, use_orientation=not no_gripper, device=config.cma.device)
+    if planner == "cma":
+        return plan_cma(objective, obj.id, config, seed=seed, progress=progress), objective
+    grid = config.hm.low if planner == "hm-low" else config.hm.high
+    return plan_hm(objective, obj.id, obj.cloud, state, config, grid, planner), objective
+
+
+def gripper_collides(
+    obj: CatalogObject, T: np.ndarray, state: ContainerState, config: DensepackConfig, bodies: BodyCache
+) -> bool:
+    """Put the gripper back at pose T and check it with the full composite-body test."""
+    objective = Objective(bodies.get(obj), state, config)
+    rv = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    x = torch.tensor([[T[0, 3], T[1, 3], *rv]], dtype=torch.float32)
+    with torch.no_grad():
+        ev = objective.evaluate(x, torch.tensor([T[2, 3]], dtype=torch.float32))
+    tol = config.objective.feasible_tolerance
+    return not bool(ev.feasible(tol, config.objective.cone_half_angle)[0])
+
+
+def run_episode(
+    catalog: Catalog,
+    order: list[str],
+    config: DensepackConfig,
+    *,
+    planner: Planner = "cma",
+    ablation: Ablation = "A0",
+    seed: int = 0,
+    on_placement: Callable[[Placement], None] | None = None,
+) -> EpisodeResult:
+    """Pack `order` (catalog ids) kinematically; unknown ids fail before anything is planned."""
+    if ablation not in ABLATIONS:
+        raise ValueError(f"unknown ablation {ablation!r}; choose one of {', '.join(ABLATIONS)}")
+    if planner not in PLANNERS:
+        raise ValueError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+    objects = catalog.resolve(order)
+    bodies = BodyCache(config)
+    push_on = config.push.enabled and ablation != "A2"
+    placed: list[tuple[CatalogObject, np.ndarray]] = []
+    placements: list[Placement] = []
+    for k, obj in enumerate(objects):
+        t0 = time.perf_counter()
+        cloud = np.concatenate([transform_points(T, o.cloud) for o, T in placed] or [np.zeros((0, 3))])
+        state = build_container_state(cloud, config, device=config.cma.device)
+        t1 = time.perf_counter()
+        plan, _ = plan_one(obj, state, config, bodies, planner=planner, ablation=ablation, seed=seed * 1000 + k)
+        scene_seconds = (t1 - t0) + (time.perf_counter() - t1 - plan.seconds)
+        T = plan.T_ws_obj
+        failure = None if plan.feasible else "optimizer-infeasible"
+        collides = False
+        if plan.feasible and ablation == "A3":
+            collides = gripper_collides(obj, T, state, config, bodies)
+            if collides:
+                failure = "approach collision"
+        pushes: list[PushOutcome] = []
+        if failure is None:
+            if push_on:
+                # the push moves the real object, so it is modelled with the true geometry
+                T, pushes = consolidate(bodies.get(obj, with_gripper=False), T, state, config)
+            placed.append((obj, T))
+        pxyz, prpy = matrix_to_xyz_rpy(plan.T_ws_obj)
+        fxyz, frpy = matrix_to_xyz_rpy(T)
+        p = Placement(
+            object_id=obj.id,
+            planner=planner,
+            feasible=plan.feasible,
+            placed=failure is None,
+            failure=failure,
+            planned_xyz=pxyz,
+            planned_rpy=prpy,
+            final_xyz=fxyz,
+            final_rpy=frpy,
+            z_star=plan.z,
+            score=plan.score,
+            terms=plan.terms,
+            planner_seconds=plan.seconds,
+            scene_seconds=scene_seconds,
+            generations=plan.generations,
+            evaluations=plan.evaluations,
+            pushes=[asdict(o) for o in pushes],
+            gripper_collision=collides,
+            T_ws_obj=T.tolist(),
+        )
+        placements.append(p)
+        if on_placement is not None:
+            on_placement(p)
+    return EpisodeResult(placements, summarise(objects, placed, placements, config), {o.id: T for o, T in placed})
+
+
+def summarise(
+    objects: list[CatalogObject],
+    placed: list[tuple[CatalogObject, np.ndarray]],
+    placements: list[Placement],
+    config: DensepackConfig,
+) -> dict[str, Any]:
+    inside = [o for o, T in placed if inside_container(transform_points(T, o.cloud), config.container)]
+    placed_volume = sum(o.volume for o in inside)
+    set_volume = sum(o.volume for o in objects)
+    seconds = [p.planner_seconds for p in placements]
+    failures: dict[str, int] = {}
+    for p in placements:
+        if p.failure:
+            failures[p.failure] = failures.get(p.failure, 0) + 1
+    return {
+        "utilization": utilisation(placed_volume, set_volume),
+        "fill_density": fill_density(placed_volume, config.container),
+        "objects_packed": len(inside),
+        "objects_total": len(objects),
+        "planner_seconds": seconds,
+        "planner_seconds_median": float(np.median(seconds)) if seconds else 0.0,
+        "planner_seconds_max": float(np.max(seconds)) if seconds else 0.0,
+        "failures": failures,
+        "gripper_collisions": sum(p.gripper_collision for p in placements),
+    }

@@ -1,0 +1,101 @@
+"""Precomputed distance fields that turn sphere-tree queries into one gather per point.
+
+Each cell stores the distance at its centre and the gradient there; a query reads its cell
+and extrapolates to first order, which is exact for a single sphere and close elsewhere
+(tests compare it with the exact pairwise definitions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+FAR = 1.0  # metres: reported for queries outside a field's box, beyond any penetration
+
+
+@dataclass(frozen=True)
+class DistanceField:
+    """Distances on a regular grid.
+
+    origin: (3,) corner of cell (0, 0, 0), metres; data: (nx*ny*nz, 4) the distance at each
+    cell centre and its gradient times the cell size; outside: "far" reports FAR beyond the
+    box, "extend" clamps to the box and adds the distance to it.
+    """
+
+    origin: torch.Tensor
+    cell: float
+    shape: tuple[int, int, int]
+    data: torch.Tensor
+    outside: str
+    _hi: torch.Tensor = field(init=False, repr=False)
+    _strides: torch.Tensor = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        nx, ny, nz = self.shape
+        dev = self.data.device
+        object.__setattr__(self, "_hi", torch.tensor([nx - 1, ny - 1, nz - 1], dtype=torch.float32, device=dev))
+        object.__setattr__(self, "_strides", torch.tensor([ny * nz, nz, 1], dtype=torch.float32, device=dev))
+
+    def query(self, p: torch.Tensor) -> torch.Tensor:
+        """p: (..., 3) metres, in the field's frame -> (...) distances, metres."""
+        rel = (p - self.origin) * (1.0 / self.cell)
+        idx = torch.floor(rel)
+        idx_c = torch.clamp(idx, min=torch.zeros_like(self._hi), max=self._hi)
+        row = self.data[(idx_c @ self._strides).long()]  # (..., 4)
+        offset = rel - idx_c - 0.5  # in cells, from the cell centre
+        value = row[..., 0] + (row[..., 1:] * offset).sum(-1)
+        if self.outside == "far":
+            return value.masked_fill((idx != idx_c).any(-1), FAR)
+        out_dist = (offset.abs() - 0.5).clamp_min(0.0).square().sum(-1).sqrt() * self.cell
+        return torch.where(out_dist > 0, row[..., 0] + out_dist, value)
+
+
+def sphere_distance_field(
+    centers: np.ndarray,
+    radii: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    cell: float,
+    cutoff: float,
+    device: str = "cpu",
+    outside: str = "far",
+) -> DistanceField:
+    """Distance to the union of spheres, min_j (|x - c_j| - r_j), over the box [lo, hi].
+
+    centers: (M, 3), radii: (M,) metres. Cells farther than `cutoff` from every centre store
+    the cutoff (nothing near can penetrate). M = 0 gives a field of FAR.
+    """
+    shape = tuple(int(v) for v in np.maximum(np.ceil((hi - lo) / cell), 1).astype(int))
+    nx, ny, nz = shape
+    g = np.stack(
+        np.meshgrid(*(lo[a] + (np.arange(shape[a]) + 0.5) * cell for a in range(3)), indexing="ij"), -1
+    ).reshape(-1, 3)
+    data = np.zeros((len(g), 4))
+    data[:, 0] = FAR
+    if len(centers):
+        k = min(8, len(centers))
+        tree = cKDTree(centers)
+        d, j = tree.query(g, k=k, distance_upper_bound=cutoff)
+        d, j = d.reshape(len(g), k), j.reshape(len(g), k)
+        valid = np.isfinite(d)
+        jj = np.where(valid, j, 0)
+        sd = np.where(valid, d - radii[jj], np.inf)
+        best = np.argmin(sd, axis=1)
+        rows = np.arange(len(g))
+        near = np.isfinite(sd[rows, best])
+        data[:, 0] = np.where(near, sd[rows, best], cutoff)
+        c = centers[jj[rows, best]]
+        v = g - c
+        n = np.linalg.norm(v, axis=1, keepdims=True)
+        grad = np.where(n > 1e-9, v / np.maximum(n, 1e-9), 0.0)
+        data[:, 1:] = np.where(near[:, None], grad, 0.0) * cell
+    return DistanceField(
+        origin=torch.tensor(lo, dtype=torch.float32, device=device),
+        cell=cell,
+        shape=(nx, ny, nz),
+        data=torch.tensor(data, dtype=torch.float32, device=device),
+        outside=outside,
+    )

@@ -1,0 +1,67 @@
+"""Heightmaps of the container configuration and analytic z grounding (paper Eq. zground)."""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+import torch
+
+
+def grid_shape(inner_xy: tuple[float, float], cell: float) -> tuple[int, int]:
+    """Cells covering the container planform (the last row/column may be partial)."""
+    return math.ceil(inner_xy[0] / cell - 1e-9), math.ceil(inner_xy[1] / cell - 1e-9)
+
+
+def heightmap_from_points(points: np.ndarray, inner_xy: tuple[float, float], cell: float) -> np.ndarray:
+    """Max z per cell of a cloud in ws; the empty floor is 0.
+
+    points: (N, 3) in ws, metres -> (nx, ny) heights, metres. Points outside the planform are ignored.
+    """
+    nx, ny = grid_shape(inner_xy, cell)
+    h = np.zeros((nx, ny))
+    if len(points) == 0:
+        return h
+    ij = np.floor(points[:, :2] / cell).astype(np.int64)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+    ij, z = ij[inside], points[inside, 2]
+    np.maximum.at(h, (ij[:, 0], ij[:, 1]), np.maximum(z, 0.0))
+    return h
+
+
+def floor_occupancy(h: np.ndarray, threshold: float = 0.005) -> float:
+    """Fraction of the floor covered by something taller than `threshold` metres."""
+    return float((h > threshold).mean())
+
+
+def cell_heights(h: torch.Tensor, xy: torch.Tensor, cell: float) -> torch.Tensor:
+    """Heightmap value under each point; points beyond the planform read the nearest edge cell.
+
+    h: (nx, ny); xy: (..., 2) in ws, metres -> (...) heights, metres.
+    """
+    nx, ny = h.shape
+    i = torch.floor(xy[..., 0] / cell).long().clamp_(0, nx - 1)
+    j = torch.floor(xy[..., 1] / cell).long().clamp_(0, ny - 1)
+    return h.reshape(-1)[i * ny + j]
+
+
+def ground_z(
+    h: torch.Tensor,
+    points_rot: torch.Tensor,
+    xy: torch.Tensor,
+    cell: float,
+    rule: Literal["paper", "per_cell"] = "paper",
+) -> torch.Tensor:
+    """Height z* that drops rotated objects onto the heightmap.
+
+    h: (nx, ny) heightmap; points_rot: (B, N, 3) object points rotated about the object origin
+    (not yet translated); xy: (B, 2) candidate origins in ws -> (B,) z*, metres.
+
+    "paper": z* = max over footprint cells of h - min_p (R p)_z  (Eq. zground).
+    "per_cell": z* = max_p (h(cell(p)) - (R p)_z), the lowest drop that clears every cell.
+    """
+    under = cell_heights(h, points_rot[..., :2] + xy[:, None, :], cell)  # (B, N)
+    if rule == "paper":
+        return under.amax(dim=1) - points_rot[..., 2].amin(dim=1)
+    return (under - points_rot[..., 2]).amax(dim=1)

@@ -1,0 +1,265 @@
+"""The eight-term placement objective (paper Eq. objective), batched over candidates.
+
+Normalisation, so that the paper's weights mean what the paper says:
+- quality terms are dimensionless and lie in about [0, 1]: the union's AABB volume over the
+  container volume; centroid distance and packing gap over the container diagonal; heights
+  over the container height; the frontier over the planform;
+- feasibility terms are summed depths in units of `feasibility_unit` (1 mm by default): one
+  millimetre of penetration or overflow scores 50 after weighting, more than the largest
+  possible sum of all weighted quality terms (31), so any violation dominates;
+- orientation: the hard cone adds 1 + (tilt - alpha) / alpha past alpha = 45 deg, the soft term
+  is tilt / alpha.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from core.config import DensepackConfig
+from core.geometry import axis_angle_to_matrix
+from core.heightmap import ground_z
+from core.scene import ContainerState, PlanningBody
+
+TERMS = (
+    "volume",
+    "centroid",
+    "packing_gap",
+    "height_max",
+    "height_centroid",
+    "frontier",
+    "collision",
+    "bounds",
+    "orientation_cone",
+    "orientation_tilt",
+)
+
+
+@dataclass
+class Evaluation:
+    """Per-candidate results: every tensor is (B,)."""
+
+    total: torch.Tensor
+    terms: dict[str, torch.Tensor]
+    z: torch.Tensor
+    max_penetration: torch.Tensor  # metres, deepest single leaf
+    max_overflow: torch.Tensor  # metres, largest single bounds overflow
+    tilt: torch.Tensor  # radians, gripper approach axis from world -z
+
+    def feasible(self, tolerance: float, cone: float | None) -> torch.Tensor:
+        ok = (self.max_penetration <= tolerance) & (self.max_overflow <= tolerance)
+        return ok & (self.tilt <= cone + 1e-6) if cone is not None else ok
+
+
+def _t(a: np.ndarray, device: str) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)
+
+
+class Objective:
+    """f(x) for x = (x, y, theta1, theta2, theta3) in ws metres / axis-angle radians.
+
+    Built once per (body, container configuration); `evaluate(x)` maps (B, 5) -> Evaluation.
+    """
+
+    def __init__(
+        self,
+        body: PlanningBody,
+        state: ContainerState,
+        config: DensepackConfig,
+        *,
+        use_orientation: bool = True,
+        device: str = "cpu",
+    ) -> None:
+        self.config = config
+        self.device = device
+        c = config.container
+        self.W, self.D, self.H = c.inner
+        self.height_limit = c.height_limit
+        self.diag = math.sqrt(self.W**2 + self.D**2 + self.H**2)
+        self.volume_norm = self.W * self.D * self.H
+        o = config.objective
+        self.unit = o.feasibility_unit
+        self.cone = o.cone_half_angle
+        w = o.weights.model_dump()
+        if not use_orientation:
+            w["orientation_cone"] = w["orientation_tilt"] = 0.0
+        self.use_orientation = use_orientation
+        self.weights = w
+        self.cell = config.heightmap.cell
+        self.rule = config.heightmap.grounding
+        self.frontier_on = state.occupancy < o.frontier_gate
+
+        # All moving points in one (N, 3) block so a candidate batch is one matrix product.
+        parts = [body.obj_centers, body.grip_centers, body.obj_hull, body.grip_hull]
+        bounds = np.cumsum([0] + [len(p) for p in parts])
+        self._slices = [slice(int(bounds[i]), int(bounds[i + 1])) for i in range(4)]
+        self.points = _t(np.concatenate(parts, axis=0), device)
+        self.obj_r = _t(body.obj_radii, device)
+        self.grip_r = _t(body.grip_radii, device)
+        self.n_grip = len(body.grip_centers)
+        self.hull_margin = torch.full((1,), body.hull_margin, device=device)
+        self.edges = torch.as_tensor(body.grip_edges, dtype=torch.long, device=device)
+        self.obj_mean = _t(body.obj_centers.mean(axis=0), device)
+        self.approach = _t(body.approach, device)
+        self.gap_field = body.gap_field
+        self.heightmap = _t(state.heightmap, device)
+        self.field = state.field
+        ck = state.centers
+        self.has_container = len(ck) > 0
+        if self.has_container:
+            self.ck_lo = _t(ck.min(axis=0), device)
+            self.ck_hi = _t(ck.max(axis=0), device)
+            self.ck_mean = _t(ck.mean(axis=0), device)
+            n = min(o.packing_gap_samples, len(ck))
+            pick = np.random.default_rng(0).choice(len(ck), size=n, replace=False)
+            self.ck_sample = _t(ck[pick], device)
+
+    # -- pose ------------------------------------------------------------------------------------
+
+    def _moving(
+        self, x: torch.Tensor, z: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Rotations (B, 3, 3), ws translations (B, 3), moved points (B, N, 3).
+
+        z: (B,) heights from elsewhere (the HM baseline's own grounding); None grounds here.
+        """
+        R = axis_angle_to_matrix(x[:, 2:5])
+        B = len(x)
+        rotated = (self.points @ R.transpose(1, 2).permute(1, 0, 2).reshape(3, 3 * B)).view(-1, B, 3)
+        rotated = rotated.transpose(0, 1)  # (B, N, 3), rotated about the object origin
+        if z is None:
+            o, h = self._slices[0], self._slices[2]
+            ground = torch.cat([rotated[:, o], rotated[:, h]], dim=1)
+            z = ground_z(self.heightmap, ground, x[:, :2], self.cell, self.rule)
+        t = torch.cat([x[:, :2], z[:, None]], dim=1)
+        return R, t, rotated + t[:, None, :]
+
+    def poses(self, x: torch.Tensor, z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """x: (B, 5) -> rotations (B, 3, 3) and translations (B, 3) of T_ws_obj."""
+        R, t, _ = self._moving(x.to(dtype=torch.float32), z)
+        return R, t
+
+    def pose_matrices(self, x: torch.Tensor, z: torch.Tensor | None = None) -> np.ndarray:
+        R, t = self.poses(x, z)
+        T = np.tile(np.eye(4), (len(x), 1, 1))
+        T[:, :3, :3] = R.cpu().numpy()
+        T[:, :3, 3] = t.cpu().numpy()
+        return T
+
+    # -- terms -----------------------------------------------------------------------------------
+
+    def evaluate(self, x: torch.Tensor, z: torch.Tensor | None = None) -> Evaluation:
+        """x: (B, 5) candidates -> Evaluation; z: (B,) optional fixed heights (else grounded)."""
+        if x.ndim != 2 or x.shape[1] != 5:
+            raise ValueError(f"x must have shape (B, 5), got {tuple(x.shape)}")
+        x = x.to(device=self.device, dtype=torch.float32)
+        if z is not None:
+            z = z.to(device=self.device, dtype=torch.float32)
+        R, t, moved = self._moving(x, z)
+        so, sg, sh, sv = self._slices
+        hull = moved[:, sh]  # object hull vertices in ws
+        zero = torch.zeros(len(x), device=self.device)
+        terms: dict[str, torch.Tensor] = {}
+
+        # packing quality, object only; extremes come exactly from the hull vertices
+        mean_o = R @ self.obj_mean + t
+        o_lo, o_hi = hull.amin(dim=1), hull.amax(dim=1)
+        if self.has_container:
+            lo = torch.minimum(o_lo, self.ck_lo)
+            hi = torch.maximum(o_hi, self.ck_hi)
+            terms["centroid"] = (mean_o - self.ck_mean).norm(dim=-1) / self.diag
+            # container samples in each candidate's object frame: R^T (q - t)
+            local = self.ck_sample @ R - (t[:, None, :] @ R)
+            terms["packing_gap"] = self.gap_field.query(local).mean(dim=1) / self.diag
+        else:
+            lo, hi = o_lo, o_hi
+            terms["centroid"] = zero
+            terms["packing_gap"] = zero
+        terms["volume"] = (hi - lo).prod(dim=-1) / self.volume_norm
+        terms["height_max"] = hi[:, 2] / self.H
+        terms["height_centroid"] = mean_o[:, 2] / self.H
+        if self.frontier_on:
+            terms["frontier"] = (mean_o[:, 0] / self.W + mean_o[:, 1] / self.D) / 2
+        else:
+            terms["frontier"] = zero
+
+        # feasibility: collision on object + gripper leaves, bounds on their exact corners
+        leaves = moved[:, so.start : sg.stop]
+        radii = torch.cat([self.obj_r, self.grip_r])
+        pen = torch.relu(radii - self.field.query(leaves))  # (B, No + Ng)
+        over = self._overflow(hull, self.hull_margin, object_part=True)
+        if self.n_grip:
+            over = torch.cat(
+                [over, self._overflow(self._rim_points(moved[:, sv]), zero[:, None], object_part=False)], 1
+            )
+        terms["collision"] = pen.sum(dim=1) / self.unit
+        terms["bounds"] = over.sum(dim=1) / self.unit
+
+        approach = R @ self.approach  # (B, 3)
+        tilt = torch.acos((-approach[:, 2]).clamp(-1.0, 1.0))
+        if self.use_orientation:
+            past = tilt - self.cone
+            terms["orientation_cone"] = torch.where(past > 0, 1.0 + past / self.cone, zero)
+            terms["orientation_tilt"] = tilt / self.cone
+        else:
+            terms["orientation_cone"] = terms["orientation_tilt"] = zero
+
+        total = sum(self.weights[k] * terms[k] for k in TERMS)
+        assert isinstance(total, torch.Tensor)
+        return Evaluation(total, terms, t[:, 2], pen.amax(dim=1), over.amax(dim=1), tilt)
+
+    def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
+        """Gripper corners (B, V, 3) plus, per edge, the point where it crosses the rim plane.
+
+        An edge that does not cross contributes its first corner again, so the set stays exact
+        for the rim rule: the part of a convex piece below the rim is the hull of these points.
+        """
+        a, b = corners[:, self.edges[:, 0]], corners[:, self.edges[:, 1]]
+        dz = b[..., 2] - a[..., 2]
+        s = ((self.H - a[..., 2]) / torch.where(dz.abs() < 1e-9, torch.ones_like(dz), dz)).clamp(0.0, 1.0)
+        crossing = (a[..., 2] - self.H) * (b[..., 2] - self.H) < 0
+        s = torch.where(crossing, s, torch.zeros_like(s))
+        # nudge crossing points just below the rim so the rule counts them
+        p = a + s[..., None] * (b - a) - torch.tensor([0.0, 0.0, 1e-6], device=a.device)
+        return torch.cat([corners, p], dim=1)
+
+    def _overflow(self, p: torch.Tensor, r: torch.Tensor, *, object_part: bool) -> torch.Tensor:
+        """Per-point summed overflow (B, N) of spheres (points when r = 0) beyond the container.
+
+        The object stays inside at all heights (and below the height limit); the gripper only
+        while below the rim, and never below the floor.
+        """
+        x, y, z = p.unbind(-1)
+        side = torch.relu(r - x) + torch.relu(x + r - self.W) + torch.relu(r - y) + torch.relu(y + r - self.D)
+        if object_part:
+            # z grounding already rests the lowest point on the floor: no margin below
+            return side + torch.relu(-z) + torch.relu(z + r - self.height_limit)
+        return side * (z - r < self.H) + torch.relu(r - z)
+
+    # -- breakdown --------------------------------------------------------------------------------
+
+    def breakdown(self, x: np.ndarray) -> dict[str, float]:
+        """Weighted per-term scores of one candidate x: (5,)."""
+        ev = self.evaluate(torch.as_tensor(np.asarray(x, dtype=np.float32)[None]))
+        return {k: float(self.weights[k] * ev.terms[k][0]) for k in TERMS}
+
+
+def exact_collision(
+    moving_c: np.ndarray, moving_r: np.ndarray, fixed_c: np.ndarray, fixed_r: np.ndarray
+) -> tuple[float, float]:
+    """Paper definition: summed pairwise sphere penetrations, and the deepest pair.
+
+    moving_c: (N, 3), moving_r: (N,), fixed_c: (M, 3), fixed_r: (M,) metres.
+    """
+    if len(moving_c) == 0 or len(fixed_c) == 0:
+        return 0.0, 0.0
+    total, deepest = 0.0, 0.0
+    for s in range(0, len(moving_c), 512):
+        d = np.linalg.norm(moving_c[s : s + 512, None, :] - fixed_c[None, :, :], axis=-1)
+        pen = np.maximum(moving_r[s : s + 512, None] + fixed_r[None, :] - d, 0.0)
+        total += float(pen.sum())
+        deepest = max(deepest, float(pen.max()))
+    return total, deepest

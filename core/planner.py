@@ -1,0 +1,163 @@
+"""Batched CMA-ES placement search (paper Sec. GPU-Batched CMA-ES).
+
+The distribution update is the `cmaes` library's; sampling is vectorised over its own
+eigen-decomposition, and the populations of all restarts are scored together in one
+`Objective.evaluate` call per generation.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from cmaes import CMA
+
+from core.config import DensepackConfig
+from core.objective import TERMS, Objective
+
+#: progress callback: (generation, best score so far, mean sigma over running restarts)
+Progress = Callable[[int, float, float], None]
+
+
+@dataclass
+class PlanResult:
+    """The chosen placement. T_ws_obj: (4, 4) object pose in ws; x: (5,) search vector."""
+
+    object_id: str
+    planner: str
+    T_ws_obj: np.ndarray
+    x: np.ndarray
+    z: float
+    score: float
+    terms: dict[str, float]
+    feasible: bool
+    max_penetration: float
+    max_overflow: float
+    tilt: float
+    seconds: float
+    generations: int
+    evaluations: int
+    history: list[float] = field(default_factory=list)  # best score after each generation
+
+
+def search_scale(config: DensepackConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised search space u -> x = centre + u * scale; sigma0 is measured in u.
+
+    u = +-1 spans the container in x and y, +-pi/4 of tilt about x and y, and +-pi of yaw.
+    """
+    W, D, _ = config.container.inner
+    centre = np.array([W / 2, D / 2, 0.0, 0.0, 0.0])
+    scale = np.array([W / 2, D / 2, math.pi / 4, math.pi / 4, math.pi])
+    return centre, scale
+
+
+def _ask_population(opt: CMA, n: int, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """n samples of N(m, sigma^2 C) from the optimiser's own eigen-decomposition, clipped to bounds."""
+    B, D = opt._eigen_decomposition()
+    z = rng.standard_normal((n, opt.dim))
+    return np.clip(opt.mean + opt._sigma * (z * D) @ B.T, lo, hi)
+
+
+def plan_cma(
+    objective: Objective,
+    object_id: str,
+    config: DensepackConfig,
+    *,
+    seed: int | None = None,
+    progress: Progress | None = None,
+) -> PlanResult:
+    cfg = config.cma
+    seed = cfg.seed if seed is None else seed
+    t0 = time.perf_counter()
+    centre, scale = search_scale(config)
+    lo = np.array([-1.0, -1.0, -4.0, -4.0, -4.0])
+    hi = -lo
+    rng = np.random.default_rng(seed)
+    opts, rngs = [], []
+    for r in range(cfg.restarts):
+        u0 = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0, 0.0, rng.uniform(-1, 1)])
+        opts.append(CMA(mean=u0, sigma=cfg.sigma0, population_size=cfg.population, seed=seed * 101 + r))
+        rngs.append(np.random.default_rng(seed * 101 + r))
+    best_f = [math.inf] * cfg.restarts
+    best_x: list[np.ndarray | None] = [None] * cfg.restarts  # float32, exactly as scored
+    stale = [0] * cfg.restarts
+    active = list(range(cfg.restarts))
+    history: list[float] = []
+    generations = evaluations = 0
+    scale_t = torch.as_tensor(scale, dtype=torch.float32)
+    centre_t = torch.as_tensor(centre, dtype=torch.float32)
+    while active and generations < cfg.max_generations:
+        U = np.concatenate([_ask_population(opts[r], cfg.population, rngs[r], lo, hi) for r in active])
+        with torch.no_grad():
+            X = centre_t + torch.as_tensor(U, dtype=torch.float32) * scale_t
+            f = objective.evaluate(X).total.cpu().numpy().astype(np.float64)
+        Xn = X.numpy()
+        evaluations += len(U)
+        generations += 1
+        still = []
+        for k, r in enumerate(active):
+            fr = f[k * cfg.population : (k + 1) * cfg.population]
+            ur = U[k * cfg.population : (k + 1) * cfg.population]
+            opts[r].tell(list(zip(ur, fr, strict=True)))
+            i = int(np.argmin(fr))
+            if fr[i] < best_f[r] - cfg.improvement_tol:
+                stale[r] = 0
+            else:
+                stale[r] += 1
+            if fr[i] < best_f[r]:
+                best_f[r], best_x[r] = float(fr[i]), Xn[k * cfg.population + i].copy()
+            if stale[r] < cfg.patience and not opts[r].should_stop():
+                still.append(r)
+        active = still
+        history.append(min(best_f))
+        if progress is not None:
+            sig = float(np.mean([opts[r]._sigma for r in active])) if active else 0.0
+            progress(generations, history[-1], sig)
+    x = best_x[int(np.argmin(best_f))]
+    assert x is not None
+    return finish(objective, object_id, "cma", x, time.perf_counter() - t0, generations, evaluations, history)
+
+
+def finish(
+    objective: Objective,
+    object_id: str,
+    planner: str,
+    x: np.ndarray,
+    seconds: float,
+    generations: int,
+    evaluations: int,
+    history: list[float] | None = None,
+    z: float | None = None,
+) -> PlanResult:
+    """Score the chosen x once more and package it, with its feasibility judged by the tolerances.
+
+    z: a fixed height (the HM baseline's); None grounds x on the heightmap.
+    """
+    xt = torch.as_tensor(np.asarray(x, dtype=np.float32)[None])  # the same float32 the search scored
+    zt = None if z is None else torch.tensor([z], dtype=torch.float32)
+    with torch.no_grad():
+        ev = objective.evaluate(xt, zt)
+    cfg = objective.config.objective
+    cone = cfg.cone_half_angle if objective.use_orientation else None
+    terms = {k: float(objective.weights[k] * ev.terms[k][0]) for k in TERMS}
+    return PlanResult(
+        object_id=object_id,
+        planner=planner,
+        T_ws_obj=objective.pose_matrices(xt, zt)[0],
+        x=np.asarray(x, dtype=np.float64),
+        z=float(ev.z[0]),
+        score=float(ev.total[0]),
+        terms=terms,
+        feasible=bool(ev.feasible(cfg.feasible_tolerance, cone)[0]),
+        max_penetration=float(ev.max_penetration[0]),
+        max_overflow=float(ev.max_overflow[0]),
+        tilt=float(ev.tilt[0]),
+        seconds=seconds,
+        generations=generations,
+        evaluations=evaluations,
+        history=history or [],
+    )

@@ -1,0 +1,106 @@
+"""Geometric model of the post-release consolidation push (paper Sec. Post-Release Consolidation Push).
+
+After release the object is pushed along -x, then -y, toward the workspace origin. Each axis is
+skipped when the object already touches the origin wall, when the gripper's start pose behind
+the object would lie outside the container, or when the corridor behind it is occupied per the
+heightmap; otherwise it slides until it touches a wall or a placed object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from core.config import DensepackConfig
+from core.geometry import transform_points
+from core.heightmap import ground_z
+from core.scene import ContainerState, PlanningBody
+
+
+@dataclass(frozen=True)
+class PushOutcome:
+    axis: str  # "x" or "y"
+    done: bool
+    reason: str  # "pushed", "at origin wall", "gripper start outside container", "corridor occupied"
+    distance: float  # metres moved
+
+
+def _corridor_occupied(points: np.ndarray, state: ContainerState, axis: int, config: DensepackConfig) -> bool:
+    """Is anything behind the object (the +axis side, where the gripper would stand) taller
+    than the object's base plus the corridor height?"""
+    cell = config.heightmap.cell
+    h = state.heightmap
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    other = 1 - axis
+    a0, a1 = hi[axis], hi[axis] + config.push.pusher_width
+    b0, b1 = lo[other], hi[other]
+    idx = [slice(None), slice(None)]
+    idx[axis] = slice(max(int(np.floor(a0 / cell)), 0), max(int(np.ceil(a1 / cell)), 0))
+    idx[other] = slice(max(int(np.floor(b0 / cell)), 0), max(int(np.ceil(b1 / cell)), 0))
+    region = h[tuple(idx)]
+    return bool(region.size and region.max() > lo[2] + config.push.corridor_height)
+
+
+def slide_distance(
+    body: PlanningBody, T: np.ndarray, state: ContainerState, axis: int, config: DensepackConfig
+) -> float:
+    """How far the object at pose T can slide along -axis before touching a wall or C_k."""
+    p = config.push
+    tol = config.objective.feasible_tolerance
+    hull = transform_points(T, body.obj_hull)
+    to_wall = float(hull[:, axis].min())
+    steps = np.arange(0.0, min(p.max_distance, max(to_wall, 0.0)) + p.step, p.step)
+    if len(state.centers) == 0:
+        return max(min(to_wall, p.max_distance), 0.0)
+    leaves = torch.as_tensor(transform_points(T, body.obj_centers), dtype=torch.float32)
+    shift = torch.zeros(len(steps), 1, 3)
+    shift[:, 0, axis] = -torch.as_tensor(steps, dtype=torch.float32)
+    pen = torch.relu(torch.as_tensor(body.obj_radii, dtype=torch.float32) - state.field.query(leaves + shift))
+    blocked = (pen.amax(dim=1) > tol).numpy()
+    if blocked[0]:
+        return 0.0
+    first = int(np.argmax(blocked)) if blocked.any() else len(steps)
+    return float(min(steps[first - 1], max(to_wall, 0.0)))
+
+
+def consolidate(
+    body: PlanningBody, T: np.ndarray, state: ContainerState, config: DensepackConfig
+) -> tuple[np.ndarray, list[PushOutcome]]:
+    """Apply the -x then -y push to pose T (4, 4) against C_k; returns the new pose and outcomes."""
+    W, D, _ = config.container.inner
+    T = T.copy()
+    outcomes = []
+    for axis, name, size in ((0, "x", W), (1, "y", D)):
+        pts = transform_points(T, body.obj_hull)
+        if pts[:, axis].min() <= config.push.wall_touch:
+            outcomes.append(PushOutcome(name, False, "at origin wall", 0.0))
+            continue
+        start = pts[:, axis].max() + config.push.pusher_width
+        if start > size:
+            outcomes.append(PushOutcome(name, False, "gripper start outside container", 0.0))
+            continue
+        if _corridor_occupied(pts, state, axis, config):
+            outcomes.append(PushOutcome(name, False, "corridor occupied", 0.0))
+            continue
+        d = slide_distance(body, T, state, axis, config)
+        T[axis, 3] -= d
+        T = _settle(body, T, state, config)
+        outcomes.append(PushOutcome(name, d > 0, "pushed", d))
+    return T, outcomes
+
+
+def _settle(body: PlanningBody, T: np.ndarray, state: ContainerState, config: DensepackConfig) -> np.ndarray:
+    """Let a pushed object drop if it slid off a support (never lift it)."""
+    rotated = torch.as_tensor(np.r_[body.obj_hull, body.obj_centers] @ T[:3, :3].T, dtype=torch.float32)
+    z = ground_z(
+        torch.as_tensor(state.heightmap, dtype=torch.float32),
+        rotated[None],
+        torch.as_tensor(T[None, :2, 3], dtype=torch.float32),
+        config.heightmap.cell,
+        "per_cell",
+    )
+    T = T.copy()
+    T[2, 3] = min(T[2, 3], float(z[0]))
+    return T

@@ -1,0 +1,180 @@
+"""What the planner sees: the moving composite body and the container configuration C_k.
+
+`PlanningBody` is built once per object and gripper (sphere trees, packing-gap field);
+`ContainerState` once per container configuration (sphere tree S_k, heightmap, collision field).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from core.catalog import CatalogObject
+from core.config import DensepackConfig
+from core.fields import DistanceField, sphere_distance_field
+from core.gripper import FinRayGripper
+from core.heightmap import floor_occupancy, heightmap_from_points
+from core.spheretree import SphereTree, build_sphere_tree
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One point (the first) per occupied voxel: (N, 3) -> (K, 3)."""
+    if len(points) == 0:
+        return points
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[np.sort(first)]
+
+
+def extreme_points(points: np.ndarray, k: int) -> np.ndarray:
+    """The points extreme along k directions spread over the sphere (unique): (<= k, 3).
+
+    Keeps the support function of the cloud, which is what bounds and AABB terms need.
+    """
+    i = np.arange(k) + 0.5
+    polar = np.arccos(1 - 2 * i / k)
+    azimuth = np.pi * (1 + 5**0.5) * i
+    d = np.c_[np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)]
+    return points[np.unique(np.argmax(points @ d.T, axis=0))]
+
+
+def prism_cloud(cloud: np.ndarray, spacing: float) -> np.ndarray:
+    """Ablation A1: surface samples of the prism extruded from the cloud's XY planform.
+
+    cloud: (N, 3) object frame -> (K, 3): top and bottom faces over the occupied planform
+    cells, side walls along its boundary cells, from the cloud's min z to its max z.
+    """
+    lo = cloud[:, :2].min(axis=0)
+    ij = np.floor((cloud[:, :2] - lo) / spacing).astype(np.int64)
+    shape = ij.max(axis=0) + 1
+    occ = np.zeros(shape, dtype=bool)
+    occ[ij[:, 0], ij[:, 1]] = True
+    from scipy.ndimage import binary_closing, binary_fill_holes
+
+    occ = binary_fill_holes(binary_closing(occ, iterations=1))
+    padded = np.pad(occ, 1)
+    interior = padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
+    boundary = occ & ~interior
+    z0, z1 = cloud[:, 2].min(), cloud[:, 2].max()
+    cells = np.argwhere(occ)
+    xy = lo + (cells + 0.5) * spacing
+    faces = [np.c_[xy, np.full(len(xy), z0)], np.c_[xy, np.full(len(xy), z1)]]
+    bxy = lo + (np.argwhere(boundary) + 0.5) * spacing
+    for z in np.arange(z0 + spacing, z1, spacing):
+        faces.append(np.c_[bxy, np.full(len(bxy), z)])
+    return np.concatenate(faces, axis=0)
+
+
+#: metres around C_k where the collision field is resolved; beyond it nothing can penetrate,
+#: since moving leaf radii plus container leaf radii stay below it
+FIELD_REACH = 0.04
+HULL_POINTS = 256  # hull vertices kept for extremes; the rest is covered by `hull_margin`
+
+
+def support_gap(full: np.ndarray, subset: np.ndarray, directions: int = 512, seed: int = 0) -> float:
+    """Largest amount (metres) by which `subset` underestimates `full`'s extent in any direction."""
+    d = np.random.default_rng(seed).normal(size=(directions, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return float(np.max((full @ d.T).max(axis=0) - (subset @ d.T).max(axis=0)))
+
+
+@dataclass(frozen=True)
+class PlanningBody:
+    """The composite body in the object frame (metres). Gripper arrays are empty for ablation A3."""
+
+    object_id: str
+    obj_tree: SphereTree
+    obj_radii: np.ndarray  # (No,) leaf radii after the contact skin
+    grip_centers: np.ndarray  # (Ng, 3) gripper leaf centres in the object frame
+    grip_radii: np.ndarray  # (Ng,) gripper leaf radii plus the clearance
+    obj_hull: np.ndarray  # (Nh, 3) a subset of the object cloud's convex-hull vertices
+    hull_margin: float  # metres the subset may fall short of the true extremes (bounds use it)
+    grip_hull: np.ndarray  # (Nv, 3) corners of the gripper's convex parts in the object frame
+    grip_edges: np.ndarray  # (Ne, 2) edges between those corners, as indices
+    approach: np.ndarray  # (3,) gripper approach axis (tcp +z) in the object frame
+    gap_field: DistanceField = field(repr=False)  # distance to the nearest object leaf centre
+    has_gripper: bool = True
+
+    @property
+    def obj_centers(self) -> np.ndarray:
+        return self.obj_tree.leaf_centers
+
+
+def build_body(
+    obj: CatalogObject,
+    config: DensepackConfig,
+    gripper: FinRayGripper | None = None,
+    *,
+    prism: bool = False,
+    with_gripper: bool = True,
+    device: str = "cpu",
+) -> PlanningBody:
+    g = config.geometry
+    cloud = prism_cloud(obj.cloud, g.cloud_spacing) if prism else obj.cloud
+    tree = build_sphere_tree(cloud, g.leaf_size)
+    radii = np.maximum(tree.leaf_radii - g.contact_skin, 0.0)
+    if with_gripper:
+        hand = gripper or FinRayGripper(config.gripper)
+        T = obj.grasp.T_obj_tcp
+        gcloud = hand.cloud(obj.grasp.width, 1.5 * g.cloud_spacing, palm_spacing=1.5 * g.cloud_spacing)
+        gtree = build_sphere_tree(gcloud @ T[:3, :3].T + T[:3, 3], g.leaf_size)
+        gc, gr = gtree.leaf_centers, gtree.leaf_radii + g.gripper_clearance
+        gv, ge = hand.corners_and_edges(obj.grasp.width)
+        gv = gv @ T[:3, :3].T + T[:3, 3]
+    else:
+        gc, gr, gv, ge = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)
+    centers = tree.leaf_centers
+    hull_all = cloud[ConvexHull(cloud).vertices]
+    hull = extreme_points(hull_all, HULL_POINTS)
+    lo, hi = centers.min(axis=0) - 0.06, centers.max(axis=0) + 0.06
+    gap = sphere_distance_field(
+        centers, np.zeros(len(centers)), lo, hi, 2 * g.field_cell, cutoff=0.2, device=device, outside="extend"
+    )
+    return PlanningBody(
+        object_id=obj.id,
+        obj_tree=tree,
+        obj_radii=radii,
+        grip_centers=gc,
+        grip_radii=gr,
+        obj_hull=hull,
+        hull_margin=support_gap(hull_all, hull),
+        grip_hull=gv,
+        grip_edges=ge,
+        approach=obj.grasp.T_obj_tcp[:3, 2].copy(),
+        gap_field=gap,
+        has_gripper=with_gripper,
+    )
+
+
+@dataclass(frozen=True)
+class ContainerState:
+    """C_k: the container configuration (ws, metres)."""
+
+    cloud: np.ndarray  # (N, 3) merged cloud of what is in the container
+    tree: SphereTree | None
+    radii: np.ndarray  # (M,) leaf radii after the contact skin
+    heightmap: np.ndarray  # (nx, ny)
+    occupancy: float
+    field: DistanceField = field(repr=False)
+
+    @property
+    def centers(self) -> np.ndarray:
+        return self.tree.leaf_centers if self.tree is not None else np.zeros((0, 3))
+
+
+def build_container_state(cloud: np.ndarray, config: DensepackConfig, device: str = "cpu") -> ContainerState:
+    c, g = config.container, config.geometry
+    cloud = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
+    hmap = heightmap_from_points(cloud, c.inner[:2], config.heightmap.cell)
+    if len(cloud):
+        tree = build_sphere_tree(cloud, g.leaf_size)
+        radii = np.maximum(tree.leaf_radii - g.contact_skin, 0.0)
+        centers = tree.leaf_centers
+        lo, hi = centers.min(axis=0) - FIELD_REACH, centers.max(axis=0) + FIELD_REACH
+    else:
+        tree, radii, centers = None, np.zeros(0), np.zeros((0, 3))
+        lo, hi = np.zeros(3), np.ones(3) * g.field_cell
+    fld = sphere_distance_field(centers, radii, lo, hi, g.field_cell, cutoff=FIELD_REACH, device=device)
+    return ContainerState(cloud, tree, radii, hmap, floor_occupancy(hmap), fld)

@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+import torch
+
+from core.baseline_hm import hm_candidates, object_heightmaps, plan_hm
+from core.geometry import transform_points
+from core.heightmap import heightmap_from_points
+from core.objective import Objective
+from core.scene import build_body, build_container_state
+
+
+def test_object_heightmaps():
+    pts = np.array([[0.0, 0.0, 0.01], [0.0, 0.0, 0.05], [0.012, 0.0, 0.02]])
+    Hb, Ht, lo = object_heightmaps(pts, 0.01)
+    assert Hb.shape == (2, 1)
+    assert Hb[0, 0] == 0.01 and Ht[0, 0] == 0.05 and Hb[1, 0] == Ht[1, 0] == 0.02
+    assert lo.tolist() == [0.0, 0.0]
+
+
+def test_hm_puts_a_box_flush_in_the_corner(printed, config):
+    obj = printed["support"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    x, z, score = hm_candidates(obj.cloud, state, config, config.hm.high)
+    assert len(x) > 0 and len(x) == len(z) == len(score)
+    best = int(np.argmin(score))
+    T = np.eye(4)
+    c, s = np.cos(x[best, 4]), np.sin(x[best, 4])
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:3, 3] = (x[best, 0], x[best, 1], z[best])
+    pts = transform_points(T, obj.cloud)
+    assert pts.min(axis=0) == pytest.approx([0, 0, 0], abs=1e-6)  # flush against both walls and the floor
+
+
+def test_hm_with_the_gripper_filter_keeps_clear_of_walls_and_stays_low(printed, config):
+    obj = printed["support"]
+    placed = transform_points(np.eye(4), printed["l_1"].cloud) + [0.0, 0.2, 0.0]
+    state = build_container_state(placed, config)
+    objective = Objective(build_body(obj, config), state, config)
+    res = plan_hm(objective, obj.id, obj.cloud, state, config, config.hm.low, "hm-low")
+    assert res.feasible
+    pts = transform_points(res.T_ws_obj, obj.cloud)
+    assert pts[:, 2].min() == pytest.approx(0.0, abs=1e-6)  # on the floor, not on the L
+    assert np.degrees(res.tilt) < 1e-3
+
+
+def test_hm_grounds_on_the_heightmap(printed, config):
+    obj = printed["l_1"]
+    slab = np.c_[np.random.default_rng(0).uniform(0, 0.1524, (20000, 2)) * [1, 2], np.full(20000, 0.02)]
+    state = build_container_state(slab, config)
+    h = heightmap_from_points(slab, config.container.inner[:2], config.hm.low.cell)
+    assert h.max() == pytest.approx(0.02)
+    x, z, _ = hm_candidates(obj.cloud, state, config, config.hm.low)
+    assert z == pytest.approx(np.full(len(z), 0.02), abs=1e-6)
+    objective = Objective(build_body(obj, config), state, config)
+    ev = objective.evaluate(torch.as_tensor(x[:4], dtype=torch.float32), torch.as_tensor(z[:4]))
+    assert ev.z.numpy() == pytest.approx(z[:4])

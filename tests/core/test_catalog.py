@@ -1,0 +1,148 @@
+import numpy as np
+import pytest
+import trimesh
+
+from core.catalog import CatalogError, CatalogWarning, load_catalog
+from core.config import GripperConfig
+
+
+def write_catalog(tmp_path, entries, meshes):
+    (tmp_path / "meshes").mkdir(exist_ok=True)
+    for name, mesh in meshes.items():
+        if isinstance(mesh, bytes):
+            (tmp_path / "meshes" / name).write_bytes(mesh)
+        else:
+            mesh.export(tmp_path / "meshes" / name)
+    lines = ["objects:"]
+    for e in entries:
+        lines.append(f"  - id: {e['id']}")
+        for k, v in e.items():
+            if k != "id":
+                lines.append(f"    {k}: {v}")
+    (tmp_path / "catalog.yaml").write_text("\n".join(lines) + "\n")
+    return tmp_path / "catalog.yaml"
+
+
+def box(x, y, z):
+    return trimesh.creation.box(extents=(x, y, z)).apply_translation((0, 0, z / 2))
+
+
+class TestShippedSets:
+    def test_printed_set(self, printed, config):
+        assert printed.ids == ["support", "vase_1", "vase_2", "duck_1", "duck_2", "l_1", "l_2"]
+        for obj in printed.objects.values():
+            assert obj.watertight and obj.volume > 0
+            assert obj.grasp.generated and 0 < obj.grasp.width <= config.gripper.max_opening
+            # top-down: the tcp approach axis points down the object's z
+            assert obj.grasp.T_obj_tcp[:3, 2] == pytest.approx([0, 0, -1])
+        # vases stand above the 101.6 mm rim
+        assert printed["vase_1"].extents[2] > config.container.inner[2]
+
+    def test_ycb_extents_match_published_sizes(self, ycb):
+        def size(oid):
+            m = ycb[oid].mesh
+            return np.sort(np.asarray(m.bounding_box_oriented.primitive.extents))[::-1] * 1000
+
+        assert size("tomato_soup_can") == pytest.approx([102, 67, 67], abs=1.5)
+        assert size("pudding_box") == pytest.approx([113, 90, 38], abs=1.5)
+        assert size("gelatin_box") == pytest.approx([89, 73, 30], abs=1.5)
+        assert size("orange") == pytest.approx([72, 72, 72], abs=1.5)
+        assert size("banana")[0] == pytest.approx(198, abs=3)
+
+    def test_unknown_id_lists_known_ones(self, printed):
+        with pytest.raises(KeyError, match=r"unknown object id\(s\) teapot.*known ids: support, vase_1"):
+            printed.resolve(["support", "teapot"])
+
+
+class TestGeneratedGrasp:
+    def test_grasp_crosses_the_narrowest_extent_through_the_centroid(self, tmp_path):
+        # a 100 x 40 x 30 box, off-centre and yawed by 30 degrees like a scanned mesh
+        m = box(0.10, 0.04, 0.03)
+        T = trimesh.transformations.rotation_matrix(np.radians(30), (0, 0, 1))
+        T[:3, 3] = (0.02, -0.01, 0)
+        m.apply_transform(T)
+        cat = load_catalog(
+            write_catalog(tmp_path, [{"id": "b", "mesh": "meshes/b.stl", "mass": 0.1, "friction": 0.5}], {"b.stl": m})
+        )
+        g = cat["b"].grasp
+        assert g.generated
+        assert g.width == pytest.approx(0.04, abs=0.002)
+        jaw = g.T_obj_tcp[:3, 1]
+        assert abs(jaw @ np.array([-np.sin(np.radians(30)), np.cos(np.radians(30)), 0])) == pytest.approx(1, abs=0.01)
+        assert g.T_obj_tcp[:2, 3] == pytest.approx([0.02, -0.01], abs=0.002)
+
+    def test_given_grasp_is_kept(self, tmp_path):
+        entry = {
+            "id": "b",
+            "mesh": "meshes/b.stl",
+            "mass": 0.1,
+            "friction": 0.5,
+            "grasp": "{xyz: [0, 0, 0.02], rpy: [3.14159265, 0, 0], width: 0.05}",
+        }
+        cat = load_catalog(write_catalog(tmp_path, [entry], {"b.stl": box(0.05, 0.05, 0.05)}))
+        g = cat["b"].grasp
+        assert not g.generated and g.width == 0.05 and g.T_obj_tcp[2, 3] == pytest.approx(0.02)
+
+
+class TestCatalogErrors:
+    def test_missing_mesh_names_the_entry(self, tmp_path):
+        path = write_catalog(tmp_path, [{"id": "ghost", "mesh": "meshes/ghost.stl", "mass": 1, "friction": 1}], {})
+        with pytest.raises(CatalogError, match=r"object 'ghost' \(entry 1\): mesh file not found"):
+            load_catalog(path)
+
+    def test_unreadable_mesh(self, tmp_path):
+        path = write_catalog(
+            tmp_path,
+            [{"id": "junk", "mesh": "meshes/junk.stl", "mass": 1, "friction": 1}],
+            {"junk.stl": b"this is not a mesh"},
+        )
+        with pytest.raises(CatalogError, match=r"object 'junk'.*(cannot read|no triangles)"):
+            load_catalog(path)
+
+    def test_object_larger_than_container(self, tmp_path):
+        path = write_catalog(
+            tmp_path,
+            [{"id": "big", "mesh": "meshes/big.stl", "mass": 1, "friction": 1}],
+            {"big.stl": box(0.2, 0.2, 0.05)},
+        )
+        with pytest.raises(CatalogError, match=r"object 'big'.*larger than the container"):
+            load_catalog(path)
+
+    def test_jaw_width_beyond_opening(self, tmp_path):
+        entry = {
+            "id": "wide",
+            "mesh": "meshes/w.stl",
+            "mass": 1,
+            "friction": 1,
+            "grasp": "{xyz: [0, 0, 0.02], rpy: [3.14159265, 0, 0], width: 0.12}",
+        }
+        path = write_catalog(tmp_path, [entry], {"w.stl": box(0.05, 0.05, 0.05)})
+        with pytest.raises(CatalogError, match=r"object 'wide'.*grasp width 120.0 mm exceeds"):
+            load_catalog(path, gripper=GripperConfig())
+
+    def test_no_graspable_extent(self, tmp_path):
+        path = write_catalog(
+            tmp_path,
+            [{"id": "slab", "mesh": "meshes/s.stl", "mass": 1, "friction": 1}],
+            {"s.stl": box(0.14, 0.12, 0.02)},
+        )
+        with pytest.raises(CatalogError, match=r"object 'slab'.*no top-down grasp"):
+            load_catalog(path)
+
+    def test_bad_field(self, tmp_path):
+        path = write_catalog(
+            tmp_path,
+            [{"id": "neg", "mesh": "meshes/n.stl", "mass": -2, "friction": 1}],
+            {"n.stl": box(0.05, 0.05, 0.05)},
+        )
+        with pytest.raises(CatalogError, match=r"object 'neg'.*'mass'"):
+            load_catalog(path)
+
+    def test_non_watertight_mesh_loads_with_a_warning(self, tmp_path):
+        m = box(0.05, 0.05, 0.05)
+        m.update_faces(np.arange(len(m.faces)) != 0)  # knock a triangle out
+        path = write_catalog(tmp_path, [{"id": "open", "mesh": "meshes/o.stl", "mass": 1, "friction": 1}], {"o.stl": m})
+        with pytest.warns(CatalogWarning, match="not watertight"):
+            cat = load_catalog(path)
+        assert cat["open"].volume == pytest.approx(0.05**3, rel=0.15)
+        assert not cat["open"].watertight

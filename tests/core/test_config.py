@@ -1,0 +1,41 @@
+import pytest
+
+from core.config import ConfigError, config_from_dict, load_config
+
+
+def test_default_config_has_the_paper_values():
+    c = load_config()
+    assert c.container.inner == pytest.approx((0.1524, 0.3048, 0.1016))
+    assert c.heightmap.cell == 0.005
+    w = c.objective.weights
+    assert (w.volume, w.centroid, w.packing_gap, w.height_max, w.height_centroid) == (2, 2, 2, 10, 5)
+    assert (w.frontier, w.collision, w.bounds, w.orientation_cone, w.orientation_tilt) == (10, 50, 50, 50, 4)
+    assert c.objective.frontier_gate == 0.7
+    assert c.objective.cone_half_angle == pytest.approx(0.785398, abs=1e-5)
+    assert (c.cma.population, c.cma.max_generations, c.cma.sigma0, c.cma.patience, c.cma.restarts) == (
+        128,
+        200,
+        1.0,
+        50,
+        3,
+    )
+    assert (c.hm.low.cell, c.hm.low.yaws, c.hm.high.cell, c.hm.high.yaws) == (0.010, 8, 0.005, 16)
+
+
+def test_bad_value_names_the_key():
+    with pytest.raises(ConfigError, match=r"objective\.weights\.collision"):
+        config_from_dict({"objective": {"weights": {"collision": -1}}})
+
+
+def test_unknown_key_is_refused():
+    with pytest.raises(ConfigError, match=r"cma\.populaton"):
+        config_from_dict({"cma": {"populaton": 64}})
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("cma: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)

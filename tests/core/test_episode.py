@@ -1,0 +1,71 @@
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from core.episode import run_episode
+from core.geometry import transform_points
+from core.sequencing import SEQUENCES, largest_first
+
+
+def test_largest_first_is_the_optimized_sequence(printed):
+    order = [o.id for o in largest_first(list(printed.objects.values()))]
+    assert order == list(SEQUENCES["optimized"])
+
+
+def test_unknown_id_fails_before_planning(printed, config):
+    with pytest.raises(KeyError, match=r"teapot.*known ids"):
+        run_episode(printed, ["support", "teapot"], config)
+
+
+def test_optimized_episode_packs_densely_without_overlaps(printed, config):
+    result = run_episode(printed, list(SEQUENCES["optimized"]), config, seed=0)
+    s = result.summary
+    assert 0.8 <= s["utilization"] <= 1.0
+    assert s["objects_total"] == 7 and s["objects_packed"] >= 6
+    assert len(s["planner_seconds"]) == 7
+    assert 0 < s["fill_density"] < s["utilization"]
+    doc = json.loads(json.dumps(result.to_json()))
+    first = doc["placements"][0]
+    for key in (
+        "object_id",
+        "planned_xyz",
+        "final_xyz",
+        "z_star",
+        "terms",
+        "feasible",
+        "failure",
+        "planner_seconds",
+        "generations",
+        "pushes",
+    ):
+        assert key in first
+    # the support anchors the base layer flat on the floor, consolidated into the corner
+    T = np.asarray(first["T_ws_obj"])
+    pts = transform_points(T, printed["support"].cloud)
+    assert pts.min(axis=0) == pytest.approx([0, 0, 0], abs=0.004)
+    # what ended up in the container does not interpenetrate beyond the contact skin:
+    # signed distances of each object's surface samples into every other object's mesh
+    ids = list(result.final_poses)
+    for a in ids:
+        mesh = printed[a].mesh.copy().apply_transform(result.final_poses[a])
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(
+            o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
+        )
+        for b in ids:
+            if b == a:
+                continue
+            pts = transform_points(result.final_poses[b], printed[b].cloud).astype(np.float32)
+            depth = -scene.compute_signed_distance(o3d.core.Tensor(pts)).numpy().min()
+            assert depth < config.geometry.contact_skin + 0.001, (a, b, depth)
+
+
+def test_a3_reports_gripper_collisions(printed, config):
+    result = run_episode(printed, ["support", "duck_1", "duck_2"], config, ablation="A3", seed=0)
+    p = result.placements
+    assert all(not q.terms["orientation_tilt"] for q in p)
+    assert result.summary["gripper_collisions"] == sum(q.gripper_collision for q in p)
+    assert result.summary["gripper_collisions"] >= 1
+    assert all(q.failure == "approach collision" for q in p if q.gripper_collision)

@@ -1,0 +1,173 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from core.geometry import transform_points
+from core.objective import Objective, exact_collision
+from core.scene import build_body, build_container_state
+
+
+def make(obj, config, cloud=None, device="cpu", **kw):
+    state = build_container_state(np.zeros((0, 3)) if cloud is None else cloud, config, device=device)
+    body = build_body(obj, config, device=device, **kw)
+    return Objective(body, state, config, device=device), body, state
+
+
+def x_of(x, y, theta=(0.0, 0.0, 0.0)):
+    return torch.tensor([[x, y, *theta]], dtype=torch.float32)
+
+
+def yaw_for_jaw_along(obj, axis):
+    """Yaw (rad) that turns the grasp's jaw axis onto world x (axis=0) or y (axis=1)."""
+    j = obj.grasp.T_obj_tcp[:3, 1]
+    return (0.0 if axis == 0 else math.pi / 2) - math.atan2(j[1], j[0])
+
+
+def placed_cloud(obj, x, y, yaw=0.0):
+    T = np.eye(4)
+    c, s = math.cos(yaw), math.sin(yaw)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:3, 3] = (x, y, 0)
+    return transform_points(T, obj.cloud)
+
+
+class TestCollision:
+    def test_zero_apart_positive_in_overlap(self, printed, config, device):
+        vase = printed["vase_1"]
+        cloud = placed_cloud(vase, 0.076, 0.08)
+        o, _, _ = make(vase, config, cloud, device)
+        yaw = yaw_for_jaw_along(vase, 1)
+        # jaw axis toward the placed vase: footprints stay apart (z grounding would lift an
+        # overlapping object on top), but the finger between them cuts into the neighbour
+        far = o.evaluate(x_of(0.076, 0.25, (0, 0, yaw)))
+        near = o.evaluate(x_of(0.076, 0.08 + 0.074, (0, 0, yaw)))
+        deep = o.evaluate(x_of(0.076, 0.08 + 0.066, (0, 0, yaw)))
+        assert far.terms["collision"].item() == 0.0
+        assert near.terms["collision"].item() > 0.0
+        assert deep.terms["collision"].item() > near.terms["collision"].item()
+
+    def test_field_matches_the_exact_pairwise_definition(self, printed, config, device):
+        duck = printed["duck_1"]
+        cloud = np.r_[placed_cloud(printed["l_1"], 0.02, 0.02), placed_cloud(printed["vase_1"], 0.1, 0.2)]
+        o, body, state = make(duck, config, cloud, device)
+        rng = np.random.default_rng(0)
+        X = torch.as_tensor(
+            np.c_[
+                rng.uniform(0.03, 0.13, 300),
+                rng.uniform(0.03, 0.28, 300),
+                rng.normal(0, 0.1, (300, 2)),
+                rng.uniform(-3, 3, 300),
+            ],
+            dtype=torch.float32,
+        )
+        ev = o.evaluate(X)
+        T = o.pose_matrices(X)
+        exact_max = []
+        for k in range(len(X)):
+            moving = np.r_[transform_points(T[k], body.obj_centers), transform_points(T[k], body.grip_centers)]
+            radii = np.r_[body.obj_radii, body.grip_radii]
+            exact_max.append(exact_collision(moving, radii, state.centers, state.radii)[1])
+        exact_max = np.asarray(exact_max)
+        approx_max = ev.max_penetration.cpu().numpy()
+        # the field keeps the deepest pair per leaf: same verdict, depth within a millimetre
+        assert np.mean((exact_max > 1e-3) == (approx_max > 1e-3)) >= 0.97
+        assert np.abs(exact_max - approx_max).max() < 1.5e-3
+        assert np.corrcoef(exact_max, approx_max)[0, 1] > 0.98
+
+
+class TestBounds:
+    def test_gripper_may_overhang_above_the_rim_but_not_below(self, printed, config, device):
+        vase = printed["vase_1"]  # tall: the palm stays above the 101.6 mm rim
+        o, body, _ = make(vase, config, device=device)
+        yaw = yaw_for_jaw_along(vase, 1)
+        x = x_of(0.076, 0.06, (0, 0, yaw))
+        ev = o.evaluate(x)
+        corners = transform_points(o.pose_matrices(x)[0], body.grip_hull)
+        assert corners[:, 1].min() < -0.02  # the palm reaches well past the y = 0 wall ...
+        assert ev.terms["bounds"].item() == 0.0  # ... above the rim, which is allowed
+
+        support = printed["support"]  # flat: the fingers reach below the rim beside it
+        o2, _, _ = make(support, config, device=device)
+        x2 = x_of(0.076, 0.045, (0, 0, yaw_for_jaw_along(support, 1)))
+        pts = transform_points(o2.pose_matrices(x2)[0], support.cloud)
+        assert pts[:, 1].min() > 0  # the support itself is inside ...
+        assert o2.evaluate(x2).terms["bounds"].item() > 0  # ... but a finger below the rim is not
+
+    def test_object_must_stay_inside_at_all_heights(self, printed, config, device):
+        vase = printed["vase_1"]
+        o, _, _ = make(vase, config, device=device, with_gripper=False)
+        inside = o.evaluate(x_of(0.076, 0.15))
+        over = o.evaluate(x_of(0.02, 0.15))
+        assert inside.terms["bounds"].item() == 0.0 and inside.max_overflow.item() == 0.0
+        assert over.terms["bounds"].item() > 0
+        assert over.max_overflow.item() == pytest.approx(0.031 - 0.02, abs=0.001)  # 11 mm past x = 0
+
+
+class TestOrientation:
+    def test_cone_penalty_only_past_45_degrees(self, printed, config, device):
+        o, _, _ = make(printed["duck_1"], config, device=device)
+        tilts = np.radians([0, 20, 44, 46, 70])
+        X = torch.as_tensor([[0.076, 0.15, t, 0, 0] for t in tilts], dtype=torch.float32)
+        ev = o.evaluate(X)
+        assert ev.tilt.numpy() == pytest.approx(tilts, abs=1e-4)
+        cone = ev.terms["orientation_cone"].numpy()
+        assert np.all(cone[:3] == 0) and np.all(cone[3:] >= 1.0) and cone[4] > cone[3]
+        soft = ev.terms["orientation_tilt"].numpy()
+        assert np.all(np.diff(soft) > 0)
+
+    def test_a3_drops_the_orientation_term(self, printed, config, device):
+        state = build_container_state(np.zeros((0, 3)), config)
+        body = build_body(printed["duck_1"], config, with_gripper=False)
+        o = Objective(body, state, config, use_orientation=False)
+        ev = o.evaluate(torch.tensor([[0.076, 0.15, math.pi, 0, 0]]))  # upside down
+        assert ev.terms["orientation_cone"].item() == 0 and ev.terms["orientation_tilt"].item() == 0
+
+
+class TestQualityTerms:
+    def test_height_and_frontier_prefer_low_and_near_the_origin(self, printed, config, device):
+        duck = printed["duck_1"]
+        cloud = placed_cloud(printed["support"], 0.076, 0.25)  # a slab to stand on, far corner
+        o, _, _ = make(duck, config, cloud, device)
+        on_floor = o.evaluate(x_of(0.076, 0.08))
+        on_slab = o.evaluate(x_of(0.076, 0.25))
+        assert on_slab.z.item() == pytest.approx(0.028, abs=1e-4)
+        assert on_slab.terms["height_centroid"].item() > on_floor.terms["height_centroid"].item()
+        assert on_slab.terms["height_max"].item() > on_floor.terms["height_max"].item()
+        assert on_floor.terms["frontier"].item() < on_slab.terms["frontier"].item()
+
+    def test_frontier_gate_closes_once_the_floor_is_covered(self, printed, config, device):
+        rng = np.random.default_rng(0)
+        floor = np.c_[rng.uniform(0, 0.1524, 40000), rng.uniform(0, 0.3048, 40000), np.full(40000, 0.01)]
+        o, _, _ = make(printed["duck_1"], config, floor, device)
+        assert not o.frontier_on
+        assert o.evaluate(x_of(0.1, 0.2)).terms["frontier"].item() == 0.0
+
+    def test_packing_gap_and_centroid_reward_nestling_against_the_pile(self, printed, config, device):
+        duck = printed["duck_1"]
+        cloud = placed_cloud(printed["vase_1"], 0.04, 0.04)
+        o, _, _ = make(duck, config, cloud, device)
+        near, far = o.evaluate(x_of(0.076, 0.12)), o.evaluate(x_of(0.076, 0.26))
+        assert near.terms["packing_gap"].item() < far.terms["packing_gap"].item()
+        assert near.terms["centroid"].item() < far.terms["centroid"].item()
+        assert near.terms["volume"].item() < far.terms["volume"].item()
+
+    def test_breakdown_sums_to_the_total(self, printed, config, device):
+        o, _, _ = make(printed["l_1"], config, placed_cloud(printed["duck_1"], 0.05, 0.05), device)
+        x = np.array([0.08, 0.2, 0.1, -0.05, 1.0])
+        parts = o.breakdown(x)
+        total = o.evaluate(torch.as_tensor(x[None], dtype=torch.float32)).total.item()
+        assert sum(parts.values()) == pytest.approx(total, rel=1e-5)
+        assert set(parts) == {
+            "volume",
+            "centroid",
+            "packing_gap",
+            "height_max",
+            "height_centroid",
+            "frontier",
+            "collision",
+            "bounds",
+            "orientation_cone",
+            "orientation_tilt",
+        }

@@ -1,0 +1,66 @@
+import numpy as np
+import pytest
+import torch
+
+from core.objective import TERMS, Evaluation, Objective
+from core.planner import plan_cma, search_scale
+from core.scene import build_body, build_container_state
+
+
+class ToyObjective:
+    """A quadratic bowl with a known optimum, behind the Objective interface."""
+
+    def __init__(self, config, target):
+        self.config = config
+        self.use_orientation = False
+        self.weights = dict.fromkeys(TERMS, 1.0)
+        self.target = torch.tensor(target, dtype=torch.float32)
+        self.scale = torch.tensor(search_scale(config)[1], dtype=torch.float32)
+        self.calls = []
+
+    def evaluate(self, x, z=None):
+        self.calls.append(len(x))
+        f = (((x - self.target) / self.scale) ** 2).sum(1)
+        zero = torch.zeros(len(x))
+        return Evaluation(f, dict.fromkeys(TERMS, f), zero, zero, zero, zero)
+
+    def pose_matrices(self, x, z=None):
+        return np.tile(np.eye(4), (len(x), 1, 1))
+
+
+def test_cma_finds_a_known_optimum(config):
+    target = [0.03, 0.2, 0.1, -0.1, 1.0]
+    toy = ToyObjective(config, target)
+    res = plan_cma(toy, "toy", config, seed=3)
+    assert res.x == pytest.approx(target, abs=1e-3)
+    assert res.score < 1e-6
+    # every generation scores all running restarts in one batched call
+    search, final = toy.calls[:-1], toy.calls[-1]
+    assert max(search) == config.cma.restarts * config.cma.population
+    assert all(c % config.cma.population == 0 for c in search)
+    assert final == 1  # the chosen pose, scored once more for its breakdown
+    assert res.generations <= config.cma.max_generations and len(res.history) == res.generations
+    assert all(b >= a for a, b in zip(res.history[1:], res.history, strict=False))  # best never worsens
+
+
+def test_cma_is_seeded_and_reproducible(config):
+    a = plan_cma(ToyObjective(config, [0.05, 0.1, 0, 0, 0]), "t", config, seed=7)
+    b = plan_cma(ToyObjective(config, [0.05, 0.1, 0, 0, 0]), "t", config, seed=7)
+    c = plan_cma(ToyObjective(config, [0.05, 0.1, 0, 0, 0]), "t", config, seed=8)
+    assert np.array_equal(a.x, b.x) and a.history == b.history
+    assert a.history != c.history
+
+
+def test_first_object_lands_upright_inside_and_near_the_origin(printed, config):
+    obj = printed["duck_1"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    objective = Objective(build_body(obj, config), state, config)
+    res = plan_cma(objective, obj.id, config, seed=0)
+    assert res.feasible and res.max_penetration == 0 and res.max_overflow == 0
+    assert np.degrees(res.tilt) < 10
+    pts = res.T_ws_obj[:3, :3] @ obj.cloud.T + res.T_ws_obj[:3, 3:4]
+    assert pts[2].min() == pytest.approx(0.0, abs=1e-3)  # grounded on the floor
+    # the frontier pulls the first object toward the workspace origin
+    assert pts[0].min() < 0.03 and pts[1].min() < 0.03
+    assert set(res.terms) == set(TERMS)
+    assert res.terms["orientation_cone"] == 0

@@ -1,0 +1,35 @@
+import json
+
+from cli.main import main
+
+
+def test_pack_unknown_id_lists_the_known_ones(capsys):
+    assert main(["pack", "--order", "support,teapot"]) == 2
+    err = capsys.readouterr().err
+    assert "teapot" in err and "support, vase_1, vase_2, duck_1" in err
+
+
+def test_pack_writes_json_and_png(tmp_path, capsys):
+    out_json, out_png = tmp_path / "run.json", tmp_path / "run.png"
+    rc = main(["pack", "--order", "support,l_1", "--planner", "hm-low", "--json", str(out_json), "--png", str(out_png)])
+    assert rc == 0
+    doc = json.loads(out_json.read_text())
+    s = doc["summary"]
+    assert {"utilization", "fill_density", "objects_packed", "objects_total", "planner_seconds"} <= set(s)
+    assert s["objects_total"] == 2 and len(s["planner_seconds"]) == 2
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = capsys.readouterr().out
+    assert "utilization" in text and str(out_png) in text
+
+
+def test_catalog_show(capsys):
+    assert main(["catalog", "show", "core/objects/ycb/catalog.yaml"]) == 0
+    out = capsys.readouterr().out
+    assert "tomato_soup_can" in out and "generated" in out and "% of the container" in out
+
+
+def test_bad_config_is_reported_with_its_key(tmp_path, capsys):
+    bad = tmp_path / "c.yaml"
+    bad.write_text("cma:\n  population: 2\n")
+    assert main(["--config", str(bad), "catalog", "show", "core/objects/ycb/catalog.yaml"]) == 2
+    assert "cma.population" in capsys.readouterr().err
