@@ -10,6 +10,7 @@ import json
 import resource
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,8 @@ CONFIGS: tuple[tuple[str, str, str], ...] = (
     ("A2 no push", "cma", "A2"),
     ("A3 no gripper", "cma", "A3"),
 )
+#: the paper's own z* rule (Eq. zground) for comparison with the per-cell default
+PAPER_Z = ("CMA paper z*", "cma", "A0")
 
 
 def peak_memory_mb() -> float:
@@ -38,35 +41,49 @@ def run_planner_bench(
     config: DensepackConfig,
     sequences: tuple[str, ...] = ("optimized", "random1", "random2"),
     configs: tuple[tuple[str, str, str], ...] = CONFIGS,
-    seed: int = 0,
+    seeds: tuple[int, ...] = (0,),
     json_path: str | Path | None = None,
-    log=print,
+    log: Callable[[str], object] = print,
 ) -> list[dict[str, Any]]:
+    """One row per (sequence, configuration): means over seeds, seconds over all placements."""
+    paper = config.model_copy(update={"heightmap": config.heightmap.model_copy(update={"grounding": "paper"})})
     rows = []
     for seq in sequences:
         for label, planner, ablation in configs:
+            cfg = paper if label == PAPER_Z[0] else config
             t0 = time.perf_counter()
-            result = run_episode(catalog, list(SEQUENCES[seq]), config, planner=planner, ablation=ablation, seed=seed)  # type: ignore[arg-type]
-            s = result.summary
-            secs = s["planner_seconds"]
+            runs = [
+                run_episode(catalog, list(SEQUENCES[seq]), cfg, planner=planner, ablation=ablation, seed=s)  # type: ignore[arg-type]
+                for s in seeds
+            ]
+            secs = [t for r in runs for t in r.summary["planner_seconds"]]
+            failures: dict[str, int] = {}
+            for r in runs:
+                for k, v in r.summary["failures"].items():
+                    failures[k] = failures.get(k, 0) + v
+            utils = [r.summary["utilization"] for r in runs]
             row = {
                 "sequence": seq,
                 "config": label,
                 "planner": planner,
                 "ablation": ablation,
-                "utilization": s["utilization"],
-                "objects_packed": s["objects_packed"],
-                "objects_total": s["objects_total"],
+                "seeds": list(seeds),
+                "utilization": statistics.mean(utils),
+                "utilization_runs": utils,
+                "objects_packed": statistics.mean(r.summary["objects_packed"] for r in runs),
+                "objects_total": runs[0].summary["objects_total"],
                 "planner_s_median": statistics.median(secs),
                 "planner_s_max": max(secs),
-                "failures": s["failures"],
-                "gripper_collisions": s["gripper_collisions"],
-                "episode_s": time.perf_counter() - t0,
+                "failures": failures,
+                "gripper_collisions": sum(r.summary["gripper_collisions"] for r in runs),
+                "placements": sum(len(r.placements) for r in runs),
+                "episode_s": (time.perf_counter() - t0) / len(seeds),
                 "peak_mb": peak_memory_mb(),
             }
             rows.append(row)
             log(format_row(row))
     if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
         Path(json_path).write_text(json.dumps(rows, indent=2))
     log(summary_lines(rows))
     return rows
@@ -81,10 +98,12 @@ HEADER = (
 def format_row(r: dict[str, Any]) -> str:
     notes = ", ".join(f"{k}: {v}" for k, v in r["failures"].items())
     if r["ablation"] == "A3":
-        notes = (notes + "; " if notes else "") + f"gripper collides in {r['gripper_collisions']} placements"
+        notes = (notes + "; " if notes else "") + (
+            f"gripper collides in {r['gripper_collisions']}/{r['placements']} placements"
+        )
     return (
         f"{r['sequence']:<10} {r['config']:<14} {100 * r['utilization']:>7.1f} "
-        f"{r['objects_packed']:>3}/{r['objects_total']:<3} {r['planner_s_median']:>10.3f} "
+        f"{r['objects_packed']:>4.1f}/{r['objects_total']:<2} {r['planner_s_median']:>10.3f} "
         f"{r['planner_s_max']:>10.3f} {r['peak_mb']:>8.0f}  {notes}"
     )
 

@@ -18,7 +18,7 @@ gripper:                            # fin-ray fingers on a Panda hand; planner a
 
 heightmap:
   cell: 0.005                       # paper: 5 mm cells
-  grounding: paper                  # paper (Eq. zground) | per_cell (lowest z clearing every cell)
+  grounding: per_cell               # per_cell: lowest drop that clears every cell (as HM drops); paper: Eq. zground
 
 geometry:
   cloud_spacing: 0.004              # mean spacing of sampled surface clouds (the palm at twice this)
@@ -42,7 +42,7 @@ objective:
   frontier_gate: 0.70               # paper: frontier term active only while floor occupancy < 70 %
   cone_half_angle: 0.7853981633974483   # paper: 45 deg hard cone on the gripper approach axis
   feasibility_unit: 0.001           # penetration/overflow normaliser: 1 mm of summed depth scores 1.0
-  packing_gap_samples: 128          # container leaf centres sampled for the packing-gap term
+  packing_gap_samples: 64           # container leaf centres sampled for the packing-gap term
   feasible_tolerance: 0.001         # a pose is feasible when no leaf penetrates or overflows more than this
 
 cma:
@@ -51,7 +51,8 @@ cma:
   sigma0: 1.0                       # paper, in the normalised search space
   patience: 50                      # paper: stop a restart after this many generations without improvement
   restarts: 3                       # paper: independent instances with distinct seeds, best kept
-  improvement_tol: 1.0e-3           # an improvement smaller than this (score units) does not reset patience
+  improvement_tol: 1.0e-2           # an improvement smaller than this (score units) does not reset patience
+  tol_fun: 1.0e-3                   # stop a restart once half its population scores within this of its best (0: off)
   seed: 0
   device: cpu                       # cpu | cuda
 

@@ -105,7 +105,7 @@ def plan_hm(
     checked = 0
     for s in range(0, len(order), batch):
         idx = order[s : s + batch]
-        with torch.no_grad():
+        with torch.inference_mode():
             ev = objective.evaluate(torch.as_tensor(x[idx], dtype=torch.float32), torch.as_tensor(z[idx]))
         checked += len(idx)
         ok = ev.feasible(tol, cone).cpu().numpy()

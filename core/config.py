@@ -33,7 +33,7 @@ class HeightmapConfig(_Model):
     #: heightmap cell size, metres
     cell: Positive = 0.005
     #: "paper": Eq. zground; "per_cell": lowest z that clears every cell under the object
-    grounding: Literal["paper", "per_cell"] = "paper"
+    grounding: Literal["paper", "per_cell"] = "per_cell"
 
 
 class GeometryConfig(_Model):
@@ -71,7 +71,7 @@ class ObjectiveConfig(_Model):
     #: metres of summed penetration/overflow that score 1.0 before weighting
     feasibility_unit: Positive = 0.001
     #: container leaf centres sampled for the packing-gap term
-    packing_gap_samples: Annotated[int, Field(ge=1)] = 128
+    packing_gap_samples: Annotated[int, Field(ge=1)] = 64
     #: metres: a pose is feasible when no leaf penetrates or overflows more than this
     feasible_tolerance: NonNegative = 0.001
 
@@ -85,7 +85,9 @@ class CMAConfig(_Model):
     patience: Annotated[int, Field(ge=1)] = 50
     restarts: Annotated[int, Field(ge=1)] = 3
     #: improvements smaller than this do not reset patience
-    improvement_tol: NonNegative = 1e-3
+    improvement_tol: NonNegative = 1e-2
+    #: stop a restart once the median of its population scores within this of its best (0: off)
+    tol_fun: NonNegative = 1e-3
     seed: int = 0
     device: Literal["cpu", "cuda"] = "cpu"
 

@@ -75,7 +75,9 @@ class BodyCache:
     def get(self, obj: CatalogObject, *, prism: bool = False, with_gripper: bool = True) -> PlanningBody:
         key = (obj.id, prism, with_gripper)
         if key not in self._cache:
-            self._cache[key] = build_body(obj, self.config, prism=prism, with_gripper=with_gripper)
+            self._cache[key] = build_body(
+                obj, self.config, prism=prism, with_gripper=with_gripper, device=self.config.cma.device
+            )
         return self._cache[key]
 
 
@@ -104,7 +106,7 @@ def gripper_collides(
     obj: CatalogObject, T: np.ndarray, state: ContainerState, config: DensepackConfig, bodies: BodyCache
 ) -> bool:
     """Put the gripper back at pose T and check it with the full composite-body test."""
-    objective = Objective(bodies.get(obj), state, config)
+    objective = Objective(bodies.get(obj), state, config, device=config.cma.device)
     rv = Rotation.from_matrix(T[:3, :3]).as_rotvec()
     x = torch.tensor([[T[0, 3], T[1, 3], *rv]], dtype=torch.float32)
     with torch.no_grad():

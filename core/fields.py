@@ -20,9 +20,11 @@ FAR = 1.0  # metres: reported for queries outside a field's box, beyond any pene
 class DistanceField:
     """Distances on a regular grid.
 
-    origin: (3,) corner of cell (0, 0, 0), metres; data: (nx*ny*nz, 4) the distance at each
-    cell centre and its gradient times the cell size; outside: "far" reports FAR beyond the
-    box, "extend" clamps to the box and adds the distance to it.
+    origin: (3,) corner of cell (0, 0, 0), metres; data: (nx*ny*nz, 4) per cell, the gradient
+    times the cell size g (columns 1-3) and the distance at the cell's corner by that gradient,
+    d_centre - g . (0.5, 0.5, 0.5) (column 0), so a query is d = data0 + g . (rel - cell index).
+    outside: "far" fields carry a one-cell border of FAR (gradient 0) that clamped queries from
+    beyond the box land on; "extend" fields clamp and add the distance to the box.
     """
 
     origin: torch.Tensor
@@ -42,15 +44,15 @@ class DistanceField:
     def query(self, p: torch.Tensor) -> torch.Tensor:
         """p: (..., 3) metres, in the field's frame -> (...) distances, metres."""
         rel = (p - self.origin) * (1.0 / self.cell)
-        idx = torch.floor(rel)
-        idx_c = torch.clamp(idx, min=torch.zeros_like(self._hi), max=self._hi)
+        idx_c = torch.clamp(torch.floor(rel), min=torch.zeros_like(self._hi), max=self._hi)
         row = self.data[(idx_c @ self._strides).long()]  # (..., 4)
-        offset = rel - idx_c - 0.5  # in cells, from the cell centre
+        offset = rel - idx_c  # in cells, from the cell's corner
         value = row[..., 0] + (row[..., 1:] * offset).sum(-1)
         if self.outside == "far":
-            return value.masked_fill((idx != idx_c).any(-1), FAR)
-        out_dist = (offset.abs() - 0.5).clamp_min(0.0).square().sum(-1).sqrt() * self.cell
-        return torch.where(out_dist > 0, row[..., 0] + out_dist, value)
+            return value
+        out_dist = ((offset - 0.5).abs() - 0.5).clamp_min(0.0).square().sum(-1).sqrt() * self.cell
+        centre = row[..., 0] + 0.5 * row[..., 1:].sum(-1)
+        return torch.where(out_dist > 0, centre + out_dist, value)
 
 
 def sphere_distance_field(
@@ -68,6 +70,9 @@ def sphere_distance_field(
     centers: (M, 3), radii: (M,) metres. Cells farther than `cutoff` from every centre store
     the cutoff (nothing near can penetrate). M = 0 gives a field of FAR.
     """
+    pad = outside == "far"
+    if pad:
+        lo, hi = lo - cell, hi + cell
     shape = tuple(int(v) for v in np.maximum(np.ceil((hi - lo) / cell), 1).astype(int))
     nx, ny, nz = shape
     g = np.stack(
@@ -92,6 +97,11 @@ def sphere_distance_field(
         n = np.linalg.norm(v, axis=1, keepdims=True)
         grad = np.where(n > 1e-9, v / np.maximum(n, 1e-9), 0.0)
         data[:, 1:] = np.where(near[:, None], grad, 0.0) * cell
+    if pad:
+        border = np.zeros(shape, dtype=bool)
+        border[[0, -1], :, :] = border[:, [0, -1], :] = border[:, :, [0, -1]] = True
+        data[border.ravel()] = (FAR, 0.0, 0.0, 0.0)
+    data[:, 0] -= 0.5 * data[:, 1:].sum(axis=1)
     return DistanceField(
         origin=torch.tensor(lo, dtype=torch.float32, device=device),
         cell=cell,

@@ -52,16 +52,19 @@ def ground_z(
     xy: torch.Tensor,
     cell: float,
     rule: Literal["paper", "per_cell"] = "paper",
+    lowest: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Height z* that drops rotated objects onto the heightmap.
 
     h: (nx, ny) heightmap; points_rot: (B, N, 3) object points rotated about the object origin
     (not yet translated); xy: (B, 2) candidate origins in ws -> (B,) z*, metres.
+    lowest: (B,) the rotated object's lowest z when it is known from a fuller point set.
 
     "paper": z* = max over footprint cells of h - min_p (R p)_z  (Eq. zground).
     "per_cell": z* = max_p (h(cell(p)) - (R p)_z), the lowest drop that clears every cell.
     """
     under = cell_heights(h, points_rot[..., :2] + xy[:, None, :], cell)  # (B, N)
     if rule == "paper":
-        return under.amax(dim=1) - points_rot[..., 2].amin(dim=1)
+        low = points_rot[..., 2].amin(dim=1) if lowest is None else lowest
+        return under.amax(dim=1) - low
     return (under - points_rot[..., 2]).amax(dim=1)

@@ -22,7 +22,7 @@ import torch
 from core.config import DensepackConfig
 from core.geometry import axis_angle_to_matrix
 from core.heightmap import ground_z
-from core.scene import ContainerState, PlanningBody
+from core.scene import FOOTPRINT_HULL_POINTS, ContainerState, PlanningBody
 
 TERMS = (
     "volume",
@@ -100,6 +100,8 @@ class Objective:
         self.obj_r = _t(body.obj_radii, device)
         self.grip_r = _t(body.grip_radii, device)
         self.n_grip = len(body.grip_centers)
+        self.leaf_r = torch.cat([self.obj_r, self.grip_r])
+        self._below_rim = torch.tensor([0.0, 0.0, 1e-6], device=device)
         self.hull_margin = torch.full((1,), body.hull_margin, device=device)
         self.edges = torch.as_tensor(body.grip_edges, dtype=torch.long, device=device)
         self.obj_mean = _t(body.obj_centers.mean(axis=0), device)
@@ -131,9 +133,12 @@ class Objective:
         rotated = (self.points @ R.transpose(1, 2).permute(1, 0, 2).reshape(3, 3 * B)).view(-1, B, 3)
         rotated = rotated.transpose(0, 1)  # (B, N, 3), rotated about the object origin
         if z is None:
+            # footprint: leaf centres and the most extreme hull points; lowest point: whole hull
             o, h = self._slices[0], self._slices[2]
-            ground = torch.cat([rotated[:, o], rotated[:, h]], dim=1)
-            z = ground_z(self.heightmap, ground, x[:, :2], self.cell, self.rule)
+            few = slice(h.start, min(h.start + FOOTPRINT_HULL_POINTS, h.stop))
+            ground = torch.cat([rotated[:, o], rotated[:, few]], dim=1)
+            lowest = rotated[:, h, 2].amin(dim=1)
+            z = ground_z(self.heightmap, ground, x[:, :2], self.cell, self.rule, lowest)
         t = torch.cat([x[:, :2], z[:, None]], dim=1)
         return R, t, rotated + t[:, None, :]
 
@@ -182,13 +187,13 @@ class Objective:
         terms["height_max"] = hi[:, 2] / self.H
         terms["height_centroid"] = mean_o[:, 2] / self.H
         if self.frontier_on:
-            terms["frontier"] = (mean_o[:, 0] / self.W + mean_o[:, 1] / self.D) / 2
+            terms["frontier"] = (mean_o[:, 0] + mean_o[:, 1]) / (self.W + self.D)
         else:
             terms["frontier"] = zero
 
         # feasibility: collision on object + gripper leaves, bounds on their exact corners
         leaves = moved[:, so.start : sg.stop]
-        radii = torch.cat([self.obj_r, self.grip_r])
+        radii = self.leaf_r
         pen = torch.relu(radii - self.field.query(leaves))  # (B, No + Ng)
         over = self._overflow(hull, self.hull_margin, object_part=True)
         if self.n_grip:
@@ -223,7 +228,7 @@ class Objective:
         crossing = (a[..., 2] - self.H) * (b[..., 2] - self.H) < 0
         s = torch.where(crossing, s, torch.zeros_like(s))
         # nudge crossing points just below the rim so the rule counts them
-        p = a + s[..., None] * (b - a) - torch.tensor([0.0, 0.0, 1e-6], device=a.device)
+        p = a + s[..., None] * (b - a) - self._below_rim
         return torch.cat([corners, p], dim=1)
 
     def _overflow(self, p: torch.Tensor, r: torch.Tensor, *, object_part: bool) -> torch.Tensor:

@@ -82,6 +82,9 @@ def plan_cma(
         u0 = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0, 0.0, rng.uniform(-1, 1)])
         opts.append(CMA(mean=u0, sigma=cfg.sigma0, population_size=cfg.population, seed=seed * 101 + r))
         rngs.append(np.random.default_rng(seed * 101 + r))
+    tol = config.objective.feasible_tolerance
+    cone = config.objective.cone_half_angle if objective.use_orientation else None
+    best_feasible: tuple[float, np.ndarray | None] = (math.inf, None)
     best_f = [math.inf] * cfg.restarts
     best_x: list[np.ndarray | None] = [None] * cfg.restarts  # float32, exactly as scored
     stale = [0] * cfg.restarts
@@ -92,10 +95,18 @@ def plan_cma(
     centre_t = torch.as_tensor(centre, dtype=torch.float32)
     while active and generations < cfg.max_generations:
         U = np.concatenate([_ask_population(opts[r], cfg.population, rngs[r], lo, hi) for r in active])
-        with torch.no_grad():
+        with torch.inference_mode():
             X = centre_t + torch.as_tensor(U, dtype=torch.float32) * scale_t
-            f = objective.evaluate(X).total.cpu().numpy().astype(np.float64)
+            ev = objective.evaluate(X)
+            f = ev.total.cpu().numpy().astype(np.float64)
+            ok = ev.feasible(tol, cone).cpu().numpy()
         Xn = X.numpy()
+        if ok.any():
+            # near a tight fit the penalised optimum can sit just past a tolerance; the best
+            # feasible sample seen is kept as the fallback answer
+            i = int(np.argmin(np.where(ok, f, np.inf)))
+            if f[i] < best_feasible[0]:
+                best_feasible = (float(f[i]), Xn[i].copy())
         evaluations += len(U)
         generations += 1
         still = []
@@ -110,7 +121,10 @@ def plan_cma(
                 stale[r] += 1
             if fr[i] < best_f[r]:
                 best_f[r], best_x[r] = float(fr[i]), Xn[k * cfg.population + i].copy()
-            if stale[r] < cfg.patience and not opts[r].should_stop():
+            # TolFun on the population: once half of it scores within tol_fun of its best, the
+            # distribution has collapsed and more generations only resample the same point
+            collapsed = cfg.tol_fun > 0 and float(np.median(fr) - fr[i]) < cfg.tol_fun
+            if stale[r] < cfg.patience and not collapsed and not opts[r].should_stop():
                 still.append(r)
         active = still
         history.append(min(best_f))
@@ -119,6 +133,10 @@ def plan_cma(
             progress(generations, history[-1], sig)
     x = best_x[int(np.argmin(best_f))]
     assert x is not None
+    if best_feasible[1] is not None and best_feasible[0] > min(best_f):
+        final = finish(objective, object_id, "cma", x, 0.0, generations, evaluations)
+        if not final.feasible:
+            x = best_feasible[1]
     return finish(objective, object_id, "cma", x, time.perf_counter() - t0, generations, evaluations, history)
 
 
@@ -139,7 +157,7 @@ def finish(
     """
     xt = torch.as_tensor(np.asarray(x, dtype=np.float32)[None])  # the same float32 the search scored
     zt = None if z is None else torch.tensor([z], dtype=torch.float32)
-    with torch.no_grad():
+    with torch.inference_mode():
         ev = objective.evaluate(xt, zt)
     cfg = objective.config.objective
     cone = cfg.cone_half_angle if objective.use_orientation else None

@@ -54,11 +54,13 @@ def slide_distance(
     steps = np.arange(0.0, min(p.max_distance, max(to_wall, 0.0)) + p.step, p.step)
     if len(state.centers) == 0:
         return max(min(to_wall, p.max_distance), 0.0)
-    leaves = torch.as_tensor(transform_points(T, body.obj_centers), dtype=torch.float32)
-    shift = torch.zeros(len(steps), 1, 3)
-    shift[:, 0, axis] = -torch.as_tensor(steps, dtype=torch.float32)
-    pen = torch.relu(torch.as_tensor(body.obj_radii, dtype=torch.float32) - state.field.query(leaves + shift))
-    blocked = (pen.amax(dim=1) > tol).numpy()
+    dev = state.field.data.device
+    leaves = torch.as_tensor(transform_points(T, body.obj_centers), dtype=torch.float32, device=dev)
+    shift = torch.zeros(len(steps), 1, 3, device=dev)
+    shift[:, 0, axis] = -torch.as_tensor(steps, dtype=torch.float32, device=dev)
+    radii = torch.as_tensor(body.obj_radii, dtype=torch.float32, device=dev)
+    pen = torch.relu(radii - state.field.query(leaves + shift))
+    blocked = (pen.amax(dim=1) > tol).cpu().numpy()
     if blocked[0]:
         return 0.0
     first = int(np.argmax(blocked)) if blocked.any() else len(steps)

@@ -70,6 +70,7 @@ def prism_cloud(cloud: np.ndarray, spacing: float) -> np.ndarray:
 #: metres around C_k where the collision field is resolved; beyond it nothing can penetrate,
 #: since moving leaf radii plus container leaf radii stay below it
 FIELD_REACH = 0.04
+FOOTPRINT_HULL_POINTS = 48  # of those, the ones the heightmap lookup for z grounding uses
 HULL_POINTS = 256  # hull vertices kept for extremes; the rest is covered by `hull_margin`
 
 
@@ -89,7 +90,7 @@ class PlanningBody:
     obj_radii: np.ndarray  # (No,) leaf radii after the contact skin
     grip_centers: np.ndarray  # (Ng, 3) gripper leaf centres in the object frame
     grip_radii: np.ndarray  # (Ng,) gripper leaf radii plus the clearance
-    obj_hull: np.ndarray  # (Nh, 3) a subset of the object cloud's convex-hull vertices
+    obj_hull: np.ndarray  # (Nh, 3) a subset of the cloud's hull vertices, the most extreme first
     hull_margin: float  # metres the subset may fall short of the true extremes (bounds use it)
     grip_hull: np.ndarray  # (Nv, 3) corners of the gripper's convex parts in the object frame
     grip_edges: np.ndarray  # (Ne, 2) edges between those corners, as indices
@@ -128,6 +129,10 @@ def build_body(
     centers = tree.leaf_centers
     hull_all = cloud[ConvexHull(cloud).vertices]
     hull = extreme_points(hull_all, HULL_POINTS)
+    # the most extreme few first: the footprint for z grounding reads only those and the leaves
+    first = extreme_points(hull, FOOTPRINT_HULL_POINTS)
+    rest = hull[~(hull[:, None, :] == first[None, :, :]).all(-1).any(-1)]
+    hull = np.r_[first, rest]
     lo, hi = centers.min(axis=0) - 0.06, centers.max(axis=0) + 0.06
     gap = sphere_distance_field(
         centers, np.zeros(len(centers)), lo, hi, 2 * g.field_cell, cutoff=0.2, device=device, outside="extend"

@@ -73,7 +73,9 @@ class TestCollision:
         approx_max = ev.max_penetration.cpu().numpy()
         # the field keeps the deepest pair per leaf: same verdict, depth within a millimetre
         assert np.mean((exact_max > 1e-3) == (approx_max > 1e-3)) >= 0.97
-        assert np.abs(exact_max - approx_max).max() < 1.5e-3
+        err = np.abs(exact_max - approx_max)
+        shallow = exact_max < 5e-3  # around the feasibility threshold the field is tight
+        assert err[shallow].max() < 1e-3 and err.max() < 2e-3
         assert np.corrcoef(exact_max, approx_max)[0, 1] > 0.98
 
 

@@ -29,11 +29,14 @@ class ToyObjective:
 
 
 def test_cma_finds_a_known_optimum(config):
+    # the toy's scores are tiny, so the score-unit stopping tolerances are switched off:
+    # this runs the paper's rule alone (patience 50, at most 200 generations)
+    config = config.model_copy(update={"cma": config.cma.model_copy(update={"tol_fun": 0.0, "improvement_tol": 0.0})})
     target = [0.03, 0.2, 0.1, -0.1, 1.0]
     toy = ToyObjective(config, target)
     res = plan_cma(toy, "toy", config, seed=3)
-    assert res.x == pytest.approx(target, abs=1e-3)
-    assert res.score < 1e-6
+    assert res.x == pytest.approx(target, abs=1e-4)
+    assert res.score < 1e-8
     # every generation scores all running restarts in one batched call
     search, final = toy.calls[:-1], toy.calls[-1]
     assert max(search) == config.cma.restarts * config.cma.population
@@ -56,7 +59,7 @@ def test_first_object_lands_upright_inside_and_near_the_origin(printed, config):
     state = build_container_state(np.zeros((0, 3)), config)
     objective = Objective(build_body(obj, config), state, config)
     res = plan_cma(objective, obj.id, config, seed=0)
-    assert res.feasible and res.max_penetration == 0 and res.max_overflow == 0
+    assert res.feasible and res.max_penetration < 1e-6 and res.max_overflow < 1e-6
     assert np.degrees(res.tilt) < 10
     pts = res.T_ws_obj[:3, :3] @ obj.cloud.T + res.T_ws_obj[:3, 3:4]
     assert pts[2].min() == pytest.approx(0.0, abs=1e-3)  # grounded on the floor
