@@ -53,6 +53,7 @@ cma:
   restarts: 3                       # paper: independent instances with distinct seeds, best kept
   improvement_tol: 1.0e-2           # an improvement smaller than this (score units) does not reset patience
   tol_fun: 1.0e-3                   # stop a restart once half its population scores within this of its best (0: off)
+  infeasible_retries: 1             # extra rounds of 3 restarts (fresh seeds) when a round finds nothing feasible; 0 = paper
   seed: 0
   device: cpu                       # cpu | cuda
 

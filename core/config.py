@@ -88,6 +88,8 @@ class CMAConfig(_Model):
     improvement_tol: NonNegative = 1e-2
     #: stop a restart once the median of its population scores within this of its best (0: off)
     tol_fun: NonNegative = 1e-3
+    #: extra rounds of `restarts` instances, fresh seeds, when a round finds nothing feasible
+    infeasible_retries: Annotated[int, Field(ge=0)] = 1
     seed: int = 0
     device: Literal["cpu", "cuda"] = "cpu"
 

@@ -62,17 +62,29 @@ def _ask_population(opt: CMA, n: int, rng: np.random.Generator, lo: np.ndarray, 
     return np.clip(opt.mean + opt._sigma * (z * D) @ B.T, lo, hi)
 
 
-def plan_cma(
+@dataclass
+class _Round:
+    """What one round of parallel restarts found."""
+
+    best_f: float = math.inf
+    best_x: np.ndarray | None = None  # float32, exactly as scored
+    best_ok: bool = False
+    feasible_f: float = math.inf
+    feasible_x: np.ndarray | None = None
+    generations: int = 0
+    evaluations: int = 0
+    history: list[float] = field(default_factory=list)
+
+
+def _run_round(
     objective: Objective,
-    object_id: str,
     config: DensepackConfig,
-    *,
-    seed: int | None = None,
-    progress: Progress | None = None,
-) -> PlanResult:
+    seed: int,
+    progress: Progress | None,
+    generation0: int,
+) -> _Round:
+    """`restarts` CMA-ES instances stepped together; each generation is one batched call."""
     cfg = config.cma
-    seed = cfg.seed if seed is None else seed
-    t0 = time.perf_counter()
     centre, scale = search_scale(config)
     lo = np.array([-1.0, -1.0, -4.0, -4.0, -4.0])
     hi = -lo
@@ -84,16 +96,15 @@ def plan_cma(
         rngs.append(np.random.default_rng(seed * 101 + r))
     tol = config.objective.feasible_tolerance
     cone = config.objective.cone_half_angle if objective.use_orientation else None
-    best_feasible: tuple[float, np.ndarray | None] = (math.inf, None)
+    out = _Round()
     best_f = [math.inf] * cfg.restarts
-    best_x: list[np.ndarray | None] = [None] * cfg.restarts  # float32, exactly as scored
+    best_x: list[np.ndarray | None] = [None] * cfg.restarts
+    best_ok = [False] * cfg.restarts
     stale = [0] * cfg.restarts
     active = list(range(cfg.restarts))
-    history: list[float] = []
-    generations = evaluations = 0
     scale_t = torch.as_tensor(scale, dtype=torch.float32)
     centre_t = torch.as_tensor(centre, dtype=torch.float32)
-    while active and generations < cfg.max_generations:
+    while active and out.generations < cfg.max_generations:
         U = np.concatenate([_ask_population(opts[r], cfg.population, rngs[r], lo, hi) for r in active])
         with torch.inference_mode():
             X = centre_t + torch.as_tensor(U, dtype=torch.float32) * scale_t
@@ -105,38 +116,67 @@ def plan_cma(
             # near a tight fit the penalised optimum can sit just past a tolerance; the best
             # feasible sample seen is kept as the fallback answer
             i = int(np.argmin(np.where(ok, f, np.inf)))
-            if f[i] < best_feasible[0]:
-                best_feasible = (float(f[i]), Xn[i].copy())
-        evaluations += len(U)
-        generations += 1
+            if f[i] < out.feasible_f:
+                out.feasible_f, out.feasible_x = float(f[i]), Xn[i].copy()
+        out.evaluations += len(U)
+        out.generations += 1
         still = []
         for k, r in enumerate(active):
             fr = f[k * cfg.population : (k + 1) * cfg.population]
             ur = U[k * cfg.population : (k + 1) * cfg.population]
             opts[r].tell(list(zip(ur, fr, strict=True)))
             i = int(np.argmin(fr))
-            if fr[i] < best_f[r] - cfg.improvement_tol:
-                stale[r] = 0
-            else:
-                stale[r] += 1
+            stale[r] = 0 if fr[i] < best_f[r] - cfg.improvement_tol else stale[r] + 1
             if fr[i] < best_f[r]:
-                best_f[r], best_x[r] = float(fr[i]), Xn[k * cfg.population + i].copy()
+                j = k * cfg.population + i
+                best_f[r], best_x[r], best_ok[r] = float(fr[i]), Xn[j].copy(), bool(ok[j])
             # TolFun on the population: once half of it scores within tol_fun of its best, the
             # distribution has collapsed and more generations only resample the same point
             collapsed = cfg.tol_fun > 0 and float(np.median(fr) - fr[i]) < cfg.tol_fun
             if stale[r] < cfg.patience and not collapsed and not opts[r].should_stop():
                 still.append(r)
         active = still
-        history.append(min(best_f))
+        out.history.append(min(best_f))
         if progress is not None:
             sig = float(np.mean([opts[r]._sigma for r in active])) if active else 0.0
-            progress(generations, history[-1], sig)
-    x = best_x[int(np.argmin(best_f))]
+            progress(generation0 + out.generations, out.history[-1], sig)
+    k = int(np.argmin(best_f))
+    out.best_f, out.best_x, out.best_ok = best_f[k], best_x[k], best_ok[k]
+    return out
+
+
+def plan_cma(
+    objective: Objective,
+    object_id: str,
+    config: DensepackConfig,
+    *,
+    seed: int | None = None,
+    progress: Progress | None = None,
+) -> PlanResult:
+    """Best placement from `restarts` parallel CMA-ES instances (the paper's budget).
+
+    When a round finds no feasible pose at all, up to `infeasible_retries` further rounds with
+    fresh seeds are run before giving up (0 keeps strictly to the paper).
+    """
+    cfg = config.cma
+    seed = cfg.seed if seed is None else seed
+    t0 = time.perf_counter()
+    rounds: list[_Round] = []
+    for n in range(1 + cfg.infeasible_retries):
+        done = sum(r.generations for r in rounds)
+        rounds.append(_run_round(objective, config, seed + 7919 * n, progress, done))
+        if rounds[-1].feasible_x is not None:
+            break
+    best = min(rounds, key=lambda r: r.best_f)
+    x = best.best_x
     assert x is not None
-    if best_feasible[1] is not None and best_feasible[0] > min(best_f):
-        final = finish(objective, object_id, "cma", x, 0.0, generations, evaluations)
-        if not final.feasible:
-            x = best_feasible[1]
+    generations = sum(r.generations for r in rounds)
+    evaluations = sum(r.evaluations for r in rounds)
+    history = [h for r in rounds for h in r.history]
+    feasible = [r for r in rounds if r.feasible_x is not None]
+    if feasible and not best.best_ok:
+        x = min(feasible, key=lambda r: r.feasible_f).feasible_x
+        assert x is not None
     return finish(objective, object_id, "cma", x, time.perf_counter() - t0, generations, evaluations, history)
 
 

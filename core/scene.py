@@ -19,15 +19,6 @@ from core.heightmap import floor_occupancy, heightmap_from_points
 from core.spheretree import SphereTree, build_sphere_tree
 
 
-def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point (the first) per occupied voxel: (N, 3) -> (K, 3)."""
-    if len(points) == 0:
-        return points
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return points[np.sort(first)]
-
-
 def extreme_points(points: np.ndarray, k: int) -> np.ndarray:
     """The points extreme along k directions spread over the sphere (unique): (<= k, 3).
 
@@ -44,34 +35,39 @@ def prism_cloud(cloud: np.ndarray, spacing: float) -> np.ndarray:
     """Ablation A1: surface samples of the prism extruded from the cloud's XY planform.
 
     cloud: (N, 3) object frame -> (K, 3): top and bottom faces over the occupied planform
-    cells, side walls along its boundary cells, from the cloud's min z to its max z.
+    cells, side walls along its boundary cells, from the cloud's min z to its max z. Samples
+    sit on cell corners, so the prism covers every point of the cloud.
     """
-    lo = cloud[:, :2].min(axis=0)
+    from scipy.ndimage import binary_closing, binary_fill_holes
+
+    lo, top = cloud[:, :2].min(axis=0), cloud[:, :2].max(axis=0)
     ij = np.floor((cloud[:, :2] - lo) / spacing).astype(np.int64)
     shape = ij.max(axis=0) + 1
     occ = np.zeros(shape, dtype=bool)
     occ[ij[:, 0], ij[:, 1]] = True
-    from scipy.ndimage import binary_closing, binary_fill_holes
-
-    occ = binary_fill_holes(binary_closing(occ, iterations=1))
+    occ = binary_fill_holes(binary_closing(np.pad(occ, 1), iterations=1))[1:-1, 1:-1] | occ
     padded = np.pad(occ, 1)
     interior = padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
-    boundary = occ & ~interior
+    corners = np.array([[0, 0], [1, 0], [0, 1], [1, 1]])
+
+    def cell_corners(mask: np.ndarray) -> np.ndarray:
+        c = (np.argwhere(mask)[:, None, :] + corners[None]).reshape(-1, 2)
+        return np.minimum(lo + np.unique(c, axis=0) * spacing, top)
+
     z0, z1 = cloud[:, 2].min(), cloud[:, 2].max()
-    cells = np.argwhere(occ)
-    xy = lo + (cells + 0.5) * spacing
+    xy = cell_corners(occ)
+    rim = cell_corners(occ & ~interior)
     faces = [np.c_[xy, np.full(len(xy), z0)], np.c_[xy, np.full(len(xy), z1)]]
-    bxy = lo + (np.argwhere(boundary) + 0.5) * spacing
     for z in np.arange(z0 + spacing, z1, spacing):
-        faces.append(np.c_[bxy, np.full(len(bxy), z)])
+        faces.append(np.c_[rim, np.full(len(rim), z)])
     return np.concatenate(faces, axis=0)
 
 
 #: metres around C_k where the collision field is resolved; beyond it nothing can penetrate,
 #: since moving leaf radii plus container leaf radii stay below it
 FIELD_REACH = 0.04
-FOOTPRINT_HULL_POINTS = 48  # of those, the ones the heightmap lookup for z grounding uses
 HULL_POINTS = 256  # hull vertices kept for extremes; the rest is covered by `hull_margin`
+FOOTPRINT_HULL_POINTS = 48  # of those, the ones the heightmap lookup for z grounding uses
 
 
 def support_gap(full: np.ndarray, subset: np.ndarray, directions: int = 512, seed: int = 0) -> float:
@@ -96,7 +92,6 @@ class PlanningBody:
     grip_edges: np.ndarray  # (Ne, 2) edges between those corners, as indices
     approach: np.ndarray  # (3,) gripper approach axis (tcp +z) in the object frame
     gap_field: DistanceField = field(repr=False)  # distance to the nearest object leaf centre
-    has_gripper: bool = True
 
     @property
     def obj_centers(self) -> np.ndarray:
@@ -149,7 +144,6 @@ def build_body(
         grip_edges=ge,
         approach=obj.grasp.T_obj_tcp[:3, 2].copy(),
         gap_field=gap,
-        has_gripper=with_gripper,
     )
 
 

@@ -30,21 +30,16 @@ def config() -> DensepackConfig:
     return load_config()
 
 
+def _shipped(config: DensepackConfig, name: str) -> Catalog:
+    path = ROOT / "core" / "objects" / name / "catalog.yaml"
+    return load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
+
+
 @pytest.fixture(scope="session")
 def printed(config: DensepackConfig) -> Catalog:
-    return load_catalog(
-        ROOT / "core/objects/printed/catalog.yaml",
-        config.container,
-        config.gripper,
-        config.geometry.cloud_spacing,
-    )
+    return _shipped(config, "printed")
 
 
 @pytest.fixture(scope="session")
 def ycb(config: DensepackConfig) -> Catalog:
-    return load_catalog(
-        ROOT / "core/objects/ycb/catalog.yaml",
-        config.container,
-        config.gripper,
-        config.geometry.cloud_spacing,
-    )
+    return _shipped(config, "ycb")

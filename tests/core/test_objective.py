@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from core.geometry import transform_points
-from core.objective import Objective, exact_collision
+from core.objective import TERMS, Objective, exact_collision
 from core.scene import build_body, build_container_state
 
 
@@ -161,15 +161,4 @@ class TestQualityTerms:
         parts = o.breakdown(x)
         total = o.evaluate(torch.as_tensor(x[None], dtype=torch.float32)).total.item()
         assert sum(parts.values()) == pytest.approx(total, rel=1e-5)
-        assert set(parts) == {
-            "volume",
-            "centroid",
-            "packing_gap",
-            "height_max",
-            "height_centroid",
-            "frontier",
-            "collision",
-            "bounds",
-            "orientation_cone",
-            "orientation_tilt",
-        }
+        assert tuple(parts) == TERMS and len(TERMS) == 10  # eight terms; height and orientation in two parts
