@@ -28,8 +28,8 @@ CONFIGS: tuple[tuple[str, str, str], ...] = (
     ("A2 no push", "cma", "A2"),
     ("A3 no gripper", "cma", "A3"),
 )
-#: the paper's own z* rule (Eq. zground) for comparison with the per-cell default
-PAPER_Z = ("CMA paper z*", "cma", "A0")
+#: CMA with the other z grounding rule than the config's, for comparison
+OTHER_Z = ("CMA other z*", "cma", "A0")
 
 
 def peak_memory_mb() -> float:
@@ -46,11 +46,12 @@ def run_planner_bench(
     log: Callable[[str], object] = print,
 ) -> list[dict[str, Any]]:
     """One row per (sequence, configuration): means over seeds, seconds over all placements."""
-    paper = config.model_copy(update={"heightmap": config.heightmap.model_copy(update={"grounding": "paper"})})
+    other_rule = "per_cell" if config.heightmap.grounding == "paper" else "paper"
+    other = config.model_copy(update={"heightmap": config.heightmap.model_copy(update={"grounding": other_rule})})
     rows = []
     for seq in sequences:
         for label, planner, ablation in configs:
-            cfg = paper if label == PAPER_Z[0] else config
+            cfg = other if label == OTHER_Z[0] else config
             t0 = time.perf_counter()
             runs = [
                 run_episode(catalog, list(SEQUENCES[seq]), cfg, planner=planner, ablation=ablation, seed=s)  # type: ignore[arg-type]
@@ -64,7 +65,8 @@ def run_planner_bench(
             utils = [r.summary["utilization"] for r in runs]
             row = {
                 "sequence": seq,
-                "config": label,
+                "config": label if label != OTHER_Z[0] else f"CMA {other_rule} z*",
+                "grounding": cfg.heightmap.grounding,
                 "planner": planner,
                 "ablation": ablation,
                 "seeds": list(seeds),

@@ -18,7 +18,7 @@ gripper:                            # fin-ray fingers on a Panda hand; planner a
 
 heightmap:
   cell: 0.005                       # paper: 5 mm cells
-  grounding: per_cell               # per_cell: lowest drop that clears every cell (as HM drops); paper: Eq. zground
+  grounding: paper                  # paper: Eq. zground; per_cell: lowest drop that clears every cell (as HM drops)
 
 geometry:
   cloud_spacing: 0.004              # mean spacing of sampled surface clouds (the palm at twice this)

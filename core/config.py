@@ -33,7 +33,7 @@ class HeightmapConfig(_Model):
     #: heightmap cell size, metres
     cell: Positive = 0.005
     #: "paper": Eq. zground; "per_cell": lowest z that clears every cell under the object
-    grounding: Literal["paper", "per_cell"] = "per_cell"
+    grounding: Literal["paper", "per_cell"] = "paper"
 
 
 class GeometryConfig(_Model):

@@ -3,7 +3,8 @@
 Normalisation, so that the paper's weights mean what the paper says:
 - quality terms are dimensionless and lie in about [0, 1]: the union's AABB volume over the
   container volume; centroid distance and packing gap over the container diagonal; heights
-  over the container height; the frontier over the planform;
+  over the container height; the frontier is (x + y) / (W + D) of the object centroid, so a
+  millimetre toward the origin is worth the same along either wall;
 - feasibility terms are summed depths in units of `feasibility_unit` (1 mm by default): one
   millimetre of penetration or overflow scores 50 after weighting, more than the largest
   possible sum of all weighted quality terms (31), so any violation dominates;
