@@ -122,7 +122,7 @@ def summary_lines(rows: list[dict[str, Any]]) -> str:
             f"CMA median s/obj {c:.3f}; HM_High {h:.3f}; HM_Low {statistics.median(hml):.3f}; "
             f"CMA / HM_High = {c / h:.2f}"
         )
-    for seq in {r["sequence"] for r in rows}:
+    for seq in dict.fromkeys(r["sequence"] for r in rows):
         a, h, lo = by.get((seq, "CMA (A0)")), by.get((seq, "HM_High")), by.get((seq, "HM_Low"))
         if a and h and lo:
             out.append(
