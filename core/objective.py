@@ -249,8 +249,11 @@ class Objective:
 
     def breakdown(self, x: np.ndarray) -> dict[str, float]:
         """Weighted per-term scores of one candidate x: (5,)."""
-        ev = self.evaluate(torch.as_tensor(np.asarray(x, dtype=np.float32)[None]))
-        return {k: float(self.weights[k] * ev.terms[k][0]) for k in TERMS}
+        return self.weighted_terms(self.evaluate(torch.as_tensor(np.asarray(x, dtype=np.float32)[None])))
+
+    def weighted_terms(self, ev: Evaluation, index: int = 0) -> dict[str, float]:
+        """The per-term breakdown of candidate `index` of an evaluation, weights applied."""
+        return {k: float(self.weights[k] * ev.terms[k][index]) for k in TERMS}
 
 
 def exact_collision(

@@ -17,7 +17,7 @@ import torch
 from cmaes import CMA
 
 from core.config import DensepackConfig
-from core.objective import TERMS, Objective
+from core.objective import Objective
 
 #: progress callback: (generation, best score so far, mean sigma over running restarts)
 Progress = Callable[[int, float, float], None]
@@ -201,7 +201,7 @@ def finish(
         ev = objective.evaluate(xt, zt)
     cfg = objective.config.objective
     cone = cfg.cone_half_angle if objective.use_orientation else None
-    terms = {k: float(objective.weights[k] * ev.terms[k][0]) for k in TERMS}
+    terms = objective.weighted_terms(ev)
     return PlanResult(
         object_id=object_id,
         planner=planner,

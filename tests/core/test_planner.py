@@ -27,6 +27,9 @@ class ToyObjective:
     def pose_matrices(self, x, z=None):
         return np.tile(np.eye(4), (len(x), 1, 1))
 
+    def weighted_terms(self, ev, index=0):
+        return {k: float(ev.terms[k][index]) for k in TERMS}
+
 
 def test_cma_finds_a_known_optimum(config):
     # the toy's scores are tiny, so the score-unit stopping tolerances are switched off:
