@@ -99,8 +99,6 @@ def plan_hm(
     t0 = time.perf_counter()
     x, z, score = hm_candidates(cloud, state, config, grid)
     order = np.argsort(score, kind="stable")
-    tol = config.objective.feasible_tolerance
-    cone = config.objective.cone_half_angle if objective.use_orientation else None
     batch = config.hm.filter_batch
     checked = 0
     for s in range(0, len(order), batch):
@@ -108,7 +106,7 @@ def plan_hm(
         with torch.inference_mode():
             ev = objective.evaluate(torch.as_tensor(x[idx], dtype=torch.float32), torch.as_tensor(z[idx]))
         checked += len(idx)
-        ok = ev.feasible(tol, cone).cpu().numpy()
+        ok = objective.is_feasible(ev).cpu().numpy()
         if ok.any():
             k = idx[int(np.argmax(ok))]
             return finish(objective, object_id, name, x[k], time.perf_counter() - t0, 1, checked, z=float(z[k]))

@@ -111,8 +111,7 @@ def gripper_collides(
     x = torch.tensor([[T[0, 3], T[1, 3], *rv]], dtype=torch.float32)
     with torch.no_grad():
         ev = objective.evaluate(x, torch.tensor([T[2, 3]], dtype=torch.float32))
-    tol = config.objective.feasible_tolerance
-    return not bool(ev.feasible(tol, config.objective.cone_half_angle)[0])
+    return not bool(objective.is_feasible(ev)[0])
 
 
 def run_episode(

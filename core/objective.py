@@ -194,8 +194,7 @@ class Objective:
 
         # feasibility: collision on object + gripper leaves, bounds on their exact corners
         leaves = moved[:, so.start : sg.stop]
-        radii = self.leaf_r
-        pen = torch.relu(radii - self.field.query(leaves))  # (B, No + Ng)
+        pen = torch.relu(self.leaf_r - self.field.query(leaves))  # (B, No + Ng)
         over = self._overflow(hull, self.hull_margin, object_part=True)
         if self.n_grip:
             over = torch.cat(
@@ -250,6 +249,11 @@ class Objective:
     def breakdown(self, x: np.ndarray) -> dict[str, float]:
         """Weighted per-term scores of one candidate x: (5,)."""
         return self.weighted_terms(self.evaluate(torch.as_tensor(np.asarray(x, dtype=np.float32)[None])))
+
+    def is_feasible(self, ev: Evaluation) -> torch.Tensor:
+        """(B,) bool: within the penetration/overflow tolerance and, unless A3, inside the cone."""
+        cone = self.cone if self.use_orientation else None
+        return ev.feasible(self.config.objective.feasible_tolerance, cone)
 
     def weighted_terms(self, ev: Evaluation, index: int = 0) -> dict[str, float]:
         """The per-term breakdown of candidate `index` of an evaluation, weights applied."""

@@ -94,8 +94,6 @@ def _run_round(
         u0 = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0, 0.0, rng.uniform(-1, 1)])
         opts.append(CMA(mean=u0, sigma=cfg.sigma0, population_size=cfg.population, seed=seed * 101 + r))
         rngs.append(np.random.default_rng(seed * 101 + r))
-    tol = config.objective.feasible_tolerance
-    cone = config.objective.cone_half_angle if objective.use_orientation else None
     out = _Round()
     best_f = [math.inf] * cfg.restarts
     best_x: list[np.ndarray | None] = [None] * cfg.restarts
@@ -110,7 +108,7 @@ def _run_round(
             X = centre_t + torch.as_tensor(U, dtype=torch.float32) * scale_t
             ev = objective.evaluate(X)
             f = ev.total.cpu().numpy().astype(np.float64)
-            ok = ev.feasible(tol, cone).cpu().numpy()
+            ok = objective.is_feasible(ev).cpu().numpy()
         Xn = X.numpy()
         if ok.any():
             # near a tight fit the penalised optimum can sit just past a tolerance; the best
@@ -199,8 +197,6 @@ def finish(
     zt = None if z is None else torch.tensor([z], dtype=torch.float32)
     with torch.inference_mode():
         ev = objective.evaluate(xt, zt)
-    cfg = objective.config.objective
-    cone = cfg.cone_half_angle if objective.use_orientation else None
     terms = objective.weighted_terms(ev)
     return PlanResult(
         object_id=object_id,
@@ -210,7 +206,7 @@ def finish(
         z=float(ev.z[0]),
         score=float(ev.total[0]),
         terms=terms,
-        feasible=bool(ev.feasible(cfg.feasible_tolerance, cone)[0]),
+        feasible=bool(objective.is_feasible(ev)[0]),
         max_penetration=float(ev.max_penetration[0]),
         max_overflow=float(ev.max_overflow[0]),
         tilt=float(ev.tilt[0]),

@@ -27,6 +27,9 @@ class ToyObjective:
     def pose_matrices(self, x, z=None):
         return np.tile(np.eye(4), (len(x), 1, 1))
 
+    def is_feasible(self, ev):
+        return ev.feasible(self.config.objective.feasible_tolerance, None)
+
     def weighted_terms(self, ev, index=0):
         return {k: float(ev.terms[k][index]) for k in TERMS}
 
