@@ -26,6 +26,8 @@ def cmd_pack(args: argparse.Namespace) -> int:
     from core.episode import run_episode
 
     config = load_config(args.config)
+    if args.gui:
+        config = config.model_copy(update={"sim": config.sim.model_copy(update={"gui": True})})
     catalog = _catalog(args, config)
     order = list(SEQUENCES[args.sequence]) if args.sequence else [s.strip() for s in args.order.split(",") if s.strip()]
     try:
@@ -37,28 +39,38 @@ def cmd_pack(args: argparse.Namespace) -> int:
     def show(p) -> None:
         status = "placed" if p.placed else f"FAILED ({p.failure})"
         pushes = ", ".join(f"{q['axis']}: {q['reason']} {q['distance'] * 1000:.0f} mm" for q in p.pushes)
+        executed = f"  exec {p.execution_seconds:5.1f} s" if args.mode == "sim" else ""
         print(
             f"{p.object_id:<16} {status:<30} xyz(mm) {[round(v * 1000) for v in p.final_xyz]!s:<16} "
-            f"plan {p.planner_seconds:5.2f} s  gens {p.generations:3d}  {pushes}",
+            f"plan {p.planner_seconds:5.2f} s{executed}  gens {p.generations:3d}  {pushes}",
             flush=True,
         )
+        if p.detail:
+            print(f"{'':<16} {p.detail}", flush=True)
 
-    print(f"packing {len(order)} objects, planner {args.planner}, ablation {args.ablation}, seed {args.seed}")
-    result = run_episode(
-        catalog,
-        order,
-        config,
-        planner=args.planner,
-        ablation=args.ablation,
-        seed=args.seed,
-        on_placement=show,
+    print(
+        f"packing {len(order)} objects, {args.mode} mode, planner {args.planner}, ablation {args.ablation}, "
+        f"seed {args.seed}"
     )
+    options = dict(planner=args.planner, ablation=args.ablation, seed=args.seed, on_placement=show)
+    if args.mode == "sim":
+        from robot.episode import run_physics_episode
+
+        result = run_physics_episode(catalog, order, config, **options)
+    else:
+        result = run_episode(catalog, order, config, **options)
     s = result.summary
     print(
         f"\nutilization {100 * s['utilization']:.1f} %   fill density {100 * s['fill_density']:.1f} %   "
         f"objects packed {s['objects_packed']}/{s['objects_total']}   "
         f"planner s/object median {s['planner_seconds_median']:.2f} max {s['planner_seconds_max']:.2f}"
     )
+    if args.mode == "sim":
+        print(
+            f"end-to-end success {s['end_to_end_success']}   execution s/object median "
+            f"{s['execution_seconds_median']:.1f}   simulated {s['sim_seconds_total']:.0f} s at "
+            f"{s['real_time_factor']:.1f}x real time   failures {s['failures'] or 'none'}"
+        )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result.to_json(), indent=2))
@@ -103,12 +115,29 @@ def cmd_bench_planner(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    from bench.sim_bench import HEADER, run_sim_bench
+
+    config = load_config(args.config)
+    catalog = load_catalog(args.catalog or PRINTED, config.container, config.gripper, config.geometry.cloud_spacing)
+    print(HEADER)
+    run_sim_bench(
+        catalog,
+        config,
+        sequence=args.sequence,
+        ablations=tuple(args.ablations.split(",")),
+        seeds=tuple(int(s) for s in args.seeds.split(",")),
+        json_path=args.json,
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="densepack", description="Gripper-aware dense packing of irregular objects")
     p.add_argument("--config", help="YAML config (default: config/default.yaml)")
     sub = p.add_subparsers(dest="command", required=True)
 
-    pack = sub.add_parser("pack", help="run a kinematic packing episode")
+    pack = sub.add_parser("pack", help="run a packing episode (kinematic, or in physics with --mode sim)")
     pack.add_argument(
         "--catalog", help="catalog.yaml (default: the printed-like set; the YCB-like set for --sequence ycb)"
     )
@@ -118,6 +147,16 @@ def build_parser() -> argparse.ArgumentParser:
     pack.add_argument("--planner", choices=["cma", "hm-low", "hm-high"], default="cma")
     pack.add_argument("--ablation", choices=["A0", "A1", "A2", "A3"], default="A0")
     pack.add_argument("--seed", type=int, default=0)
+    pack.add_argument(
+        "--mode",
+        choices=["kinematic", "sim"],
+        default="kinematic",
+        help="kinematic: objects go exactly where planned; sim: the pybullet Panda executes each plan",
+    )
+    pack.add_argument(
+        "--perception", choices=["oracle"], default="oracle", help="sim mode: where C_k and the target pose come from"
+    )
+    pack.add_argument("--gui", action="store_true", help="sim mode: show the pybullet window")
     pack.add_argument("--json", help="write placements and summary here")
     pack.add_argument("--png", help="write a picture of the final packing here")
     pack.set_defaults(func=cmd_pack)
@@ -137,6 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("--other-z", action="store_true", help="add CMA with the other z grounding rule")
     planner.add_argument("--json", help="write the rows here")
     planner.set_defaults(func=cmd_bench_planner)
+    sim = bench_sub.add_parser("sim", help="episodes in physics: A0 against A2 (no push), per-placement seconds")
+    sim.add_argument("--catalog")
+    sim.add_argument("--sequence", default="optimized", choices=sorted(SEQUENCES))
+    sim.add_argument("--ablations", default="A0,A2")
+    sim.add_argument("--seeds", default="0,1,2,3,4")
+    sim.add_argument("--json", help="write the runs and the summary here")
+    sim.set_defaults(func=cmd_bench_sim)
     return p
 
 

@@ -60,9 +60,14 @@ class Weights(_Model):
     bounds: NonNegative = 50.0
     orientation_cone: NonNegative = 50.0
     orientation_tilt: NonNegative = 4.0
+    #: not in the paper: centroid outside the support region (see objective.stability_*)
+    stability: NonNegative = 50.0
 
 
 class ObjectiveConfig(_Model):
+    #: planned poses keep this far (metres) from the container walls, so perception and grasp
+    #: drift do not jam the object on the rim; the push closes the gap afterwards
+    wall_clearance: NonNegative = 0.005
     weights: Weights = Weights()
     #: frontier term active only while floor occupancy is below this fraction
     frontier_gate: Annotated[float, Field(gt=0, le=1)] = 0.70
@@ -70,6 +75,12 @@ class ObjectiveConfig(_Model):
     cone_half_angle: Annotated[float, Field(gt=0, lt=3.1416)] = 0.7853981633974483
     #: metres of summed penetration/overflow that score 1.0 before weighting
     feasibility_unit: Positive = 0.001
+    #: stability (beyond the paper): hull points within this of the heightmap below them support
+    #: the object; its centroid must lie this far inside their xy box; `stability_required`
+    #: makes it a hard rule like collision and bounds
+    stability_contact: Positive = 0.002
+    stability_margin: NonNegative = 0.005
+    stability_required: bool = True
     #: container leaf centres sampled for the packing-gap term
     packing_gap_samples: Annotated[int, Field(ge=1)] = 64
     #: metres: a pose is feasible when no leaf penetrates or overflows more than this
@@ -144,6 +155,90 @@ class GripperConfig(_Model):
     grasp_force: Positive = 40.0
 
 
+class StationLayout(_Model):
+    """Where things stand on the table, in `base` (metres); ws axes are parallel to base."""
+
+    #: base-frame position of the workspace origin (the container's inner floor corner)
+    ws_origin: tuple[float, float, float] = (0.40, -0.1524, 0.005)
+    #: staging area centre (x, y) in base and its half-size (x, y) for random staging positions
+    staging_center: tuple[float, float] = (0.45, 0.38)
+    staging_half_size: tuple[NonNegative, NonNegative] = (0.03, 0.03)
+    #: container wall and floor thickness, metres
+    wall_thickness: Positive = 0.006
+
+
+class SimConfig(_Model):
+    """The pybullet station (robot/sim)."""
+
+    #: physics step, seconds
+    time_step: Positive = 1.0 / 240.0
+    solver_iterations: Annotated[int, Field(ge=1)] = 50
+    #: open a pybullet GUI window instead of running headless
+    gui: bool = False
+    #: lateral friction of the fin-ray pads (pybullet multiplies it with the object's)
+    finger_friction: Positive = 1.5
+    #: torsional friction of the pads (pybullet spinning friction): a fin-ray finger wraps the
+    #: object, so a held object does not swing about the jaw axis
+    finger_spinning_friction: NonNegative = 0.05
+    #: wrist F/T sample rate (Hz) and white noise standard deviation (N, N m)
+    ft_rate: Positive = 100.0
+    ft_force_noise: NonNegative = 0.05
+    ft_torque_noise: NonNegative = 0.003
+    #: oracle perception: noise on the staged object's pose (metres, radians of yaw)
+    perception_position_noise: NonNegative = 0.001
+    perception_yaw_noise: NonNegative = 0.005
+    #: convex decomposition cache; null = ~/.cache/densepack/vhacd
+    cache_dir: str | None = None
+    #: objects whose volume is below this fraction of their convex hull are decomposed (vhacd)
+    convex_ratio: Annotated[float, Field(gt=0, le=1)] = 0.92
+    layout: StationLayout = StationLayout()
+
+
+class ExecutionConfig(_Model):
+    """The execution skills (robot/skills), shared by sim and real drivers."""
+
+    #: Cartesian speeds, m/s
+    transport_speed: Positive = 0.30
+    approach_speed: Positive = 0.05
+    descent_speed: Positive = 0.02
+    push_speed: Positive = 0.015
+    #: tcp yaw (base, rad) at the middle of the wrist joint's range; the symmetric hand is turned
+    #: by pi when that keeps the wrist nearer it (Panda: joint 7 at 0)
+    neutral_yaw: float = 0.7853981633974483
+    #: free-space (joint) moves run at this fraction of the joint velocity limits
+    joint_speed: Annotated[float, Field(gt=0, le=1)] = 0.35
+    #: travel height of the fingertips above the workspace floor, metres
+    transport_height: Positive = 0.20
+    #: pre-grasp and pre-descent stand-off above the goal, metres
+    approach_offset: Positive = 0.04
+    lift_height: Positive = 0.12
+    #: samples averaged for the wrench baseline before a guarded motion
+    baseline_samples: Annotated[int, Field(ge=1)] = 10
+    #: stop the descent when the z force changes by more than this, newtons
+    descent_force_threshold: Positive = 3.0
+    #: a force change beyond this while carrying the object is an unexpected contact, newtons
+    collision_force_threshold: Positive = 8.0
+    #: the descent continues at most this far below the planned height, metres
+    descent_overshoot: Positive = 0.015
+    #: a descent that stops more than this above the planned height is an insertion abort, metres
+    insertion_abort_margin: Positive = 0.015
+    #: extra jaw opening at release, metres
+    release_opening: NonNegative = 0.012
+    #: stop a push when the horizontal force changes by more than this, newtons
+    push_force_threshold: Positive = 3.0
+    #: a push goes at most this far past where C_k says the object touches something, metres
+    push_overshoot: NonNegative = 0.003
+    #: fingertip gap to the object's side before a push, metres
+    push_standoff: Positive = 0.006
+    #: push contact height as a fraction of the object's height (low pushes, high tips)
+    push_height_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.3
+    #: a placed object that moves or tilts more than this is disturbed (metres, radians)
+    disturbance_distance: Positive = 0.010
+    disturbance_angle: Positive = 0.17453292519943295
+    #: object z must rise at least this fraction of the lift for the grasp to count as holding
+    hold_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
+
+
 class DensepackConfig(_Model):
     container: ContainerConfig = ContainerConfig()
     gripper: GripperConfig = GripperConfig()
@@ -153,6 +248,8 @@ class DensepackConfig(_Model):
     cma: CMAConfig = CMAConfig()
     hm: HMConfig = HMConfig()
     push: PushConfig = PushConfig()
+    execution: ExecutionConfig = ExecutionConfig()
+    sim: SimConfig = SimConfig()
 
 
 class ConfigError(ValueError):

@@ -53,6 +53,48 @@ class Placement:
     pushes: list[dict[str, Any]] = field(default_factory=list)
     gripper_collision: bool = False  # A3: the gripper, put back, collides at the planned pose
     T_ws_obj: list[list[float]] = field(default_factory=list)
+    # physics mode only
+    contact_height: float | None = None  # ws z of the tcp where the guarded descent stopped
+    planned_tcp_height: float | None = None  # ws z of the planned tcp pose
+    execution_seconds: float = 0.0  # wall seconds executing (physics and skills)
+    sim_seconds: float = 0.0  # simulated seconds of that execution
+    detail: str = ""  # what went wrong, in words, when `failure` is set
+
+
+def make_placement(
+    obj: CatalogObject,
+    plan: PlanResult,
+    planner: str,
+    T_final: np.ndarray,
+    failure: str | None,
+    scene_seconds: float,
+    pushes: list[PushOutcome],
+    **extra: Any,
+) -> Placement:
+    """One placement record from its plan and the pose it ended at (T_final: (4, 4) in ws)."""
+    pxyz, prpy = matrix_to_xyz_rpy(plan.T_ws_obj)
+    fxyz, frpy = matrix_to_xyz_rpy(T_final)
+    return Placement(
+        object_id=obj.id,
+        planner=planner,
+        feasible=plan.feasible,
+        placed=failure is None,
+        failure=failure,
+        planned_xyz=pxyz,
+        planned_rpy=prpy,
+        final_xyz=fxyz,
+        final_rpy=frpy,
+        z_star=plan.z,
+        score=plan.score,
+        terms=plan.terms,
+        planner_seconds=plan.seconds,
+        scene_seconds=scene_seconds,
+        generations=plan.generations,
+        evaluations=plan.evaluations,
+        pushes=[asdict(o) for o in pushes],
+        T_ws_obj=T_final.tolist(),
+        **extra,
+    )
 
 
 @dataclass
@@ -154,29 +196,7 @@ def run_episode(
                 # the push moves the real object, so it is modelled with the true geometry
                 T, pushes = consolidate(bodies.get(obj, with_gripper=False), T, state, config)
             placed.append((obj, T))
-        pxyz, prpy = matrix_to_xyz_rpy(plan.T_ws_obj)
-        fxyz, frpy = matrix_to_xyz_rpy(T)
-        p = Placement(
-            object_id=obj.id,
-            planner=planner,
-            feasible=plan.feasible,
-            placed=failure is None,
-            failure=failure,
-            planned_xyz=pxyz,
-            planned_rpy=prpy,
-            final_xyz=fxyz,
-            final_rpy=frpy,
-            z_star=plan.z,
-            score=plan.score,
-            terms=plan.terms,
-            planner_seconds=plan.seconds,
-            scene_seconds=scene_seconds,
-            generations=plan.generations,
-            evaluations=plan.evaluations,
-            pushes=[asdict(o) for o in pushes],
-            gripper_collision=collides,
-            T_ws_obj=T.tolist(),
-        )
+        p = make_placement(obj, plan, planner, T, failure, scene_seconds, pushes, gripper_collision=collides)
         placements.append(p)
         if on_placement is not None:
             on_placement(p)
@@ -189,6 +209,8 @@ def summarise(
     placements: list[Placement],
     config: DensepackConfig,
 ) -> dict[str, Any]:
+    """Episode metrics; `placed` holds what ended in the container with its final T_ws_obj, and
+    the paper's binary in/out rule decides which of those count."""
     inside = [o for o, T in placed if inside_container(transform_points(T, o.cloud), config.container)]
     placed_volume = sum(o.volume for o in inside)
     set_volume = sum(o.volume for o in objects)

@@ -22,7 +22,7 @@ import torch
 
 from core.config import DensepackConfig
 from core.geometry import axis_angle_to_matrix
-from core.heightmap import ground_z
+from core.heightmap import cell_heights, ground_z
 from core.scene import FOOTPRINT_HULL_POINTS, ContainerState, PlanningBody
 
 TERMS = (
@@ -36,6 +36,7 @@ TERMS = (
     "bounds",
     "orientation_cone",
     "orientation_tilt",
+    "stability",
 )
 
 
@@ -49,9 +50,12 @@ class Evaluation:
     max_penetration: torch.Tensor  # metres, deepest single leaf
     max_overflow: torch.Tensor  # metres, largest single bounds overflow
     tilt: torch.Tensor  # radians, gripper approach axis from world -z
+    unsupported: torch.Tensor | None = None  # metres the centroid lies outside its support region
 
     def feasible(self, tolerance: float, cone: float | None) -> torch.Tensor:
         ok = (self.max_penetration <= tolerance) & (self.max_overflow <= tolerance)
+        if self.unsupported is not None:
+            ok = ok & (self.unsupported <= tolerance)
         return ok & (self.tilt <= cone + 1e-6) if cone is not None else ok
 
 
@@ -79,6 +83,7 @@ class Objective:
         c = config.container
         self.W, self.D, self.H = c.inner
         self.height_limit = c.height_limit
+        self.wall_clearance = config.objective.wall_clearance
         self.diag = math.sqrt(self.W**2 + self.D**2 + self.H**2)
         self.volume_norm = self.W * self.D * self.H
         o = config.objective
@@ -212,9 +217,39 @@ class Objective:
         else:
             terms["orientation_cone"] = terms["orientation_tilt"] = zero
 
+        unsupported = self._unsupported(hull, mean_o)
+        terms["stability"] = unsupported / self.unit
+
         total = sum(self.weights[k] * terms[k] for k in TERMS)
         assert isinstance(total, torch.Tensor)
-        return Evaluation(total, terms, t[:, 2], pen.amax(dim=1), over.amax(dim=1), tilt)
+        return Evaluation(total, terms, t[:, 2], pen.amax(dim=1), over.amax(dim=1), tilt, unsupported)
+
+    def _unsupported(self, hull: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
+        """(B,) metres by which the centroid's xy lies outside the support region, shrunk by the
+        stability margin: not in the paper, but a pose resting on an edge tips over in physics.
+
+        Support = hull points (B, V, 3) within `stability_contact` of the smallest gap between the
+        hull and the heightmap below it (where the object would come to rest if dropped); their
+        xy bounding box is the region (a box, so generous for separated supports)."""
+        o = self.config.objective
+        if o.weights.stability == 0 and not o.stability_required:
+            return torch.zeros(len(hull), device=hull.device)
+        under = cell_heights(self.heightmap, hull[..., :2], self.cell)
+        gap = hull[..., 2] - under
+        touching = gap < gap.amin(dim=1, keepdim=True) + o.stability_contact
+        big = torch.full_like(hull[..., 0], 1e3)
+        lo_x = torch.where(touching, hull[..., 0], big).amin(dim=1)
+        hi_x = torch.where(touching, hull[..., 0], -big).amax(dim=1)
+        lo_y = torch.where(touching, hull[..., 1], big).amin(dim=1)
+        hi_y = torch.where(touching, hull[..., 1], -big).amax(dim=1)
+        m = o.stability_margin
+        cx, cy = centroid[:, 0], centroid[:, 1]
+        # a region narrower than twice the margin still holds a centroid at its middle
+        out_x = torch.relu(torch.minimum(lo_x + m, (lo_x + hi_x) / 2) - cx) + torch.relu(
+            cx - torch.maximum(hi_x - m, (lo_x + hi_x) / 2))
+        out_y = torch.relu(torch.minimum(lo_y + m, (lo_y + hi_y) / 2) - cy) + torch.relu(
+            cy - torch.maximum(hi_y - m, (lo_y + hi_y) / 2))
+        return out_x + out_y
 
     def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
         """Gripper corners (B, V, 3) plus, per edge, the point where it crosses the rim plane.
@@ -238,7 +273,10 @@ class Objective:
         while below the rim, and never below the floor.
         """
         x, y, z = p.unbind(-1)
-        side = torch.relu(r - x) + torch.relu(x + r - self.W) + torch.relu(r - y) + torch.relu(y + r - self.D)
+        r_side = r + self.wall_clearance
+        side = (
+            torch.relu(r_side - x) + torch.relu(x + r_side - self.W) + torch.relu(r_side - y) + torch.relu(y + r_side - self.D)
+        )
         if object_part:
             # z grounding already rests the lowest point on the floor: no margin below
             return side + torch.relu(-z) + torch.relu(z + r - self.height_limit)

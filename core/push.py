@@ -27,11 +27,10 @@ class PushOutcome:
     distance: float  # metres moved
 
 
-def _corridor_occupied(points: np.ndarray, state: ContainerState, axis: int, config: DensepackConfig) -> bool:
-    """Is anything behind the object (the +axis side, where the gripper would stand) taller
-    than the object's base plus the corridor height?"""
+def corridor_region(points: np.ndarray, state: ContainerState, axis: int, config: DensepackConfig) -> np.ndarray:
+    """Heightmap cells (metres) of the corridor behind the object: the +axis side, where the
+    pusher stands, `pusher_width` deep and as wide as the object."""
     cell = config.heightmap.cell
-    h = state.heightmap
     lo, hi = points.min(axis=0), points.max(axis=0)
     other = 1 - axis
     a0, a1 = hi[axis], hi[axis] + config.push.pusher_width
@@ -39,8 +38,20 @@ def _corridor_occupied(points: np.ndarray, state: ContainerState, axis: int, con
     idx = [slice(None), slice(None)]
     idx[axis] = slice(max(int(np.floor(a0 / cell)), 0), max(int(np.ceil(a1 / cell)), 0))
     idx[other] = slice(max(int(np.floor(b0 / cell)), 0), max(int(np.ceil(b1 / cell)), 0))
-    region = h[tuple(idx)]
-    return bool(region.size and region.max() > lo[2] + config.push.corridor_height)
+    return np.asarray(state.heightmap[tuple(idx)])
+
+
+def skip_reason(points: np.ndarray, state: ContainerState, axis: int, config: DensepackConfig) -> str | None:
+    """Why the push along -axis must not run for an object with surface `points` (N, 3) in ws,
+    or None when it may: the paper's three skip rules, shared by the model and the real skill."""
+    if points[:, axis].min() <= config.push.wall_touch:
+        return "at origin wall"
+    if points[:, axis].max() + config.push.pusher_width > config.container.inner[axis]:
+        return "gripper start outside container"
+    region = corridor_region(points, state, axis, config)
+    if region.size and region.max() > points[:, 2].min() + config.push.corridor_height:
+        return "corridor occupied"
+    return None
 
 
 def slide_distance(
@@ -71,20 +82,12 @@ def consolidate(
     body: PlanningBody, T: np.ndarray, state: ContainerState, config: DensepackConfig
 ) -> tuple[np.ndarray, list[PushOutcome]]:
     """Apply the -x then -y push to pose T (4, 4) against C_k; returns the new pose and outcomes."""
-    W, D, _ = config.container.inner
     T = T.copy()
     outcomes = []
-    for axis, name, size in ((0, "x", W), (1, "y", D)):
-        pts = transform_points(T, body.obj_hull)
-        if pts[:, axis].min() <= config.push.wall_touch:
-            outcomes.append(PushOutcome(name, False, "at origin wall", 0.0))
-            continue
-        start = pts[:, axis].max() + config.push.pusher_width
-        if start > size:
-            outcomes.append(PushOutcome(name, False, "gripper start outside container", 0.0))
-            continue
-        if _corridor_occupied(pts, state, axis, config):
-            outcomes.append(PushOutcome(name, False, "corridor occupied", 0.0))
+    for axis, name in ((0, "x"), (1, "y")):
+        reason = skip_reason(transform_points(T, body.obj_hull), state, axis, config)
+        if reason is not None:
+            outcomes.append(PushOutcome(name, False, reason, 0.0))
             continue
         d = slide_distance(body, T, state, axis, config)
         T[axis, 3] -= d

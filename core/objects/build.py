@@ -81,9 +81,11 @@ def duck() -> trimesh.Trimesh:
 
 
 def l_shape() -> trimesh.Trimesh:
-    """An L profile in the x-z plane extruded along y: 110 long, 64 high, 48 deep, 24 thick legs."""
-    base = _box((0.0, 0.0, 0.0), (0.110, 0.048, 0.024))
-    upright = _box((0.0, 0.0, 0.0), (0.024, 0.048, 0.064))
+    """An L profile in the x-z plane extruded along y: 100 long, 60 high, 42 deep, 22 thick legs.
+
+    Sized so that an L fits on the support beside the vases with the fingers around it."""
+    base = _box((0.0, 0.0, 0.0), (0.100, 0.042, 0.022))
+    upright = _box((0.0, 0.0, 0.0), (0.022, 0.042, 0.060))
     return _to_trimesh(base + upright)
 
 

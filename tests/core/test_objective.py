@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from core.geometry import transform_points
+from core.geometry import transform_points, xyz_rpy_to_matrix
 from core.objective import TERMS, Objective, exact_collision
 from core.scene import build_body, build_container_state
 
@@ -104,7 +104,23 @@ class TestBounds:
         over = o.evaluate(x_of(0.02, 0.15))
         assert inside.terms["bounds"].item() == 0.0 and inside.max_overflow.item() == 0.0
         assert over.terms["bounds"].item() > 0
-        assert over.max_overflow.item() == pytest.approx(0.031 - 0.02, abs=0.001)  # 11 mm past x = 0
+        clearance = config.objective.wall_clearance  # planned poses keep this from the walls
+        assert over.max_overflow.item() == pytest.approx(0.031 - 0.02 + clearance, abs=0.001)  # 11 mm past x = 0
+
+
+class TestStability:
+    def test_an_object_resting_on_an_edge_is_unsupported(self, printed, config, device):
+        support = printed["support"]
+        cloud = transform_points(xyz_rpy_to_matrix([0.038, 0.152, 0.0], [0, 0, np.pi / 2]), support.cloud)
+        state = build_container_state(cloud, config, device=device)
+        body = build_body(printed["duck_1"], config, with_gripper=False, device=device)
+        o = Objective(body, state, config, device=device)
+        # the support spans x 0-76 mm: a duck centred on it is held, one centred at 100 mm overhangs
+        on = o.evaluate(x_of(0.038, 0.152))
+        off = o.evaluate(x_of(0.100, 0.152))
+        assert on.z.item() == pytest.approx(0.028, abs=0.003) and on.unsupported.item() == 0.0
+        assert off.unsupported.item() > 0.01
+        assert not bool(o.is_feasible(off)[0])  # a hard rule, like collision and bounds
 
 
 class TestOrientation:
@@ -161,4 +177,5 @@ class TestQualityTerms:
         parts = o.breakdown(x)
         total = o.evaluate(torch.as_tensor(x[None], dtype=torch.float32)).total.item()
         assert sum(parts.values()) == pytest.approx(total, rel=1e-5)
-        assert tuple(parts) == TERMS and len(TERMS) == 10  # eight terms; height and orientation in two parts
+        # the eight paper terms (height and orientation in two parts each) plus stability
+        assert tuple(parts) == TERMS and len(TERMS) == 11

@@ -1,0 +1,305 @@
+"""Simulated drivers: the Arm, Gripper and ForceTorqueSensor protocols on one SimWorld.
+
+Cartesian-linear motion (the stand-in for the paper's Pilz LIN planner) is a line of tcp poses
+at the sensor rate, each solved by IK on a kinematic copy of the robot (so reachability is
+known before anything moves), then tracked by velocity-limited joint position control.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from robot.base import Device, Guard, MotionResult, UnreachablePoseError, Wrench, requires_connection
+from robot.sim.world import HOME_Q, SimWorld, connect, matrix_to_pose, pose_to_matrix, rotation_angle
+
+#: IK acceptance: position (m) and rotation (rad) residuals
+IK_POSITION_TOL = 5e-4
+IK_ROTATION_TOL = 5e-3
+#: slerp rate limit for the tcp rotation during a linear move, rad/s
+MAX_ROTATION_SPEED = 1.0
+#: a free-space move whose tcp would dip more than this (m) below both ends goes linearly instead,
+#: at this speed (m/s)
+MAX_JOINT_MOVE_DIP = 0.02
+LINEAR_FALLBACK_SPEED = 0.25
+#: random IK seeds tried after the structured ones fail
+RANDOM_SEEDS = 12
+#: largest joint change (rad) between two IK points of a linear move
+MAX_JOINT_STEP = 0.2
+#: IK is solved every this many sensor ticks; joint targets are interpolated in between
+IK_STRIDE = 2
+#: settle: after the last waypoint, wait at most this long for the tcp to arrive
+SETTLE_SECONDS = 1.0
+
+
+class PandaKinematics:
+    """IK/FK on a private, collision-free copy of the station's Panda."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.p = connect()
+        self.robot = self.p.loadURDF(str(world.urdf), useFixedBase=True)
+        self.joints = world.arm_joints
+        self.tcp = world.tcp_link
+        self.lower, self.upper = world.q_lower, world.q_upper
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        for j, v in zip(self.joints, q, strict=True):
+            self.p.resetJointState(self.robot, j, float(v))
+        s = self.p.getLinkState(self.robot, self.tcp, computeForwardKinematics=True)
+        return pose_to_matrix(s[4], s[5])
+
+    def ik(self, T: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+        """Joint angles reaching T (4, 4) near `seed`, or None."""
+        pos, quat = matrix_to_pose(T)
+        q = seed.copy()
+        F = self.fk(q)
+        if np.linalg.norm(F[:3, 3] - T[:3, 3]) < IK_POSITION_TOL / 4 and rotation_angle(F[:3, :3], T[:3, :3]) < 1e-4:
+            return q
+        for _ in range(4):
+            sol = self.p.calculateInverseKinematics(
+                self.robot, self.tcp, pos, quat, lowerLimits=list(self.lower), upperLimits=list(self.upper),
+                jointRanges=list(self.upper - self.lower), restPoses=list(seed), maxNumIterations=50,
+                residualThreshold=1e-5,
+            )
+            q = np.clip(np.asarray(sol[: len(self.joints)]), self.lower, self.upper)
+            F = self.fk(q)
+            dp = np.linalg.norm(F[:3, 3] - T[:3, 3])
+            dr = rotation_angle(F[:3, :3], T[:3, :3])
+            if dp < IK_POSITION_TOL and dr < IK_ROTATION_TOL:
+                return q
+        return None
+
+    def ik_anywhere(self, T: np.ndarray, current: np.ndarray) -> np.ndarray | None:
+        """A solution from several seeds (current; home turned toward the target, wrist turned),
+        the one nearest to `current`."""
+        home = HOME_Q.copy()
+        home[0] = np.arctan2(T[1, 3], T[0, 3])
+        seeds = [current, *(home + np.r_[np.zeros(6), d] for d in (0, -np.pi / 2, np.pi / 2, -np.pi / 4, np.pi / 4))]
+        # then random configurations: other elbow and wrist branches reach yaws the home branch cannot
+        rng = np.random.default_rng(0)
+        seeds += list(rng.uniform(self.lower, self.upper, (RANDOM_SEEDS, len(self.lower))))
+        best: np.ndarray | None = None
+        for seed in seeds:
+            q = self.ik(T, np.clip(seed, self.lower, self.upper))
+            if q is None:
+                continue
+            if np.abs(q - current).max() < np.pi / 2:
+                return q  # near the current configuration: no need to look further
+            if best is None or np.abs(q - current).max() < np.abs(best - current).max():
+                best = q
+        return best
+
+    def close(self) -> None:
+        self.p.disconnect()
+
+
+class SimArm(Device):
+    name = "sim arm"
+
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__()
+        self.world = world
+        self.kin: PandaKinematics | None = None
+        self._q_cmd = world.arm_q()
+
+    def connect(self) -> None:
+        self.kin = PandaKinematics(self.world)
+        self._q_cmd = self.world.arm_q()
+        super().connect()
+
+    def disconnect(self) -> None:
+        if self.kin is not None:
+            self.kin.close()
+            self.kin = None
+        super().disconnect()
+
+    @requires_connection
+    def tcp_pose(self) -> np.ndarray:
+        return self.world.tcp_pose()
+
+    def _line(self, start: np.ndarray, goal: np.ndarray, speed: float) -> list[np.ndarray]:
+        tick = self.world.steps_per_sample * self.world.dt
+        dist = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
+        angle = rotation_angle(start[:3, :3], goal[:3, :3])
+        n = max(int(np.ceil(max(dist / speed, angle / MAX_ROTATION_SPEED) / tick)), 1)
+        s = np.linspace(0.0, 1.0, n + 1)[1:]
+        u = s * s * (3 - 2 * s)  # smoothstep timing: zero speed at both ends, like a LIN trapezoid
+        if angle > 1e-6:
+            R = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([start[:3, :3], goal[:3, :3]])))(u).as_matrix()
+        else:
+            R = np.repeat(goal[None, :3, :3], n, axis=0)
+        poses = np.repeat(np.eye(4)[None], n, axis=0)
+        poses[:, :3, :3] = R
+        poses[:, :3, 3] = start[:3, 3] + u[:, None] * (goal[:3, 3] - start[:3, 3])
+        return list(poses)
+
+    @requires_connection
+    def move_linear(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
+        assert self.kin is not None
+        if speed <= 0:
+            raise ValueError(f"speed must be positive, got {speed}")
+        world = self.world
+        start_time = world.time
+        q = self._q_cmd
+        line = self._line(world.tcp_pose(), T_base_tcp, speed)
+        path = []
+        for i in range(IK_STRIDE - 1, len(line) + IK_STRIDE - 1, IK_STRIDE):
+            T = line[min(i, len(line) - 1)]
+            sol = self.kin.ik(T, q)
+            if sol is None:  # other seeds, but only a solution that keeps the motion continuous
+                sol = self.kin.ik_anywhere(T, q)
+                sol = sol if sol is not None and np.abs(sol - q).max() < MAX_JOINT_STEP else None
+            if sol is None:
+                raise UnreachablePoseError(
+                    f"{self.name}: tcp position {np.round(T[:3, 3], 3).tolist()} on the line to "
+                    f"{np.round(T_base_tcp[:3, 3], 3).tolist()} has no IK solution within the joint limits"
+                )
+            steps = min(i, len(line) - 1) + 1 - len(path)
+            path.extend(q + (sol - q) * (k + 1) / steps for k in range(steps))
+            q = sol
+        return self._track(path, T_base_tcp, guard, start_time)
+
+    @requires_connection
+    def move_to(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
+        assert self.kin is not None
+        if not 0 < speed <= 1:
+            raise ValueError(f"speed must be a fraction of the joint limits in (0, 1], got {speed}")
+        world = self.world
+        start_time = world.time
+        goal = self.kin.ik_anywhere(T_base_tcp, self._q_cmd)
+        if goal is None:
+            raise UnreachablePoseError(
+                f"{self.name}: tcp pose at {np.round(T_base_tcp[:3, 3], 3).tolist()} has no IK solution within the "
+                "joint limits"
+            )
+        tick = world.steps_per_sample * world.dt
+        q0 = self._q_cmd
+        n = max(int(np.ceil(float(np.max(np.abs(goal - q0) / (world.q_velocity * speed))) * 1.5 / tick)), 1)
+        s = np.linspace(0.0, 1.0, n + 1)[1:]
+        path = [q0 + (goal - q0) * (u * u * (3 - 2 * u)) for u in s]
+        # a joint move between distant branches can swing the hand low: then go in a straight line
+        low = min(world.tcp_pose()[2, 3], T_base_tcp[2, 3]) - MAX_JOINT_MOVE_DIP
+        if any(self.kin.fk(q)[2, 3] < low for q in path[:: max(len(path) // 20, 1)]):
+            return self.move_linear(T_base_tcp, LINEAR_FALLBACK_SPEED, guard)
+        return self._track(path, T_base_tcp, guard, start_time)
+
+    def _track(self, path: list[np.ndarray], T_base_tcp: np.ndarray, guard: Guard | None, start_time: float
+               ) -> MotionResult:
+        """Follow joint targets one sensor tick each, polling the guard; then settle on the goal."""
+        world = self.world
+        for q in path:
+            self._q_cmd = q
+            world.hold_arm(q)
+            world.step(world.steps_per_sample)
+            if guard is not None and guard():
+                self.stop()
+                return MotionResult(False, True, world.tcp_pose(), world.time - start_time)
+        for _ in range(int(SETTLE_SECONDS / (world.steps_per_sample * world.dt))):
+            T = world.tcp_pose()
+            if np.linalg.norm(T[:3, 3] - T_base_tcp[:3, 3]) < 5e-4:
+                break
+            world.step(world.steps_per_sample)
+            if guard is not None and guard():
+                self.stop()
+                return MotionResult(False, True, world.tcp_pose(), world.time - start_time)
+        T = world.tcp_pose()
+        reached = bool(np.linalg.norm(T[:3, 3] - T_base_tcp[:3, 3]) < 2e-3)
+        return MotionResult(reached, False, T, world.time - start_time)
+
+    @requires_connection
+    def reachable(self, T_base_tcp: np.ndarray) -> bool:
+        assert self.kin is not None
+        return self.kin.ik_anywhere(T_base_tcp, self._q_cmd) is not None
+
+    @requires_connection
+    def stop(self) -> None:
+        """Hold the measured configuration (the joint targets jump to where the arm is)."""
+        self._q_cmd = self.world.arm_q()
+        self.world.hold_arm(self._q_cmd)
+        self.world.step(self.world.steps_per_sample)
+
+
+class SimGripper(Device):
+    name = "sim gripper"
+
+    #: jaw widths (m) below which nothing is between the fingers
+    EMPTY_WIDTH = 0.002
+
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__()
+        self.world = world
+        self._target = world.config.gripper.max_opening
+        self._holds: list[int] = []  # grasp constraints, one per held body
+
+    def _settle(self, max_seconds: float = 1.5) -> None:
+        world = self.world
+        still = 0
+        prev = world.finger_q()
+        for _ in range(int(max_seconds / (world.dt * 4))):
+            world.step(4)
+            q = world.finger_q()
+            still = still + 1 if np.abs(q - prev).max() < 2e-5 else 0
+            prev = q
+            if still >= 5:
+                break
+
+    @requires_connection
+    def open(self, width: float) -> None:
+        cfg = self.world.config.gripper
+        if not 0 <= width <= cfg.max_opening + 1e-9:
+            raise ValueError(f"{self.name}: width {width * 1000:.1f} mm outside 0-{cfg.max_opening * 1000:.0f} mm")
+        self._target = width
+        for cid in self._holds:
+            self.world.detach(cid)
+        self._holds = []
+        self.world.hold_fingers(width, cfg.grasp_force)
+        self._settle()
+
+    @requires_connection
+    def grasp(self, width: float, force: float) -> bool:
+        # squeeze past the nominal width so the force limit, not the position target, holds it
+        self._target = 0.0
+        self.world.hold_fingers(0.0, force)
+        self._settle()
+        # what both pads squeeze is held as the pads' friction allows; a miss holds nothing
+        friction = self.world.config.sim.finger_friction
+        for body in self.world.held_bodies():
+            mu = friction * self.world.p.getDynamicsInfo(body, -1)[1]
+            self._holds.append(self.world.attach(body, max_force=2 * force * mu))
+        return self.is_holding()
+
+    @requires_connection
+    def width(self) -> float:
+        return float(self.world.finger_q().sum())
+
+    @requires_connection
+    def is_holding(self) -> bool:
+        return self._target == 0.0 and self.width() > self.EMPTY_WIDTH
+
+
+class SimForceTorqueSensor(Device):
+    name = "sim wrist F/T"
+
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__()
+        self.world = world
+        self.rate = world.config.sim.ft_rate
+        self._bias = Wrench(np.zeros(3), np.zeros(3), 0.0)
+
+    def _latest(self) -> Wrench:
+        if not self.world.ft_samples:
+            self.world.step(self.world.steps_per_sample)
+        return self.world.ft_samples[-1]
+
+    @requires_connection
+    def read(self) -> Wrench:
+        return self._latest() - self._bias
+
+    @requires_connection
+    def samples(self, count: int) -> list[Wrench]:
+        self.world.step(self.world.steps_per_sample * count)
+        return [s - self._bias for s in list(self.world.ft_samples)[-count:]]
+
+    @requires_connection
+    def bias(self) -> None:
+        self._bias = Wrench.mean(list(self.world.ft_samples)[-10:]) if self.world.ft_samples else self._latest()

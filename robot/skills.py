@@ -1,0 +1,256 @@
+"""Execution skills, written once against the driver protocols (paper Sec. Closed-Loop Execution).
+
+pick -> move_above -> guarded_descent -> release -> retract -> consolidation_push. Poses are
+T_base_tcp (4, 4), metres; the station's T_base_ws maps the workspace into base. Nothing here
+knows whether the devices are simulated or real.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.config import DensepackConfig
+from core.geometry import transform_points
+from core.push import PushOutcome, corridor_region, skip_reason, slide_distance
+from core.scene import ContainerState, PlanningBody
+from robot.base import Arm, ForceTorqueSensor, Gripper, Guard, MotionResult, UnreachablePoseError, Wrench
+
+#: rotation of the symmetric parallel-jaw gripper about its approach axis that swaps the fingers
+FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])
+#: tcp orientation (base) for a vertical push: tcp z down, tcp x (the finger's flat edge) along the push
+PUSH_ROTATION = {
+    0: np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]]),
+    1: np.array([[0, 1.0, 0], [1.0, 0, 0], [0, 0, -1.0]]),
+}
+
+
+@dataclass
+class Station:
+    """The devices the skills drive, and where the workspace is."""
+
+    arm: Arm
+    gripper: Gripper
+    ft: ForceTorqueSensor
+    T_base_ws: np.ndarray  # (4, 4)
+    config: DensepackConfig
+
+    def ws_to_base(self, T_ws: np.ndarray) -> np.ndarray:
+        return self.T_base_ws @ T_ws
+
+    @property
+    def transport_z(self) -> float:
+        """Base z of the fingertips' travel height."""
+        return float(self.T_base_ws[2, 3] + self.config.execution.transport_height)
+
+
+@dataclass(frozen=True)
+class PickResult:
+    holding: bool
+    T_base_tcp: np.ndarray  # the grasp pose used
+
+
+@dataclass(frozen=True)
+class DescentResult:
+    contact: bool  # the force guard stopped the descent
+    contact_z: float  # base z of the tcp where it stopped, metres
+    planned_z: float  # base z of the planned tcp pose
+    duration: float
+
+    @property
+    def above_plan(self) -> float:
+        """How far above the planned height the descent stopped, metres (negative: below)."""
+        return self.contact_z - self.planned_z
+
+
+def yaw(T: np.ndarray) -> float:
+    """Heading of the tcp x axis in the base xy plane, radians."""
+    return float(np.arctan2(T[1, 0], T[0, 0]))
+
+
+def yaw_offset(T: np.ndarray, neutral_yaw: float) -> float:
+    """|tcp yaw - neutral| wrapped to [0, pi]."""
+    return abs(float(np.angle(np.exp(1j * (yaw(T) - neutral_yaw)))))
+
+
+def choose_flip(
+    T_obj_tcp: np.ndarray,
+    poses_base_obj: list[np.ndarray],
+    neutral_yaw: float,
+    reachable: Callable[[np.ndarray], bool] | None = None,
+) -> np.ndarray:
+    """The grasp or its finger-swapped twin: the one the arm reaches at every listed object pose
+    (pick and place), then the one keeping the wrist nearer its neutral yaw. The hand is
+    symmetric, the wrist joint is not."""
+
+    def cost(G: np.ndarray) -> tuple[bool, float]:
+        tcp = [T @ G for T in poses_base_obj]
+        unreachable = reachable is not None and not all(reachable(T) for T in tcp)
+        return unreachable, max(yaw_offset(T, neutral_yaw) for T in tcp)
+
+    flipped = T_obj_tcp @ FLIP
+    return flipped if cost(flipped) < cost(T_obj_tcp) else T_obj_tcp
+
+
+def shifted(T: np.ndarray, dz: float = 0.0, along_tcp_z: float = 0.0) -> np.ndarray:
+    """T moved by dz along base z and by `along_tcp_z` along its own approach axis."""
+    out = T.copy()
+    out[:3, 3] += np.array([0.0, 0.0, dz]) + T[:3, 2] * along_tcp_z
+    return out
+
+
+def at_height(T: np.ndarray, z: float, R: np.ndarray | None = None) -> np.ndarray:
+    out = T.copy()
+    out[2, 3] = z
+    if R is not None:
+        out[:3, :3] = R
+    return out
+
+
+def baseline(ft: ForceTorqueSensor, count: int) -> Wrench:
+    """Mean wrench over the next `count` samples, taken while the arm stands still."""
+    return Wrench.mean(ft.samples(count))
+
+
+def force_guard(ft: ForceTorqueSensor, reference: Wrench, threshold: float, axes: tuple[int, ...]) -> Guard:
+    """True once the force change from `reference` along `axes` exceeds `threshold` N."""
+    idx = list(axes)
+
+    def tripped() -> bool:
+        return bool(np.linalg.norm((ft.read().force - reference.force)[idx]) > threshold)
+
+    return tripped
+
+
+def pick(station: Station, T_base_tcp: np.ndarray, width: float) -> PickResult:
+    """Pre-grasp above, approach along the tcp axis, grasp, lift; report whether it holds."""
+    ex, grip = station.config.execution, station.config.gripper
+    arm = station.arm
+    pre = shifted(T_base_tcp, along_tcp_z=-ex.approach_offset)
+    arm.move_linear(at_height(arm.tcp_pose(), max(station.transport_z, arm.tcp_pose()[2, 3])), ex.transport_speed)
+    station.gripper.open(min(grip.max_opening, width + 0.03))
+    arm.move_to(at_height(pre, max(station.transport_z, pre[2, 3]), pre[:3, :3]), ex.joint_speed)
+    arm.move_linear(pre, ex.approach_speed)
+    arm.move_linear(T_base_tcp, ex.approach_speed)
+    station.gripper.grasp(width, grip.grasp_force)
+    arm.move_linear(shifted(T_base_tcp, dz=ex.lift_height), ex.approach_speed)
+    return PickResult(station.gripper.is_holding(), T_base_tcp)
+
+
+def move_above(station: Station, T_base_tcp_goal: np.ndarray, hang: float) -> MotionResult:
+    """Carry the held object to the pre-descent pose above the goal, at the goal's rotation.
+
+    hang: how far (m) the held object may reach from the tcp, so travel clears everything.
+    A force change beyond the collision threshold stops the motion (unexpected contact)."""
+    ex = station.config.execution
+    arm = station.arm
+    travel = station.transport_z + hang
+    reference = baseline(station.ft, ex.baseline_samples)
+    guard = force_guard(station.ft, reference, ex.collision_force_threshold, (0, 1, 2))
+    here = arm.tcp_pose()
+    result = arm.move_linear(at_height(here, max(travel, here[2, 3])), ex.transport_speed, guard)
+    if not result.stopped_by_guard:
+        above = at_height(T_base_tcp_goal, max(travel, T_base_tcp_goal[2, 3] + ex.approach_offset))
+        result = arm.move_to(above, ex.joint_speed, guard)
+    if not result.stopped_by_guard:
+        result = arm.move_linear(shifted(T_base_tcp_goal, dz=ex.approach_offset), ex.approach_speed, guard)
+    return result
+
+
+def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray) -> DescentResult:
+    """Descend along base -z at fixed rotation until the z force changes by the threshold.
+
+    The baseline is averaged at the start pose, so the held object's weight cancels; the
+    descent runs at most `descent_overshoot` below the planned pose."""
+    ex = station.config.execution
+    reference = baseline(station.ft, ex.baseline_samples)
+    guard = force_guard(station.ft, reference, ex.descent_force_threshold, (2,))
+    result = station.arm.move_linear(shifted(T_base_tcp_goal, dz=-ex.descent_overshoot), ex.descent_speed, guard)
+    return DescentResult(result.stopped_by_guard, float(result.T_base_tcp[2, 3]), float(T_base_tcp_goal[2, 3]),
+                         result.duration)
+
+
+def release(station: Station, width: float) -> None:
+    """Open just enough to let go: a wide opening would sweep the fingers into neighbours."""
+    station.gripper.open(min(width + station.config.execution.release_opening, station.config.gripper.max_opening))
+
+
+def retract(station: Station, height: float | None = None) -> None:
+    """Straight up, first slowly off the object, then to the travel height."""
+    ex = station.config.execution
+    here = station.arm.tcp_pose()
+    station.arm.move_linear(shifted(here, dz=ex.approach_offset), ex.approach_speed)
+    top = max(station.transport_z if height is None else height, here[2, 3] + ex.approach_offset)
+    station.arm.move_linear(at_height(station.arm.tcp_pose(), top), ex.transport_speed)
+
+
+def consolidation_push(
+    station: Station, body: PlanningBody, T_ws_obj: np.ndarray, state: ContainerState
+) -> list[PushOutcome]:
+    """Push the released object along -x, then -y, toward the workspace origin.
+
+    body: the object's planning body (no gripper); T_ws_obj: (4, 4) where the robot believes it
+    lies; state: C_k without this object (its heightmap decides the corridor rule). A push stops
+    on the force threshold, and at the latest a little past where C_k says the object touches
+    something: a light neighbour slides along too easily for the force to tell."""
+    T = T_ws_obj.copy()
+    outcomes = []
+    station.gripper.open(0.0)
+    for axis, name in ((0, "x"), (1, "y")):
+        points = transform_points(T, body.obj_hull)
+        reason = skip_reason(points, state, axis, station.config)
+        if reason is not None:
+            outcomes.append(PushOutcome(name, False, reason, 0.0))
+            continue
+        reach = slide_distance(body, T, state, axis, station.config) + station.config.execution.push_overshoot
+        try:
+            moved = _push_along(station, points, state, axis, reach)
+        except UnreachablePoseError:
+            outcomes.append(PushOutcome(name, False, "start pose unreachable", 0.0))
+            continue
+        if moved is None:
+            outcomes.append(PushOutcome(name, False, "blocked on the way down", 0.0))
+            continue
+        T[axis, 3] -= moved
+        outcomes.append(PushOutcome(name, moved > 0, "pushed", moved))
+    return outcomes
+
+
+def _push_along(station: Station, points: np.ndarray, state: ContainerState, axis: int, reach: float) -> float | None:
+    """One push along -axis by at most `reach` (m) of object travel; returns how far the object
+    moved (m), None when the way down was blocked."""
+    ex, grip = station.config.execution, station.config.gripper
+    arm = station.arm
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    region = corridor_region(points, state, axis, station.config)
+    floor = float(region.max()) if region.size else 0.0
+    tip_z = max(lo[2] + ex.push_height_fraction * (hi[2] - lo[2]), floor + 0.004, 0.004)
+    start_ws = np.eye(4)
+    start_ws[:3, :3] = PUSH_ROTATION[axis]
+    start_ws[:3, 3] = (lo + hi) / 2
+    start_ws[axis, 3] = hi[axis] + ex.push_standoff + grip.finger_width / 2
+    start_ws[2, 3] = tip_z + grip.pad_offset
+    start = station.ws_to_base(start_ws)
+    if yaw_offset(start, ex.neutral_yaw) > np.pi / 2:  # the symmetric hand: keep the wrist near its neutral yaw
+        start = start @ FLIP
+    arm.move_to(at_height(start, max(station.transport_z, arm.tcp_pose()[2, 3]), start[:3, :3]), ex.joint_speed)
+    reference = baseline(station.ft, ex.baseline_samples)
+    down = arm.move_linear(start, ex.approach_speed,
+                           force_guard(station.ft, reference, ex.descent_force_threshold, (0, 1, 2)))
+    if down.stopped_by_guard:
+        retract(station)
+        return None
+    reference = baseline(station.ft, ex.baseline_samples)
+    travel = ex.push_standoff + min(reach, lo[axis] + 0.004, station.config.push.max_distance)
+    goal = start.copy()
+    goal[axis, 3] -= travel
+    result = arm.move_linear(goal, ex.push_speed,
+                             force_guard(station.ft, reference, ex.push_force_threshold, (0, 1)))
+    moved = max(float(start[axis, 3] - result.T_base_tcp[axis, 3]) - ex.push_standoff, 0.0)
+    back = result.T_base_tcp.copy()
+    back[axis, 3] += 0.003  # step off the object before lifting, so friction does not drag it up
+    arm.move_linear(back, ex.approach_speed)
+    retract(station)
+    return moved

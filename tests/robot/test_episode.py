@@ -1,0 +1,52 @@
+"""Physics episodes: bad input fails early and clearly; faults are recorded, never raised."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.sequencing import SEQUENCES
+from robot.episode import PhysicsEpisode, run_physics_episode
+
+
+def test_unknown_object_fails_before_any_motion(printed, sim_config):
+    with pytest.raises(KeyError, match=r"unknown object id\(s\) teapot; known ids: support, vase_1"):
+        run_physics_episode(printed, ["support", "teapot"], sim_config)
+
+
+def test_an_unreachable_staging_area_is_a_recorded_failure(printed, sim_config):
+    far = sim_config.sim.layout.model_copy(update={"staging_center": (1.4, 0.0)})
+    config = sim_config.model_copy(update={"sim": sim_config.sim.model_copy(update={"layout": far})})
+    result = run_physics_episode(printed, ["l_1", "l_2"], config, seed=1)
+    assert [p.failure for p in result.placements] == ["unreachable pose", "unreachable pose"]
+    assert "no IK solution" in result.placements[0].detail
+    assert result.summary["objects_packed"] == 0 and not result.summary["end_to_end_success"]
+
+
+def test_a_physics_blow_up_ends_the_episode_as_a_recorded_fault(printed, sim_config):
+    with PhysicsEpisode(printed, sim_config, seed=2) as episode:
+
+        def fling(p) -> None:
+            if len(episode.placed) == 1:  # after the first placement, kick the placed object hard
+                body = episode.world.objects[episode.placed[0]].body
+                episode.world.p.resetBaseVelocity(body, [80.0, 0.0, 40.0], [0.0, 0.0, 0.0])
+
+        result = episode.run(["l_1", "l_2", "duck_1"], on_placement=fling)
+    assert result.placements[-1].failure == "physics fault"
+    assert "physics blow-up" in result.placements[-1].detail
+    assert len(result.placements) == 2  # the episode stopped at the fault
+
+
+@pytest.mark.slow
+def test_optimized_episode_in_physics_succeeds_end_to_end(printed, sim_config):
+    result = run_physics_episode(printed, list(SEQUENCES["optimized"]), sim_config, seed=0)
+    s = result.summary
+    assert s["end_to_end_success"], [(p.object_id, p.failure, p.detail) for p in result.placements]
+    assert s["utilization"] == pytest.approx(1.0)
+    assert s["real_time_factor"] > 3.0
+    # every placement was executed, measured and consolidated in physics
+    for p in result.placements:
+        assert p.contact_height is not None and abs(p.contact_height - p.planned_tcp_height) < 0.015
+        assert len(p.pushes) == 2
+    assert any(q["reason"] == "pushed" and q["distance"] > 0.005 for p in result.placements for q in p.pushes)
+    assert np.isfinite([p.sim_seconds for p in result.placements]).all()

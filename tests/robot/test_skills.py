@@ -1,0 +1,145 @@
+"""The execution skills on the pybullet station, judged from the physics ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.catalog import Catalog
+from core.geometry import transform_points
+from core.scene import build_container_state
+from robot.base import Arm, ForceTorqueSensor, Gripper, NotConnectedError
+from robot.episode import PhysicsEpisode
+from robot.sim.drivers import SimArm
+from robot.skills import baseline, choose_flip, consolidation_push, guarded_descent, move_above, pick, shifted
+from tests.robot.conftest import place_in_container
+
+
+def _pick(episode: PhysicsEpisode, catalog: Catalog, oid: str) -> tuple[np.ndarray, float]:
+    """Stage and pick `oid`; returns the grasp used (T_obj_tcp) and how far the object rose."""
+    obj = catalog[oid]
+    episode.stage("held", obj)
+    T0 = episode.world.object_pose("held")
+    G = choose_flip(obj.grasp.T_obj_tcp, [T0], episode.config.execution.neutral_yaw, episode.arm.reachable)
+    pick(episode.station, T0 @ G, obj.grasp.width)
+    return G, float(episode.world.object_pose("held")[2, 3] - T0[2, 3])
+
+
+def _in_hand(episode: PhysicsEpisode) -> np.ndarray:
+    return np.linalg.inv(episode.world.tcp_pose()) @ episode.world.object_pose("held")
+
+
+class TestDrivers:
+    def test_sim_drivers_implement_the_protocols(self, station):
+        assert isinstance(station.arm, Arm)
+        assert isinstance(station.gripper, Gripper)
+        assert isinstance(station.ft, ForceTorqueSensor)
+
+    def test_a_disconnected_arm_refuses_to_move_and_names_itself(self, station):
+        arm = SimArm(station.world)
+        with pytest.raises(NotConnectedError, match="sim arm is not connected"):
+            arm.move_linear(np.eye(4), 0.1)
+
+    def test_linear_move_follows_a_straight_line(self, station):
+        start = station.arm.tcp_pose()
+        goal = shifted(start, dz=-0.08)
+        goal[0, 3] += 0.05
+        off_line = []
+
+        def watch() -> bool:
+            p = station.world.tcp_pose()[:3, 3] - start[:3, 3]
+            d = goal[:3, 3] - start[:3, 3]
+            off_line.append(np.linalg.norm(p - d * (p @ d) / (d @ d)))
+            return False
+
+        result = station.arm.move_linear(goal, 0.1, watch)
+        assert result.reached
+        assert np.linalg.norm(result.T_base_tcp[:3, 3] - goal[:3, 3]) < 0.002
+        assert max(off_line) < 0.003  # metres off the straight line at any sensor tick
+
+
+class TestGraspAndTransport:
+    def test_grasped_object_rises_with_the_lift_and_survives_transport(self, station, printed):
+        _, rose = _pick(station, printed, "duck_1")
+        assert rose > 0.9 * station.config.execution.lift_height
+        before = _in_hand(station)
+        goal = station.world.T_base_ws @ np.eye(4)
+        goal[:3, :3] = station.arm.tcp_pose()[:3, :3]
+        goal[:3, 3] += [0.08, 0.15, 0.25]
+        assert station.arm.move_to(goal, 0.6).reached
+        station.world.step(60)
+        after = _in_hand(station)
+        assert station.gripper.is_holding()
+        assert np.linalg.norm(after[:3, 3] - before[:3, 3]) < 0.004  # no slip in the hand (m)
+
+    def test_ft_baseline_cancels_the_held_objects_weight(self, station, printed):
+        _pick(station, printed, "l_1")
+        raw = baseline(station.ft, 20)
+        held = station.world.gripper_mass + printed["l_1"].mass
+        assert raw.force[2] == pytest.approx(-9.81 * held, abs=0.4)
+        deltas = [np.linalg.norm(s.force - raw.force) for s in station.ft.samples(50)]
+        assert np.median(deltas) < 0.2  # newtons after the baseline: the weight is gone, noise stays
+
+
+class TestGuardedDescent:
+    def test_descent_stops_within_3_mm_of_the_true_contact_height(self, station, printed):
+        G, _ = _pick(station, printed, "vase_1")
+        goal_ws = np.eye(4)
+        goal_ws[:3, 3] = [0.07, 0.15, 0.012]  # 12 mm above the floor: contact comes before the goal
+        goal = station.world.T_base_ws @ goal_ws @ G
+        assert not move_above(station.station, goal, 0.12).stopped_by_guard
+        low = transform_points(station.world.object_pose("held"), printed["vase_1"].mesh.vertices)[:, 2].min()
+        true_contact = station.world.tcp_pose()[2, 3] - (low - station.world.T_base_ws[2, 3])
+        result = guarded_descent(station.station, goal)
+        assert result.contact
+        assert abs(result.contact_z - true_contact) < 0.003
+
+
+class TestPush:
+    def _state(self, episode: PhysicsEpisode, keys: list[str]):
+        return build_container_state(episode.perception.container_cloud(keys), episode.config)
+
+    def test_push_moves_a_free_object_to_the_wall_and_stops(self, station, printed):
+        obj = printed["vase_1"]
+        T = place_in_container(station, "v", obj, (0.07, 0.20))
+        station.placed.remove("v")
+        body = _body(station, obj)
+        outcomes = consolidation_push(station.station, body, T, self._state(station, []))
+        pts = transform_points(np.linalg.inv(station.world.T_base_ws) @ station.world.object_pose("v"), obj.cloud)
+        assert [(o.axis, o.reason) for o in outcomes] == [("x", "pushed"), ("y", "pushed")]
+        assert pts[:, 0].min() < 0.004 and pts[:, 1].min() < 0.004  # touching both origin walls (m)
+        assert outcomes[0].distance == pytest.approx(T[0, 3] - 0.031, abs=0.006)
+
+    def test_skip_rule_at_origin_wall(self, station, printed):
+        obj = printed["vase_1"]
+        T = place_in_container(station, "v", obj, (0.0315, 0.0315))
+        station.placed.remove("v")
+        outcomes = consolidation_push(station.station, _body(station, obj), T, self._state(station, []))
+        assert [o.reason for o in outcomes] == ["at origin wall", "at origin wall"]
+
+    def test_skip_rule_gripper_start_outside_container(self, station, printed):
+        obj = printed["vase_1"]
+        W, D, _ = station.config.container.inner
+        T = place_in_container(station, "v", obj, (W - 0.033, D - 0.033))
+        station.placed.remove("v")
+        outcomes = consolidation_push(station.station, _body(station, obj), T, self._state(station, []))
+        assert [o.reason for o in outcomes] == ["gripper start outside container"] * 2
+        moved = np.linalg.inv(station.world.T_base_ws) @ station.world.object_pose("v")
+        assert np.linalg.norm(moved[:2, 3] - T[:2, 3]) < 0.002
+
+    def test_skip_rule_corridor_occupied(self, station, printed):
+        obj = printed["duck_1"]
+        place_in_container(station, "tall", printed["vase_2"], (0.125, 0.10))  # right behind along +x
+        T = place_in_container(station, "d", obj, (0.055, 0.25), yaw=np.pi / 2)
+        station.placed.remove("d")
+        T[1, 3] -= 0.15  # planned pose in front of the vase
+        station.world.set_object_pose("d", station.world.T_base_ws @ T)
+        station.world.step(120)
+        outcomes = consolidation_push(station.station, _body(station, obj), T, self._state(station, ["tall"]))
+        assert outcomes[0].reason == "corridor occupied"
+
+
+def _body(episode: PhysicsEpisode, obj):
+    from core.episode import BodyCache
+
+    return BodyCache(episode.config).get(obj, with_gripper=False)
