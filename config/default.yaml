@@ -79,3 +79,46 @@ push:
   wall_touch: 0.003                 # object closer than this to the origin wall counts as touching it
   corridor_height: 0.010            # corridor cells higher than this behind the object count as occupied
   pusher_width: 0.02                # gripper footprint behind the object during a push
+
+execution:                          # the skills (robot/skills.py), shared by the simulated and the real station
+  transport_speed: 0.30             # m/s, Cartesian-linear moves in free space
+  approach_speed: 0.05              # m/s, pre-grasp approach, lift, the last stretch above the goal
+  descent_speed: 0.02               # m/s, the force-monitored descent
+  push_speed: 0.015                 # m/s, the consolidation push
+  neutral_yaw: 0.7853981633974483   # tcp yaw at the middle of the wrist joint's range (Panda joint 7 at 0)
+  joint_speed: 0.35                 # free-space joint moves, fraction of the joint velocity limits
+  transport_height: 0.20            # m above the workspace floor the fingertips travel at
+  approach_offset: 0.04             # m: pre-grasp and pre-descent stand-off
+  lift_height: 0.12                 # m lifted after the grasp
+  baseline_samples: 10              # wrench samples averaged before a guarded motion
+  collision_force_threshold: 8.0    # N: a force change this large while carrying is an unexpected contact
+  descent_force_threshold: 3.0      # N: the descent stops when Fz changes by more
+  descent_overshoot: 0.015          # m: the descent runs at most this far below the planned height
+  insertion_abort_margin: 0.015     # m: stopping more than this above the plan is an insertion abort
+  release_opening: 0.012            # m: the jaws open this much wider than the grasp to release
+  push_force_threshold: 3.0         # N: a push stops when the horizontal force changes by more
+  push_overshoot: 0.003             # m: a push goes at most this far past where C_k says the object touches
+  push_standoff: 0.006              # m: gap between finger and object before a push
+  push_height_fraction: 0.3         # push contact height as a fraction of the object's height
+  disturbance_distance: 0.010       # m: a placed object moving more is disturbed
+  disturbance_angle: 0.17453292519943295  # rad (10 deg): a placed object tilting more is disturbed
+  hold_fraction: 0.8                # the object must rise this fraction of the lift to count as grasped
+
+sim:                                # the pybullet station (robot/sim)
+  time_step: 0.004166666666666667   # s (240 Hz)
+  solver_iterations: 50
+  gui: false                        # true opens the pybullet window (densepack pack --gui)
+  finger_friction: 1.5              # pad friction (pybullet multiplies it with the object's)
+  finger_spinning_friction: 0.05
+  ft_rate: 100.0                    # Hz, wrist F/T samples
+  ft_force_noise: 0.05              # N, white noise per axis
+  ft_torque_noise: 0.003            # N m
+  perception_position_noise: 0.001  # m: oracle perception's error on the staged object's position
+  perception_yaw_noise: 0.005       # rad: ... and on its yaw
+  cache_dir: null                   # convex decompositions and the fin-ray URDF; null = ~/.cache/densepack
+  convex_ratio: 0.92                # objects below this fraction of their hull volume are decomposed (V-HACD)
+  layout:
+    ws_origin: [0.40, -0.1524, 0.005]   # base-frame position of the container's inner floor corner
+    staging_center: [0.45, 0.38]        # base x, y of the staging area
+    staging_half_size: [0.03, 0.03]     # random staging positions within this
+    wall_thickness: 0.006

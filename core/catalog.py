@@ -32,6 +32,10 @@ from core.config import ContainerConfig, GripperConfig
 from core.geometry import pose_matrix, xyz_rpy_to_matrix
 from core.gripper import FinRayGripper, sample_surface
 
+#: generated grasps keep the fingertips this far (m) above the object's lowest point, so the
+#: fingers' sphere tree clears the surface the object is set down on
+TIP_CLEARANCE = 0.008
+
 
 class CatalogError(ValueError):
     """A catalog that cannot be used; the message names the file and the entry."""
@@ -230,7 +234,7 @@ def generate_grasp(mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper
     zmin, zmax = cloud[:, 2].min(), cloud[:, 2].max()
     reach = c.finger_length - c.pad_offset  # tcp to palm face
     z_tcp = float(np.clip(center[2], zmax - reach + 0.005, zmax - 0.005))
-    z_tcp = max(z_tcp, zmin + c.pad_offset + 0.003)
+    z_tcp = max(z_tcp, zmin + c.pad_offset + TIP_CLEARANCE)
     band = cloud[(cloud[:, 2] > z_tcp - c.pad_offset - 0.003) & (cloud[:, 2] < z_tcp + reach)]
     best: tuple[float, float, float] | None = None
     for yaw in np.linspace(0.0, np.pi, 90, endpoint=False):

@@ -156,6 +156,14 @@ def gripper_collides(
     return not bool(objective.is_feasible(ev)[0])
 
 
+def check_choices(planner: str, ablation: str) -> None:
+    """Refuse an unknown planner or ablation by name, before any work."""
+    if ablation not in ABLATIONS:
+        raise ValueError(f"unknown ablation {ablation!r}; choose one of {', '.join(ABLATIONS)}")
+    if planner not in PLANNERS:
+        raise ValueError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+
+
 def run_episode(
     catalog: Catalog,
     order: list[str],
@@ -167,10 +175,7 @@ def run_episode(
     on_placement: Callable[[Placement], None] | None = None,
 ) -> EpisodeResult:
     """Pack `order` (catalog ids) kinematically; unknown ids fail before anything is planned."""
-    if ablation not in ABLATIONS:
-        raise ValueError(f"unknown ablation {ablation!r}; choose one of {', '.join(ABLATIONS)}")
-    if planner not in PLANNERS:
-        raise ValueError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+    check_choices(planner, ablation)
     objects = catalog.resolve(order)
     bodies = BodyCache(config)
     push_on = config.push.enabled and ablation != "A2"

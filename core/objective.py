@@ -25,6 +25,9 @@ from core.geometry import axis_angle_to_matrix
 from core.heightmap import cell_heights, ground_z
 from core.scene import FOOTPRINT_HULL_POINTS, ContainerState, PlanningBody
 
+#: directions in the xy plane along which the stability rule checks the support region
+STABILITY_DIRECTIONS = 8
+
 TERMS = (
     "volume",
     "centroid",
@@ -84,6 +87,8 @@ class Objective:
         self.W, self.D, self.H = c.inner
         self.height_limit = c.height_limit
         self.wall_clearance = config.objective.wall_clearance
+        angles = torch.arange(STABILITY_DIRECTIONS, device=device) * (2 * math.pi / STABILITY_DIRECTIONS)
+        self._directions = torch.stack([torch.cos(angles), torch.sin(angles)])  # (2, K)
         self.diag = math.sqrt(self.W**2 + self.D**2 + self.H**2)
         self.volume_norm = self.W * self.D * self.H
         o = config.objective
@@ -225,31 +230,22 @@ class Objective:
         return Evaluation(total, terms, t[:, 2], pen.amax(dim=1), over.amax(dim=1), tilt, unsupported)
 
     def _unsupported(self, hull: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
-        """(B,) metres by which the centroid's xy lies outside the support region, shrunk by the
-        stability margin: not in the paper, but a pose resting on an edge tips over in physics.
+        """(B,) metres by which the centroid's xy falls short of lying inside the support region
+        by the stability margin: not in the paper, but a pose resting on an edge tips over.
 
-        Support = hull points (B, V, 3) within `stability_contact` of the smallest gap between the
-        hull and the heightmap below it (where the object would come to rest if dropped); their
-        xy bounding box is the region (a box, so generous for separated supports)."""
+        Support = hull points (B, V, 3) within `stability_contact` of the smallest gap between
+        the hull and the heightmap below it (where the object comes to rest when dropped). The
+        centroid is inside their convex hull when, in every direction, some support point lies
+        at least the margin beyond it; the shortfall is summed over STABILITY_DIRECTIONS."""
         o = self.config.objective
         if o.weights.stability == 0 and not o.stability_required:
             return torch.zeros(len(hull), device=hull.device)
         under = cell_heights(self.heightmap, hull[..., :2], self.cell)
         gap = hull[..., 2] - under
         touching = gap < gap.amin(dim=1, keepdim=True) + o.stability_contact
-        big = torch.full_like(hull[..., 0], 1e3)
-        lo_x = torch.where(touching, hull[..., 0], big).amin(dim=1)
-        hi_x = torch.where(touching, hull[..., 0], -big).amax(dim=1)
-        lo_y = torch.where(touching, hull[..., 1], big).amin(dim=1)
-        hi_y = torch.where(touching, hull[..., 1], -big).amax(dim=1)
-        m = o.stability_margin
-        cx, cy = centroid[:, 0], centroid[:, 1]
-        # a region narrower than twice the margin still holds a centroid at its middle
-        out_x = torch.relu(torch.minimum(lo_x + m, (lo_x + hi_x) / 2) - cx) + torch.relu(
-            cx - torch.maximum(hi_x - m, (lo_x + hi_x) / 2))
-        out_y = torch.relu(torch.minimum(lo_y + m, (lo_y + hi_y) / 2) - cy) + torch.relu(
-            cy - torch.maximum(hi_y - m, (lo_y + hi_y) / 2))
-        return out_x + out_y
+        reach = (hull[..., :2] - centroid[:, None, :2]) @ self._directions  # (B, V, K)
+        reach = torch.where(touching[..., None], reach, torch.full_like(reach, -1.0))
+        return torch.relu(o.stability_margin - reach.amax(dim=1)).sum(dim=1)
 
     def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
         """Gripper corners (B, V, 3) plus, per edge, the point where it crosses the rim plane.
@@ -275,7 +271,10 @@ class Objective:
         x, y, z = p.unbind(-1)
         r_side = r + self.wall_clearance
         side = (
-            torch.relu(r_side - x) + torch.relu(x + r_side - self.W) + torch.relu(r_side - y) + torch.relu(y + r_side - self.D)
+            torch.relu(r_side - x)
+            + torch.relu(x + r_side - self.W)
+            + torch.relu(r_side - y)
+            + torch.relu(y + r_side - self.D)
         )
         if object_part:
             # z grounding already rests the lowest point on the floor: no margin below

@@ -125,6 +125,11 @@ class Arm(Protocol):
         fraction (0-1] of the joint velocity limits. For transport above everything."""
         ...
 
+    def home(self, speed: float) -> MotionResult:
+        """Free-space move to the configured home configuration (above the table, hand down):
+        a known starting point for every placement and the recovery after a failure."""
+        ...
+
     def reachable(self, T_base_tcp: np.ndarray) -> bool:
         """Whether the arm can put its tcp at T_base_tcp (inverse kinematics within joint limits)."""
         ...

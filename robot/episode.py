@@ -16,13 +16,12 @@ import numpy as np
 from core.catalog import Catalog, CatalogObject
 from core.config import DensepackConfig
 from core.episode import (
-    ABLATIONS,
-    PLANNERS,
     Ablation,
     BodyCache,
     EpisodeResult,
     Placement,
     Planner,
+    check_choices,
     make_placement,
     plan_one,
     summarise,
@@ -120,17 +119,16 @@ class PhysicsEpisode:
             self.world.remove_object(key)
 
     def _recover(self) -> None:
-        """After a failed placement: let go and go back up, whatever the arm was doing."""
+        """After a failed placement: let go, go back up and home, whatever the arm was doing."""
         try:
             self.gripper.open(self.config.gripper.max_opening)
             retract(self.station)
         except DeviceError:
             pass
+        self.arm.home(self.config.execution.joint_speed)
 
     # --- one placement ------------------------------------------------------------------------
-    def place(
-        self, k: int, obj: CatalogObject, bodies: BodyCache, planner: Planner, ablation: Ablation
-    ) -> Placement:
+    def place(self, k: int, obj: CatalogObject, bodies: BodyCache, planner: Planner, ablation: Ablation) -> Placement:
         key = f"{k}:{obj.id}"
         self.stage(key, obj)
         t0 = time.perf_counter()
@@ -138,18 +136,30 @@ class PhysicsEpisode:
         T_base_obj_seen = self.perception.staged_pose(key)
         state = build_container_state(cloud, self.config, device=self.config.cma.device)
         t1 = time.perf_counter()
-        plan, _ = plan_one(obj, state, self.config, bodies, planner=planner, ablation=ablation,
-                           seed=self.seed * 1000 + k)
+        plan, _ = plan_one(
+            obj, state, self.config, bodies, planner=planner, ablation=ablation, seed=self.seed * 1000 + k
+        )
         scene_seconds = (t1 - t0) + (time.perf_counter() - t1 - plan.seconds)
         T_ws_base = np.linalg.inv(self.world.T_base_ws)
 
         def record(failure: str | None, pushes: list[PushOutcome], detail: str = "", **extra: object) -> Placement:
             T_final = T_ws_base @ self.world.object_pose(key) if key in self.world.objects else plan.T_ws_obj
-            return make_placement(obj, plan, planner, T_final, failure, scene_seconds, pushes, detail=detail,
-                                  execution_seconds=time.perf_counter() - t_exec, sim_seconds=self.world.time - sim0,
-                                  **extra)
+            return make_placement(
+                obj,
+                plan,
+                planner,
+                T_final,
+                failure,
+                scene_seconds,
+                pushes,
+                detail=detail,
+                execution_seconds=time.perf_counter() - t_exec,
+                sim_seconds=self.world.time - sim0,
+                **extra,
+            )
 
         t_exec, sim0 = time.perf_counter(), self.world.time
+        self.arm.home(self.config.execution.joint_speed)  # a known arm configuration for every placement
         if not plan.feasible:
             self._discard(key)
             return record("optimizer-infeasible", [], "no feasible pose found")
@@ -160,8 +170,9 @@ class PhysicsEpisode:
         lifted = [T.copy() for T in (T_base_obj_seen, T_base_plan)]
         lifted[0][2, 3] += ex.lift_height
         lifted[1][2, 3] = self.station.transport_z + ex.approach_offset
-        grasp = choose_flip(obj.grasp.T_obj_tcp, [T_base_obj_seen, T_base_plan, *lifted], ex.neutral_yaw,
-                            self.arm.reachable)
+        grasp = choose_flip(
+            obj.grasp.T_obj_tcp, [T_base_obj_seen, T_base_plan, *lifted], ex.neutral_yaw, self.arm.reachable
+        )
         try:
             staged_z = self.world.object_pose(key)[2, 3]
             picked = pick(self.station, T_base_obj_seen @ grasp, obj.grasp.width)
@@ -169,8 +180,12 @@ class PhysicsEpisode:
             if rose < self.config.execution.hold_fraction * self.config.execution.lift_height:
                 self._recover()
                 self._discard(key)
-                return record("grasp failure", [], f"object rose {rose * 1000:.0f} mm of the "
-                              f"{self.config.execution.lift_height * 1000:.0f} mm lift (gripper says holding={picked.holding})")
+                return record(
+                    "grasp failure",
+                    [],
+                    f"object rose {rose * 1000:.0f} mm of the "
+                    f"{self.config.execution.lift_height * 1000:.0f} mm lift (gripper says holding={picked.holding})",
+                )
             goal = T_base_plan @ grasp
             hang = float(np.linalg.norm(transform_points(np.linalg.inv(grasp), obj.cloud), axis=1).max())
             self.world.watch = watch = ContactWatch()
@@ -205,15 +220,22 @@ class PhysicsEpisode:
         failure, notes = approach_failure, [detail] if detail else []
         if descent.above_plan > self.config.execution.insertion_abort_margin:
             failure = failure or "insertion abort"
-            notes.append(f"descent stopped {descent.above_plan * 1000:.0f} mm above the plan: {touch.part} on "
-                         f"{touch.other} at {touch.point}")
+            notes.append(
+                f"descent stopped {descent.above_plan * 1000:.0f} mm above the plan: {touch.part} on "
+                f"{touch.other} at {touch.point}"
+            )
         moved = self.judge.disturbed(before)
         if moved:
             failure = failure or "post-release disturbance"
             notes.append(f"disturbed {', '.join(moved)}")
         ws_z = self.world.T_base_ws[2, 3]
-        return record(failure, pushes, "; ".join(notes), contact_height=descent.contact_z - ws_z,
-                      planned_tcp_height=descent.planned_z - ws_z)
+        return record(
+            failure,
+            pushes,
+            "; ".join(notes),
+            contact_height=descent.contact_z - ws_z,
+            planned_tcp_height=descent.planned_z - ws_z,
+        )
 
     # --- the episode ---------------------------------------------------------------------------
     def run(
@@ -224,10 +246,7 @@ class PhysicsEpisode:
         ablation: Ablation = "A0",
         on_placement: Callable[[Placement], None] | None = None,
     ) -> EpisodeResult:
-        if ablation not in ABLATIONS:
-            raise ValueError(f"unknown ablation {ablation!r}; choose one of {', '.join(ABLATIONS)}")
-        if planner not in PLANNERS:
-            raise ValueError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+        check_choices(planner, ablation)
         objects = self.catalog.resolve(order)  # unknown ids fail here, before any motion
         bodies = BodyCache(self.config)
         placements: list[Placement] = []

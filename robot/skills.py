@@ -168,8 +168,9 @@ def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray) -> DescentRes
     reference = baseline(station.ft, ex.baseline_samples)
     guard = force_guard(station.ft, reference, ex.descent_force_threshold, (2,))
     result = station.arm.move_linear(shifted(T_base_tcp_goal, dz=-ex.descent_overshoot), ex.descent_speed, guard)
-    return DescentResult(result.stopped_by_guard, float(result.T_base_tcp[2, 3]), float(T_base_tcp_goal[2, 3]),
-                         result.duration)
+    return DescentResult(
+        result.stopped_by_guard, float(result.T_base_tcp[2, 3]), float(T_base_tcp_goal[2, 3]), result.duration
+    )
 
 
 def release(station: Station, width: float) -> None:
@@ -237,8 +238,9 @@ def _push_along(station: Station, points: np.ndarray, state: ContainerState, axi
         start = start @ FLIP
     arm.move_to(at_height(start, max(station.transport_z, arm.tcp_pose()[2, 3]), start[:3, :3]), ex.joint_speed)
     reference = baseline(station.ft, ex.baseline_samples)
-    down = arm.move_linear(start, ex.approach_speed,
-                           force_guard(station.ft, reference, ex.descent_force_threshold, (0, 1, 2)))
+    down = arm.move_linear(
+        start, ex.approach_speed, force_guard(station.ft, reference, ex.descent_force_threshold, (0, 1, 2))
+    )
     if down.stopped_by_guard:
         retract(station)
         return None
@@ -246,8 +248,7 @@ def _push_along(station: Station, points: np.ndarray, state: ContainerState, axi
     travel = ex.push_standoff + min(reach, lo[axis] + 0.004, station.config.push.max_distance)
     goal = start.copy()
     goal[axis, 3] -= travel
-    result = arm.move_linear(goal, ex.push_speed,
-                             force_guard(station.ft, reference, ex.push_force_threshold, (0, 1)))
+    result = arm.move_linear(goal, ex.push_speed, force_guard(station.ft, reference, ex.push_force_threshold, (0, 1)))
     moved = max(float(start[axis, 3] - result.T_base_tcp[axis, 3]) - ex.push_standoff, 0.0)
     back = result.T_base_tcp.copy()
     back[axis, 3] += 0.003  # step off the object before lifting, so friction does not drag it up

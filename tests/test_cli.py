@@ -33,3 +33,11 @@ def test_bad_config_is_reported_with_its_key(tmp_path, capsys):
     bad.write_text("cma:\n  population: 2\n")
     assert main(["--config", str(bad), "catalog", "show", "core/objects/ycb/catalog.yaml"]) == 2
     assert "cma.population" in capsys.readouterr().err
+
+
+def test_pack_in_sim_mode_refuses_an_unknown_object_before_any_motion(capsys):
+    from cli.main import main
+
+    assert main(["pack", "--mode", "sim", "--order", "support,teapot"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown object id(s) teapot; known ids: support" in err

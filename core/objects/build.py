@@ -81,11 +81,12 @@ def duck() -> trimesh.Trimesh:
 
 
 def l_shape() -> trimesh.Trimesh:
-    """An L profile in the x-z plane extruded along y: 100 long, 60 high, 42 deep, 22 thick legs.
+    """An L profile in the x-z plane extruded along y: 90 long, 56 high, 40 deep, 20 thick legs.
 
-    Sized so that an L fits on the support beside the vases with the fingers around it."""
-    base = _box((0.0, 0.0, 0.0), (0.100, 0.042, 0.022))
-    upright = _box((0.0, 0.0, 0.0), (0.022, 0.042, 0.060))
+    Sized so that, after the rest of the Optimized sequence, both L's still find stable poses
+    with room for the fingers (the support's top beside the vases, or the floor's last gaps)."""
+    base = _box((0.0, 0.0, 0.0), (0.090, 0.040, 0.020))
+    upright = _box((0.0, 0.0, 0.0), (0.020, 0.040, 0.056))
     return _to_trimesh(base + upright)
 
 

@@ -57,8 +57,15 @@ class PandaKinematics:
             return q
         for _ in range(4):
             sol = self.p.calculateInverseKinematics(
-                self.robot, self.tcp, pos, quat, lowerLimits=list(self.lower), upperLimits=list(self.upper),
-                jointRanges=list(self.upper - self.lower), restPoses=list(seed), maxNumIterations=50,
+                self.robot,
+                self.tcp,
+                pos,
+                quat,
+                lowerLimits=list(self.lower),
+                upperLimits=list(self.upper),
+                jointRanges=list(self.upper - self.lower),
+                restPoses=list(seed),
+                maxNumIterations=50,
                 residualThreshold=1e-5,
             )
             q = np.clip(np.asarray(sol[: len(self.joints)]), self.lower, self.upper)
@@ -142,7 +149,7 @@ class SimArm(Device):
         start_time = world.time
         q = self._q_cmd
         line = self._line(world.tcp_pose(), T_base_tcp, speed)
-        path = []
+        path: list[np.ndarray] = []
         for i in range(IK_STRIDE - 1, len(line) + IK_STRIDE - 1, IK_STRIDE):
             T = line[min(i, len(line) - 1)]
             sol = self.kin.ik(T, q)
@@ -183,8 +190,9 @@ class SimArm(Device):
             return self.move_linear(T_base_tcp, LINEAR_FALLBACK_SPEED, guard)
         return self._track(path, T_base_tcp, guard, start_time)
 
-    def _track(self, path: list[np.ndarray], T_base_tcp: np.ndarray, guard: Guard | None, start_time: float
-               ) -> MotionResult:
+    def _track(
+        self, path: list[np.ndarray], T_base_tcp: np.ndarray, guard: Guard | None, start_time: float
+    ) -> MotionResult:
         """Follow joint targets one sensor tick each, polling the guard; then settle on the goal."""
         world = self.world
         for q in path:
@@ -205,6 +213,17 @@ class SimArm(Device):
         T = world.tcp_pose()
         reached = bool(np.linalg.norm(T[:3, 3] - T_base_tcp[:3, 3]) < 2e-3)
         return MotionResult(reached, False, T, world.time - start_time)
+
+    @requires_connection
+    def home(self, speed: float) -> MotionResult:
+        assert self.kin is not None
+        world = self.world
+        start_time = world.time
+        q0, goal = self._q_cmd, HOME_Q
+        tick = world.steps_per_sample * world.dt
+        n = max(int(np.ceil(float(np.max(np.abs(goal - q0) / (world.q_velocity * speed))) * 1.5 / tick)), 1)
+        path = [q0 + (goal - q0) * (u * u * (3 - 2 * u)) for u in np.linspace(0.0, 1.0, n + 1)[1:]]
+        return self._track(path, self.kin.fk(goal), None, start_time)
 
     @requires_connection
     def reachable(self, T_base_tcp: np.ndarray) -> bool:

@@ -56,7 +56,9 @@ def _mesh_link(name: str, mesh_file: Path, mass: float, bounds: np.ndarray, cont
 def build_panda_urdf(gripper: GripperConfig, finger_friction: float, spinning_friction: float, cache_dir: Path) -> Path:
     """Write (once per gripper geometry) and return the path of the fin-ray Panda URDF."""
     hand = FinRayGripper(gripper)
-    key = hashlib.sha1(f"{gripper.model_dump_json()}|{finger_friction}|{spinning_friction}|v5".encode()).hexdigest()[:12]
+    key = hashlib.sha1(f"{gripper.model_dump_json()}|{finger_friction}|{spinning_friction}|v5".encode()).hexdigest()[
+        :12
+    ]
     out = cache_dir / f"panda_finray_{key}"
     urdf = out / "panda_finray.urdf"
     if urdf.exists():
@@ -72,7 +74,8 @@ def build_panda_urdf(gripper: GripperConfig, finger_friction: float, spinning_fr
     # fin-ray compliance: soft pad contacts; friction anchors keep a grasped object from creeping
     pad = (
         f'<contact><friction_anchor/><lateral_friction value="{finger_friction}"/>'
-        f'<spinning_friction value="{spinning_friction}"/><stiffness value="30000.0"/><damping value="1000.0"/></contact>'
+        f'<spinning_friction value="{spinning_friction}"/>'
+        '<stiffness value="30000.0"/><damping value="1000.0"/></contact>'
     )
     half = gripper.max_opening / 2
     parts = [
@@ -84,7 +87,9 @@ def build_panda_urdf(gripper: GripperConfig, finger_friction: float, spinning_fr
     for side, name in ((+1, "left"), (-1, "right")):
         link = f"panda_{name}finger"
         parts.append(
-            _mesh_link(link, out / f"finger_{name}.obj", FINGER_MASS, np.asarray(fingers[side].bounds), pad, "0.2 0.4 0.9 1")
+            _mesh_link(
+                link, out / f"finger_{name}.obj", FINGER_MASS, np.asarray(fingers[side].bounds), pad, "0.2 0.4 0.9 1"
+            )
         )
         parts.append(
             f'<joint name="panda_finger_joint_{name}" type="prismatic"><parent link="panda_hand"/>'

@@ -150,7 +150,7 @@ class SimWorld:
         self.p.setPhysicsEngineParameter(fixedTimeStep=sim.time_step, numSolverIterations=sim.solver_iterations)
         self.dt = sim.time_step
         self.time = 0.0
-        self.steps_per_sample = max(int(round(1.0 / (sim.ft_rate * sim.time_step))), 1)
+        self.steps_per_sample = max(round(1.0 / (sim.ft_rate * sim.time_step)), 1)
         self._step_count = 0
         self.ft_samples: deque[Wrench] = deque(maxlen=1000)
         self._velocity: dict[int, np.ndarray] = {}  # held body -> last sampled velocity (inertia term)
@@ -160,7 +160,9 @@ class SimWorld:
         self.watch: ContactWatch | None = None
         self.static: dict[str, int] = {}
         self._build_table_and_container()
-        self.urdf = build_panda_urdf(config.gripper, sim.finger_friction, sim.finger_spinning_friction, cache_root(config) / "urdf")
+        self.urdf = build_panda_urdf(
+            config.gripper, sim.finger_friction, sim.finger_spinning_friction, cache_root(config) / "urdf"
+        )
         self.robot = self.p.loadURDF(str(self.urdf), useFixedBase=True, flags=pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT)
         self._index_robot()
         for j, q in zip(self.arm_joints, HOME_Q, strict=True):
@@ -168,16 +170,29 @@ class SimWorld:
         for j in self.finger_joints:
             self.p.resetJointState(self.robot, j, config.gripper.max_opening / 2)
         # the Panda hand's fingers are mechanically coupled: one moves, the other mirrors it
-        gear = self.p.createConstraint(self.robot, self.finger_joints[0], self.robot, self.finger_joints[1],
-                                       jointType=pb.JOINT_GEAR, jointAxis=[1, 0, 0], parentFramePosition=[0, 0, 0],
-                                       childFramePosition=[0, 0, 0])
+        gear = self.p.createConstraint(
+            self.robot,
+            self.finger_joints[0],
+            self.robot,
+            self.finger_joints[1],
+            jointType=pb.JOINT_GEAR,
+            jointAxis=[1, 0, 0],
+            parentFramePosition=[0, 0, 0],
+            childFramePosition=[0, 0, 0],
+        )
         self.p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=200)
         self.hold_arm(HOME_Q)
         self.hold_fingers(config.gripper.max_opening, config.gripper.grasp_force)
 
     # --- construction -------------------------------------------------------------------
-    def _box(self, name: str, half: tuple[float, float, float], center: tuple[float, float, float], rgba: list[float],
-             friction: float) -> None:
+    def _box(
+        self,
+        name: str,
+        half: tuple[float, float, float],
+        center: tuple[float, float, float],
+        rgba: list[float],
+        friction: float,
+    ) -> None:
         col = self.p.createCollisionShape(pb.GEOM_BOX, halfExtents=half)
         vis = self.p.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=rgba)
         body = self.p.createMultiBody(0.0, col, vis, basePosition=center)
@@ -190,8 +205,13 @@ class SimWorld:
         t = self.config.sim.layout.wall_thickness
         ox, oy, oz = self.config.sim.layout.ws_origin
         grey = [0.7, 0.7, 0.75, 1]
-        self._box("container_floor", (W / 2 + t, D / 2 + t, oz / 2), (ox + W / 2, oy + D / 2, oz / 2), grey,
-                  CONTAINER_FRICTION)
+        self._box(
+            "container_floor",
+            (W / 2 + t, D / 2 + t, oz / 2),
+            (ox + W / 2, oy + D / 2, oz / 2),
+            grey,
+            CONTAINER_FRICTION,
+        )
         walls = {
             "wall_x0": ((t / 2, D / 2 + t, H / 2), (ox - t / 2, oy + D / 2, oz + H / 2)),
             "wall_x1": ((t / 2, D / 2 + t, H / 2), (ox + W + t / 2, oy + D / 2, oz + H / 2)),
@@ -224,8 +244,10 @@ class SimWorld:
 
         Near-convex meshes are one hull; concave ones are decomposed by V-HACD."""
         mesh = obj.mesh
-        digest = hashlib.sha1(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes()
-                              + np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes()).hexdigest()[:16]
+        digest = hashlib.sha1(
+            np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes()
+            + np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes()
+        ).hexdigest()[:16]
         root = cache_root(self.config) / "vhacd"
         root.mkdir(parents=True, exist_ok=True)
         out = root / f"{digest}_parts.obj"
@@ -237,8 +259,14 @@ class SimWorld:
             plain, decomposed = root / f"{digest}.obj", root / f"{digest}_vhacd.obj"
             mesh.export(plain)
             with quiet_stdout():
-                self.p.vhacd(str(plain), str(decomposed), str(root / f"{digest}_vhacd.log"), resolution=200000,
-                             maxNumVerticesPerCH=64, concavity=0.0015)
+                self.p.vhacd(
+                    str(plain),
+                    str(decomposed),
+                    str(root / f"{digest}_vhacd.log"),
+                    resolution=200000,
+                    maxNumVerticesPerCH=64,
+                    concavity=0.0015,
+                )
             parts = read_obj_parts(decomposed)
         write_obj_parts(out, [shrink(v, CONVEX_MARGIN) for v in parts])
         return str(out)
@@ -264,12 +292,23 @@ class SimWorld:
         ipos, iquat = matrix_to_pose(T_obj_com)
         pos, quat = matrix_to_pose(T_base_obj)  # createMultiBody takes the link frame, not the COM
         body = self.p.createMultiBody(
-            baseMass=obj.mass, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis, basePosition=pos,
-            baseOrientation=quat, baseInertialFramePosition=ipos, baseInertialFrameOrientation=iquat,
+            baseMass=obj.mass,
+            baseCollisionShapeIndex=col,
+            baseVisualShapeIndex=vis,
+            basePosition=pos,
+            baseOrientation=quat,
+            baseInertialFramePosition=ipos,
+            baseInertialFrameOrientation=iquat,
         )
         # pybullet's createMultiBody ignores the inertia of a mesh shape we computed; set it here
-        self.p.changeDynamics(body, -1, lateralFriction=obj.friction, localInertiaDiagonal=list(map(float, inertia)),
-                              spinningFriction=0.001, rollingFriction=0.0005)
+        self.p.changeDynamics(
+            body,
+            -1,
+            lateralFriction=obj.friction,
+            localInertiaDiagonal=list(map(float, inertia)),
+            spinningFriction=0.001,
+            rollingFriction=0.0005,
+        )
         sim_obj = SimObject(obj, body, T_obj_com)
         self.objects[key] = sim_obj
         return sim_obj
@@ -293,11 +332,6 @@ class SimWorld:
         lin, ang = self.p.getBaseVelocity(self.objects[key].body)
         return float(np.linalg.norm(lin) + 0.05 * np.linalg.norm(ang))
 
-    def contacts(self, body: int, link: int | None = None, exclude: set[int] | None = None) -> list[tuple]:
-        """Contact points of `body` (optionally one link) with anything but `exclude`d bodies."""
-        points = self.p.getContactPoints(bodyA=body) if link is None else self.p.getContactPoints(bodyA=body, linkIndexA=link)
-        return [c for c in points if not exclude or c[2] not in exclude]
-
     # --- robot state ------------------------------------------------------------------------
     def tcp_pose(self) -> np.ndarray:
         state = self.p.getLinkState(self.robot, self.tcp_link, computeForwardKinematics=True)
@@ -311,13 +345,27 @@ class SimWorld:
 
     def hold_arm(self, q: np.ndarray) -> None:
         for j, target, effort, vmax in zip(self.arm_joints, q, self.q_effort, self.q_velocity, strict=True):
-            self.p.setJointMotorControl2(self.robot, j, pb.POSITION_CONTROL, targetPosition=float(target),
-                                         force=float(effort) * 4, maxVelocity=float(vmax), positionGain=0.6)
+            self.p.setJointMotorControl2(
+                self.robot,
+                j,
+                pb.POSITION_CONTROL,
+                targetPosition=float(target),
+                force=float(effort) * 4,
+                maxVelocity=float(vmax),
+                positionGain=0.6,
+            )
 
     def hold_fingers(self, width: float, force: float) -> None:
         for j in self.finger_joints:
-            self.p.setJointMotorControl2(self.robot, j, pb.POSITION_CONTROL, targetPosition=max(width / 2, 0.0),
-                                         force=force, maxVelocity=0.05, positionGain=0.3)
+            self.p.setJointMotorControl2(
+                self.robot,
+                j,
+                pb.POSITION_CONTROL,
+                targetPosition=max(width / 2, 0.0),
+                force=force,
+                maxVelocity=0.05,
+                positionGain=0.3,
+            )
 
     # --- time -------------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
@@ -360,8 +408,9 @@ class SimWorld:
         T_hand = pose_to_matrix(hand[0], hand[1])  # the link's centre-of-mass frame, as constraints use
         T_obj = pose_to_matrix(*self.p.getBasePositionAndOrientation(body))
         pos, quat = matrix_to_pose(np.linalg.inv(T_hand) @ T_obj)
-        cid = self.p.createConstraint(self.robot, self.tcp_link, body, -1, pb.JOINT_FIXED, [0, 0, 0], pos, [0, 0, 0],
-                                      parentFrameOrientation=quat)
+        cid = self.p.createConstraint(
+            self.robot, self.tcp_link, body, -1, pb.JOINT_FIXED, [0, 0, 0], pos, [0, 0, 0], parentFrameOrientation=quat
+        )
         self.p.changeConstraint(cid, maxForce=max_force, erp=0.8)
         return cid
 
@@ -370,7 +419,9 @@ class SimWorld:
 
     def held_bodies(self) -> set[int]:
         """Object bodies touching both fingers: they ride with the tool."""
-        left, right = ({c[2] for c in self.p.getContactPoints(bodyA=self.robot, linkIndexA=j)} for j in self.finger_joints)
+        left, right = (
+            {c[2] for c in self.p.getContactPoints(bodyA=self.robot, linkIndexA=j)} for j in self.finger_joints
+        )
         return (left & right) - {self.robot}
 
     def _sense_wrench(self) -> Wrench:
@@ -424,4 +475,4 @@ class SimWorld:
     def close(self) -> None:
         if self.p is not None:
             self.p.disconnect()
-            self.p = None  # type: ignore[assignment]
+            self.p = None

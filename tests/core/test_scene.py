@@ -10,8 +10,8 @@ def test_prism_covers_the_object_and_fills_the_l_concavity(printed):
     prism = prism_cloud(cloud, 0.004)
     assert np.all(prism.min(axis=0) <= cloud.min(axis=0) + 1e-9)
     assert np.all(prism.max(axis=0) >= cloud.max(axis=0) - 1e-9)
-    # the L's prism is the full 110 x 48 x 64 block: far more than the L itself (173 cm^3)
-    assert ConvexHull(prism).volume == pytest.approx(0.110 * 0.048 * 0.064, rel=0.08)
+    # the L's prism is its full bounding block (90 x 40 x 56 mm): about twice the L itself
+    assert ConvexHull(prism).volume == pytest.approx(float(np.prod(printed["l_1"].extents)), rel=0.08)
     assert ConvexHull(prism).volume > 1.8 * printed["l_1"].volume
 
 

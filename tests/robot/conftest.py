@@ -24,8 +24,9 @@ def station(printed: Catalog, sim_config: DensepackConfig) -> Iterator[PhysicsEp
         yield episode
 
 
-def place_in_container(episode: PhysicsEpisode, key: str, obj: CatalogObject, xy_ws: tuple[float, float],
-                       yaw: float = 0.0) -> np.ndarray:
+def place_in_container(
+    episode: PhysicsEpisode, key: str, obj: CatalogObject, xy_ws: tuple[float, float], yaw: float = 0.0
+) -> np.ndarray:
     """Put `obj` upright on the container floor at ws (x, y) of its bounding-box centre; settle it."""
     c, s = np.cos(yaw), np.sin(yaw)
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
