@@ -179,11 +179,7 @@ class SimArm(Device):
                 f"{self.name}: tcp pose at {np.round(T_base_tcp[:3, 3], 3).tolist()} has no IK solution within the "
                 "joint limits"
             )
-        tick = world.steps_per_sample * world.dt
-        q0 = self._q_cmd
-        n = max(int(np.ceil(float(np.max(np.abs(goal - q0) / (world.q_velocity * speed))) * 1.5 / tick)), 1)
-        s = np.linspace(0.0, 1.0, n + 1)[1:]
-        path = [q0 + (goal - q0) * (u * u * (3 - 2 * u)) for u in s]
+        path = self._joint_path(goal, speed)
         # a joint move between distant branches can swing the hand low: then go in a straight line
         low = min(world.tcp_pose()[2, 3], T_base_tcp[2, 3]) - MAX_JOINT_MOVE_DIP
         if any(self.kin.fk(q)[2, 3] < low for q in path[:: max(len(path) // 20, 1)]):
@@ -217,13 +213,15 @@ class SimArm(Device):
     @requires_connection
     def home(self, speed: float) -> MotionResult:
         assert self.kin is not None
-        world = self.world
-        start_time = world.time
-        q0, goal = self._q_cmd, HOME_Q
+        return self._track(self._joint_path(HOME_Q, speed), self.kin.fk(HOME_Q), None, self.world.time)
+
+    def _joint_path(self, goal: np.ndarray, speed: float) -> list[np.ndarray]:
+        """Joint targets, one per sensor tick, from the commanded configuration to `goal` with
+        smoothstep timing; the slowest joint runs at about `speed` of its velocity limit."""
+        world, q0 = self.world, self._q_cmd
         tick = world.steps_per_sample * world.dt
         n = max(int(np.ceil(float(np.max(np.abs(goal - q0) / (world.q_velocity * speed))) * 1.5 / tick)), 1)
-        path = [q0 + (goal - q0) * (u * u * (3 - 2 * u)) for u in np.linspace(0.0, 1.0, n + 1)[1:]]
-        return self._track(path, self.kin.fk(goal), None, start_time)
+        return [q0 + (goal - q0) * (u * u * (3 - 2 * u)) for u in np.linspace(0.0, 1.0, n + 1)[1:]]
 
     @requires_connection
     def reachable(self, T_base_tcp: np.ndarray) -> bool:
