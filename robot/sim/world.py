@@ -374,12 +374,13 @@ class SimWorld:
             self.time += self.dt
             self._step_count += 1
             if self._step_count % self.steps_per_sample == 0:
-                self.ft_samples.append(self._sense_wrench())
+                held = self.held_bodies()  # one contact query per sample serves sensor and judge
+                self.ft_samples.append(self._sense_wrench(held))
                 if self.watch is not None:
-                    self._record_contacts(self.watch)
+                    self._record_contacts(self.watch, held)
 
-    def _record_contacts(self, watch: ContactWatch) -> None:
-        ignore = {self.robot, *self.held_bodies()}
+    def _record_contacts(self, watch: ContactWatch, held: set[int]) -> None:
+        ignore = {self.robot, *held}
         for body in ignore:
             for c in self.p.getContactPoints(bodyA=body):
                 if c[2] in ignore or c[9] <= watch.max_force:
@@ -424,7 +425,7 @@ class SimWorld:
         )
         return (left & right) - {self.robot}
 
-    def _sense_wrench(self) -> Wrench:
+    def _sense_wrench(self, held: set[int]) -> Wrench:
         """What the wrist sensor at the flange reads, in base, plus white noise.
 
         The tool is the hand, the fingers and whatever they hold. Its load is the gripper's
@@ -437,7 +438,6 @@ class SimWorld:
         g = np.array([0.0, 0.0, -9.81])
         force = g * self.gripper_mass
         torque = np.cross(np.asarray(self.p.getLinkState(self.robot, self.tcp_link)[0]) - origin, force)
-        held = self.held_bodies()
         loads: list[tuple[np.ndarray, np.ndarray]] = []
         for link in self.gripper_links:
             for c in self.p.getContactPoints(bodyA=self.robot, linkIndexA=link):
