@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from core.catalog import CatalogError, catalog_summary, load_catalog
-from core.config import ConfigError, load_config
+from core.config import ConfigError, DensepackConfig, load_config
 from core.sequencing import SEQUENCES
 
 OBJECTS = Path(__file__).resolve().parents[1] / "core" / "objects"
@@ -21,11 +21,18 @@ def _catalog(args: argparse.Namespace, config):
     return load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
 
 
+def _with_perception(config: DensepackConfig, source: str | None) -> DensepackConfig:
+    """`--perception cameras|oracle` overrides `perception.source` of the config."""
+    if source is None:
+        return config
+    return config.model_copy(update={"perception": config.perception.model_copy(update={"source": source})})
+
+
 def cmd_pack(args: argparse.Namespace) -> int:
     from bench.figures import render_packing
     from core.episode import run_episode
 
-    config = load_config(args.config)
+    config = _with_perception(load_config(args.config), args.perception)
     if args.gui:
         config = config.model_copy(update={"sim": config.sim.model_copy(update={"gui": True})})
     catalog = _catalog(args, config)
@@ -69,8 +76,12 @@ def cmd_pack(args: argparse.Namespace) -> int:
         print(
             f"end-to-end success {s['end_to_end_success']}   execution s/object median "
             f"{s['execution_seconds_median']:.1f}   simulated {s['sim_seconds_total']:.0f} s at "
-            f"{s['real_time_factor']:.1f}x real time   failures {s['failures'] or 'none'}"
+            f"{s['real_time_factor']:.1f}x real time   failures {s['failures'] or 'none'}\n"
+            f"perception {s['perception']}: perceive s/object median {s['perception_seconds_median']:.2f}"
         )
+        if s["station_fault"]:
+            print(f"station fault: {s['station_fault']}", file=sys.stderr)
+            return 1
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result.to_json(), indent=2))
@@ -118,7 +129,7 @@ def cmd_bench_planner(args: argparse.Namespace) -> int:
 def cmd_bench_sim(args: argparse.Namespace) -> int:
     from bench.sim_bench import HEADER, run_sim_bench
 
-    config = load_config(args.config)
+    config = _with_perception(load_config(args.config), args.perception)
     catalog = load_catalog(args.catalog or PRINTED, config.container, config.gripper, config.geometry.cloud_spacing)
     print(HEADER)
     run_sim_bench(
@@ -129,6 +140,18 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
         seeds=tuple(int(s) for s in args.seeds.split(",")),
         json_path=args.json,
     )
+    return 0
+
+
+def cmd_bench_perception(args: argparse.Namespace) -> int:
+    from bench.perception_bench import run_perception_bench
+
+    config = load_config(args.config)
+    catalogs = {
+        name: load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
+        for name, path in (("printed", PRINTED), ("ycb", YCB))
+    }
+    run_perception_bench(catalogs, config, trials=args.trials, seed=args.seed, json_path=args.json)
     return 0
 
 
@@ -154,7 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="kinematic: objects go exactly where planned; sim: the pybullet Panda executes each plan",
     )
     pack.add_argument(
-        "--perception", choices=["oracle"], default="oracle", help="sim mode: where C_k and the target pose come from"
+        "--perception",
+        choices=["cameras", "oracle"],
+        help="sim mode: C_k and the staged object from the two RGB-D cameras (the config's default) or ground truth",
     )
     pack.add_argument("--gui", action="store_true", help="sim mode: show the pybullet window")
     pack.add_argument("--json", help="write placements and summary here")
@@ -182,7 +207,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--ablations", default="A0,A2")
     sim.add_argument("--seeds", default="0,1,2,3,4")
     sim.add_argument("--json", help="write the runs and the summary here")
+    sim.add_argument("--perception", choices=["cameras", "oracle"], help="override perception.source")
     sim.set_defaults(func=cmd_bench_sim)
+    perception = bench_sub.add_parser(
+        "perception", help="the camera pipeline against ground truth: calibration, identification, pose, C_k, seconds"
+    )
+    perception.add_argument("--trials", type=int, default=40, help="staged objects, split over both object sets")
+    perception.add_argument("--seed", type=int, default=0)
+    perception.add_argument("--json", help="write the medians, calibrations and trials here")
+    perception.set_defaults(func=cmd_bench_perception)
     return p
 
 

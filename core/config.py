@@ -167,6 +167,49 @@ class StationLayout(_Model):
     wall_thickness: Positive = 0.006
 
 
+class SimCameraConfig(_Model):
+    """A simulated RealSense-like RGB-D camera: pinhole intrinsics, where it truly stands, and its
+    stereo depth noise (error grows with depth squared: sigma_z = z^2 * subpixel / (fx * baseline))."""
+
+    name: str
+    model: str = "D415"
+    width: Annotated[int, Field(ge=16)] = 848
+    height: Annotated[int, Field(ge=16)] = 480
+    fx: Positive = 616.0
+    fy: Positive = 616.0
+    cx: float = 424.0
+    cy: float = 240.0
+    #: true optical centre and the point it looks at, in base (the calibration must find them)
+    position: tuple[float, float, float] = (0.95, -0.30, 0.65)
+    target: tuple[float, float, float] = (0.47, 0.13, 0.0)
+    #: stereo baseline (m) and disparity noise (pixels RMS)
+    baseline: Positive = 0.055
+    subpixel: Positive = 0.08
+    #: valid depth range, metres; outside it the camera returns no depth (0)
+    min_depth: Positive = 0.3
+    max_depth: Positive = 3.0
+    #: pixels next to a depth step larger than this (m) lose their return with `edge_hole_rate`
+    edge_step: Positive = 0.01
+    edge_hole_rate: Annotated[float, Field(ge=0, le=1)] = 0.5
+    #: random loss of returns anywhere
+    dropout_rate: Annotated[float, Field(ge=0, le=1)] = 0.003
+    #: colour noise, grey levels RMS
+    color_noise: NonNegative = 2.0
+
+
+# on the far side of the table from the robot, left and right, so the arm at home hides nothing
+D415 = SimCameraConfig(name="d415", model="D415", position=(0.95, -0.30, 0.65), target=(0.47, 0.13, 0.0))
+D455 = SimCameraConfig(
+    name="d455",
+    model="D455",
+    fx=426.0,
+    fy=426.0,
+    baseline=0.095,
+    position=(0.95, 0.60, 0.65),
+    target=(0.47, 0.13, 0.0),
+)
+
+
 class SimConfig(_Model):
     """The pybullet station (robot/sim)."""
 
@@ -192,6 +235,8 @@ class SimConfig(_Model):
     #: objects whose volume is below this fraction of their convex hull are decomposed (vhacd)
     convex_ratio: Annotated[float, Field(gt=0, le=1)] = 0.92
     layout: StationLayout = StationLayout()
+    #: two RGB-D cameras on opposite sides of the workspace
+    cameras: tuple[SimCameraConfig, ...] = (D415, D455)
 
 
 class ExecutionConfig(_Model):
@@ -239,6 +284,56 @@ class ExecutionConfig(_Model):
     hold_fraction: Annotated[float, Field(gt=0, le=1)] = 0.8
 
 
+class MarkerConfig(_Model):
+    """The ArUco marker fixed on the table: the calibration target of every camera."""
+
+    dictionary: str = "DICT_4X4_50"
+    id: Annotated[int, Field(ge=0)] = 7
+    #: side of the black square, metres
+    length: Positive = 0.16
+    #: marker centre (base; z is the printed sheet's surface) and its yaw about base z
+    position: tuple[float, float, float] = (0.72, 0.13, 0.0005)
+    yaw: float = 0.0
+
+
+class PerceptionConfig(_Model):
+    """The perception pipeline (core/perception), shared by simulated and real cameras."""
+
+    #: "cameras": the RGB-D pipeline; "oracle": the simulator's ground truth plus noise (sim only)
+    source: Literal["cameras", "oracle"] = "cameras"
+    marker: MarkerConfig = MarkerConfig()
+    #: frames per camera averaged for calibration and for each perceive step
+    calibration_captures: Annotated[int, Field(ge=1)] = 10
+    captures: Annotated[int, Field(ge=1)] = 10
+    #: a pixel keeps its depth when at least this fraction of the captures returned one
+    min_valid_fraction: Annotated[float, Field(gt=0, le=1)] = 0.5
+    #: a camera whose averaged depth covers less than this fraction of its pixels is faulted
+    min_depth_coverage: Annotated[float, Field(ge=0, le=1)] = 0.2
+    #: merged clouds are voxel-downsampled to this, metres
+    voxel: Positive = 0.002
+    #: table plane: RANSAC inlier distance (m) and iterations; points this close above it go too
+    plane_distance: Positive = 0.004
+    plane_iterations: Annotated[int, Field(ge=10)] = 300
+    #: container crop: this far inside the walls and above the floor, metres
+    container_inset: NonNegative = 0.003
+    container_floor_clearance: NonNegative = 0.003
+    #: staging crop: the staging area grown by this on each side, metres
+    staging_margin: NonNegative = 0.11
+    #: DBSCAN neighbourhood (m) and core-point count for the staging clusters
+    dbscan_eps: Positive = 0.008
+    dbscan_min_points: Annotated[int, Field(ge=1)] = 10
+    #: clusters with fewer points are noise, not objects
+    min_cluster_points: Annotated[int, Field(ge=1)] = 150
+    #: identification: initial yaws per catalog object, ICP correspondence distance and iterations
+    icp_yaws: Annotated[int, Field(ge=1)] = 12
+    icp_max_distance: Positive = 0.015
+    icp_iterations: Annotated[int, Field(ge=1)] = 40
+    #: model surface samples spacing for matching, metres
+    model_spacing: Positive = 0.002
+    #: best Chamfer (m, symmetric mean) above this: "unrecognised object"
+    unrecognised_chamfer: Positive = 0.004
+
+
 class DensepackConfig(_Model):
     container: ContainerConfig = ContainerConfig()
     gripper: GripperConfig = GripperConfig()
@@ -250,6 +345,7 @@ class DensepackConfig(_Model):
     push: PushConfig = PushConfig()
     execution: ExecutionConfig = ExecutionConfig()
     sim: SimConfig = SimConfig()
+    perception: PerceptionConfig = PerceptionConfig()
 
 
 class ConfigError(ValueError):

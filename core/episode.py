@@ -59,6 +59,8 @@ class Placement:
     execution_seconds: float = 0.0  # wall seconds executing (physics and skills)
     sim_seconds: float = 0.0  # simulated seconds of that execution
     detail: str = ""  # what went wrong, in words, when `failure` is set
+    perceived_id: str | None = None  # what perception identified in the staging area
+    perception_seconds: float = 0.0  # wall seconds of the perceive step (part of scene_seconds)
 
 
 def make_placement(

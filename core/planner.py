@@ -43,6 +43,11 @@ class PlanResult:
     evaluations: int
     history: list[float] = field(default_factory=list)  # best score after each generation
 
+    @classmethod
+    def unplanned(cls, object_id: str, planner: str) -> PlanResult:
+        """The record of a placement that never reached the planner (e.g. perception failed)."""
+        return cls(object_id, planner, np.eye(4), np.zeros(5), 0.0, float("inf"), {}, False, 0.0, 0.0, 0.0, 0.0, 0, 0)
+
 
 def search_scale(config: DensepackConfig) -> tuple[np.ndarray, np.ndarray]:
     """Normalised search space u -> x = centre + u * scale; sigma0 is measured in u.

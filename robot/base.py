@@ -23,6 +23,10 @@ class NotConnectedError(DeviceError):
     pass
 
 
+class CameraFault(DeviceError):
+    """A camera that gives no usable image (no depth, no frames)."""
+
+
 class UnreachablePoseError(DeviceError):
     """A commanded pose that the arm cannot reach (IK failure, joint limits, workspace bounds)."""
 
@@ -180,10 +184,11 @@ class ForceTorqueSensor(Protocol):
 
 @dataclass(frozen=True)
 class CameraFrame:
-    """One RGB-D capture: colour (H, W, 3) uint8, depth (H, W) metres (0 = no return)."""
+    """One RGB-D capture: colour (H, W, 3) uint8, depth (H, W) metres (0 = no return), depth
+    aligned to colour; a stream not asked for is None."""
 
-    color: np.ndarray
-    depth: np.ndarray
+    color: np.ndarray | None
+    depth: np.ndarray | None
     K: np.ndarray  # (3, 3) intrinsics
     t: float
 
@@ -195,6 +200,8 @@ class Camera(Protocol):
     @property
     def is_connected(self) -> bool: ...
 
-    def capture(self) -> CameraFrame: ...
+    def capture(self, *, color: bool = True, depth: bool = True) -> CameraFrame: ...
 
-    def captures(self, count: int) -> Iterator[CameraFrame]: ...
+    def captures(self, count: int, *, color: bool = True, depth: bool = True) -> Iterator[CameraFrame]:
+        """`count` consecutive captures."""
+        ...

@@ -27,11 +27,14 @@ from core.episode import (
     summarise,
 )
 from core.geometry import transform_points
+from core.perception.errors import CalibrationError, NoObjectFound, UnrecognisedObject
+from core.planner import PlanResult
 from core.push import PushOutcome
 from core.scene import build_container_state
-from robot.base import DeviceError, UnreachablePoseError
+from robot.base import CameraFault, DeviceError, UnreachablePoseError
+from robot.perception import Perception
 from robot.sim.drivers import SimArm, SimForceTorqueSensor, SimGripper
-from robot.sim.oracle import OraclePerception
+from robot.sim.rig import sim_perception
 from robot.sim.world import ContactWatch, SimWorld
 from robot.skills import (
     Station,
@@ -48,6 +51,24 @@ from robot.skills import (
 SETTLED_SPEED = 2e-3
 #: a contact this strong (N) between the carried tool and anything else is an approach collision
 APPROACH_CONTACT_FORCE = 2.0
+
+
+def stage_object(world: SimWorld, key: str, obj: CatalogObject, rng: np.random.Generator) -> None:
+    """Drop `obj` upright at a random yaw with its footprint centre at a random point of the staging
+    area (mesh origins can lie anywhere), and let it settle into a stable pose."""
+    lay = world.config.sim.layout
+    a = rng.uniform(-np.pi, np.pi)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    centre = np.r_[obj.mesh.bounds.mean(axis=0)[:2], 0.0]
+    goal = np.asarray(lay.staging_center) + rng.uniform(-1, 1, 2) * np.asarray(lay.staging_half_size)
+    T[:2, 3] = goal - (T[:3, :3] @ centre)[:2]
+    T[2, 3] = -float(obj.mesh.vertices[:, 2].min()) + 0.002
+    world.add_object(key, obj, T)
+    for _ in range(100):
+        world.step(12)
+        if world.object_speed(key) < SETTLED_SPEED:
+            break
 
 
 @dataclass
@@ -84,9 +105,17 @@ class PhysicsEpisode:
         for device in (self.arm, self.gripper, self.ft):
             device.connect()
         self.station = Station(self.arm, self.gripper, self.ft, self.world.T_base_ws, config)
-        self.perception = OraclePerception(self.world, seed=seed + 7)
+        self._perception: Perception | None = None
         self.judge = Judge(self.world, config)
         self.placed: list[str] = []  # world keys of objects released into the container
+
+    @property
+    def perception(self) -> Perception:
+        """The configured perception, the cameras calibrated on first use (CalibrationError names
+        a camera that cannot see the marker)."""
+        if self._perception is None:
+            self._perception = sim_perception(self.world, self.catalog, self.config, seed=self.seed + 7)
+        return self._perception
 
     def close(self) -> None:
         for device in (self.arm, self.gripper, self.ft):
@@ -102,17 +131,7 @@ class PhysicsEpisode:
     # --- staging ----------------------------------------------------------------------------
     def stage(self, key: str, obj: CatalogObject) -> None:
         """Drop the next object at a random position and yaw in the staging area and let it settle."""
-        lay = self.config.sim.layout
-        a = self.rng.uniform(-np.pi, np.pi)
-        T = np.eye(4)
-        T[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
-        T[:2, 3] = np.asarray(lay.staging_center) + self.rng.uniform(-1, 1, 2) * np.asarray(lay.staging_half_size)
-        T[2, 3] = -float(obj.mesh.vertices[:, 2].min()) + 0.002
-        self.world.add_object(key, obj, T)
-        for _ in range(100):
-            self.world.step(12)
-            if self.world.object_speed(key) < SETTLED_SPEED:
-                break
+        stage_object(self.world, key, obj, self.rng)
 
     def _discard(self, key: str) -> None:
         if key in self.world.objects and key not in self.placed:
@@ -132,9 +151,25 @@ class PhysicsEpisode:
         key = f"{k}:{obj.id}"
         self.stage(key, obj)
         t0 = time.perf_counter()
-        cloud = self.perception.container_cloud(self.placed)
-        T_base_obj_seen = self.perception.staged_pose(key)
-        state = build_container_state(cloud, self.config, device=self.config.cma.device)
+        try:
+            percept = self.perception.perceive()  # a CameraFault is a station fault: run() stops
+        except (NoObjectFound, UnrecognisedObject) as err:
+            self._discard(key)
+            why = "unrecognised object" if isinstance(err, UnrecognisedObject) else "no object found"
+            return self._unplanned(obj, planner, why, str(err), time.perf_counter() - t0)
+        seen = percept.target
+        if obj.id not in seen.same_shape:
+            self._discard(key)
+            return self._unplanned(
+                obj,
+                planner,
+                "misidentified",
+                f"staged {obj.id!r}, perception saw {seen.object_id!r} (Chamfer {seen.chamfer * 1000:.1f} mm)",
+                percept.seconds,
+                perceived_id=seen.object_id,
+            )
+        T_base_obj_seen = seen.T_base_obj
+        state = build_container_state(percept.container_cloud, self.config, device=self.config.cma.device)
         t1 = time.perf_counter()
         plan, _ = plan_one(
             obj, state, self.config, bodies, planner=planner, ablation=ablation, seed=self.seed * 1000 + k
@@ -155,6 +190,8 @@ class PhysicsEpisode:
                 detail=detail,
                 execution_seconds=time.perf_counter() - t_exec,
                 sim_seconds=self.world.time - sim0,
+                perceived_id=seen.object_id,
+                perception_seconds=percept.seconds,
                 **extra,
             )
 
@@ -237,6 +274,15 @@ class PhysicsEpisode:
             planned_tcp_height=descent.planned_z - ws_z,
         )
 
+    def _unplanned(
+        self, obj: CatalogObject, planner: str, failure: str, detail: str, seconds: float, **extra: object
+    ) -> Placement:
+        """A placement that perception stopped before planning; nothing moved."""
+        plan = PlanResult.unplanned(obj.id, planner)
+        return make_placement(
+            obj, plan, planner, plan.T_ws_obj, failure, seconds, [], detail=detail, perception_seconds=seconds, **extra
+        )
+
     # --- the episode ---------------------------------------------------------------------------
     def run(
         self,
@@ -250,8 +296,13 @@ class PhysicsEpisode:
         objects = self.catalog.resolve(order)  # unknown ids fail here, before any motion
         bodies = BodyCache(self.config)
         placements: list[Placement] = []
+        station_fault: str | None = None
         for k, obj in enumerate(objects):
-            p = self.place(k, obj, bodies, planner, ablation)
+            try:
+                p = self.place(k, obj, bodies, planner, ablation)
+            except (CalibrationError, CameraFault) as err:
+                station_fault = str(err)  # the station cannot see: stop, nothing is guessed
+                break
             fault = self.world.blown_up()
             if fault:
                 p.failure, p.placed, p.detail = "physics fault", False, fault
@@ -266,10 +317,15 @@ class PhysicsEpisode:
         summary = summarise(objects, placed, placements, self.config)
         execution = [p.execution_seconds for p in placements]
         sim = [p.sim_seconds for p in placements]
+        perceive = [p.perception_seconds for p in placements if p.perception_seconds > 0]
         summary.update(
             mode="sim",
+            perception=self.config.perception.source,
+            station_fault=station_fault,
+            perception_seconds_median=float(np.median(perceive)) if perceive else 0.0,
             end_to_end_success=bool(
-                len(placements) == len(objects)
+                station_fault is None
+                and len(placements) == len(objects)
                 and all(p.failure is None for p in placements)
                 and summary["objects_packed"] == len(objects)
             ),

@@ -43,3 +43,10 @@ def printed(config: DensepackConfig) -> Catalog:
 @pytest.fixture(scope="session")
 def ycb(config: DensepackConfig) -> Catalog:
     return _shipped(config, "ycb")
+
+
+@pytest.fixture(scope="session")
+def sim_config(config: DensepackConfig, tmp_path_factory: pytest.TempPathFactory) -> DensepackConfig:
+    """The default config with the simulator's caches (V-HACD, URDF, marker) in a session folder."""
+    cache = str(tmp_path_factory.mktemp("sim-cache"))
+    return config.model_copy(update={"sim": config.sim.model_copy(update={"cache_dir": cache})})

@@ -1,15 +1,21 @@
 """Oracle perception: what the cameras would report, taken from the simulator's ground truth.
 
-C_k is the union of the placed objects' surface clouds at their true poses; the staged object's
-pose is the truth plus configurable noise, so perception drift is present. The perception
-pipeline (two RGB-D cameras) replaces it; the oracle stays as a switch.
+C_k is the union of the surface clouds of the objects lying in the container, at their true
+poses; the staged object (the one in the staging area) is reported with its true id and its true
+pose plus configurable noise, so perception drift is present. `--perception oracle` selects it;
+the camera pipeline (robot/perception.py) is the default.
 """
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from core.geometry import transform_points
+from core.perception.errors import NoObjectFound
+from core.perception.identify import Identification
+from robot.perception import Percept, container_box, staging_box
 from robot.sim.world import SimWorld
 
 
@@ -19,6 +25,21 @@ class OraclePerception:
     def __init__(self, world: SimWorld, seed: int = 0) -> None:
         self.world = world
         self.rng = np.random.default_rng(seed)
+
+    def _where(self) -> tuple[list[str], list[str]]:
+        """World keys of the objects in the container and of those in the staging area."""
+        T_ws_base = np.linalg.inv(self.world.T_base_ws)
+        clo, chi = container_box(self.world.config)
+        slo, shi = staging_box(self.world.config)
+        placed, staged = [], []
+        for key in self.world.objects:
+            T = self.world.object_pose(key)
+            xy_ws = (T_ws_base @ T)[:2, 3]
+            if np.all(xy_ws >= clo[:2] - 0.01) and np.all(xy_ws <= chi[:2] + 0.01):
+                placed.append(key)
+            elif np.all(T[:2, 3] >= slo) and np.all(T[:2, 3] <= shi):
+                staged.append(key)
+        return placed, staged
 
     def container_cloud(self, keys: list[str]) -> np.ndarray:
         """(N, 3) in ws: the surfaces of the objects `keys` where they truly lie."""
@@ -38,3 +59,13 @@ class OraclePerception:
         centre = np.eye(4)
         centre[:3, 3] = T[:3, 3]
         return centre @ noise @ np.linalg.inv(centre) @ T
+
+    def perceive(self) -> Percept:
+        t0 = time.perf_counter()
+        placed, staged = self._where()
+        if not staged:
+            raise NoObjectFound("no object found in the staging area")
+        key = staged[0]
+        object_id = self.world.objects[key].obj.id
+        target = Identification(object_id, (object_id,), self.staged_pose(key), 0.0, {object_id: 0.0}, 0)
+        return Percept(self.container_cloud(placed), target, time.perf_counter() - t0)

@@ -152,6 +152,8 @@ class SimWorld:
         self.time = 0.0
         self.steps_per_sample = max(round(1.0 / (sim.ft_rate * sim.time_step)), 1)
         self._step_count = 0
+        #: bumped by everything that changes the scene, so cameras know when to render again
+        self.revision = 0
         self.ft_samples: deque[Wrench] = deque(maxlen=1000)
         self._velocity: dict[int, np.ndarray] = {}  # held body -> last sampled velocity (inertia term)
         self.T_base_ws = np.eye(4)
@@ -239,15 +241,26 @@ class SimWorld:
         self.q_velocity = np.array([i[11] for i in info])
 
     # --- objects --------------------------------------------------------------------------
+    def _mesh_digest(self, obj: CatalogObject) -> str:
+        mesh = obj.mesh
+        return hashlib.sha1(
+            np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes()
+            + np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes()
+        ).hexdigest()[:16]
+
+    def _visual_file(self, obj: CatalogObject) -> str:
+        out = cache_root(self.config) / "visual" / f"{self._mesh_digest(obj)}.obj"
+        if not out.exists():
+            out.parent.mkdir(parents=True, exist_ok=True)
+            obj.mesh.export(out)
+        return str(out)
+
     def _collision_file(self, obj: CatalogObject) -> str:
         """An OBJ of convex parts for `obj`, shrunk by pybullet's collision margin, cached by mesh hash.
 
         Near-convex meshes are one hull; concave ones are decomposed by V-HACD."""
         mesh = obj.mesh
-        digest = hashlib.sha1(
-            np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes()
-            + np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes()
-        ).hexdigest()[:16]
+        digest = self._mesh_digest(obj)
         root = cache_root(self.config) / "vhacd"
         root.mkdir(parents=True, exist_ok=True)
         out = root / f"{digest}_parts.obj"
@@ -286,9 +299,11 @@ class SimWorld:
             T_obj_com[:3, 3] = (lo + hi) / 2
             e = hi - lo
             inertia = obj.mass / 12 * np.array([e[1] ** 2 + e[2] ** 2, e[0] ** 2 + e[2] ** 2, e[0] ** 2 + e[1] ** 2])
-        fname = self._collision_file(obj)
-        col = self.p.createCollisionShape(pb.GEOM_MESH, fileName=fname)
-        vis = self.p.createVisualShape(pb.GEOM_MESH, fileName=fname, rgbaColor=list(self.rng.uniform(0.3, 1, 3)) + [1])
+        col = self.p.createCollisionShape(pb.GEOM_MESH, fileName=self._collision_file(obj))
+        # cameras see the true surface, not the convex parts physics uses
+        vis = self.p.createVisualShape(
+            pb.GEOM_MESH, fileName=self._visual_file(obj), rgbaColor=list(self.rng.uniform(0.3, 1, 3)) + [1]
+        )
         ipos, iquat = matrix_to_pose(T_obj_com)
         pos, quat = matrix_to_pose(T_base_obj)  # createMultiBody takes the link frame, not the COM
         body = self.p.createMultiBody(
@@ -310,11 +325,13 @@ class SimWorld:
             rollingFriction=0.0005,
         )
         sim_obj = SimObject(obj, body, T_obj_com)
+        self.revision += 1
         self.objects[key] = sim_obj
         return sim_obj
 
     def remove_object(self, key: str) -> None:
         self.p.removeBody(self.objects.pop(key).body)
+        self.revision += 1
 
     def object_pose(self, key: str) -> np.ndarray:
         """True T_base_obj of a simulated object."""
@@ -327,6 +344,7 @@ class SimWorld:
         pos, quat = matrix_to_pose(T_base_obj @ o.T_obj_com)
         self.p.resetBasePositionAndOrientation(o.body, pos, quat)
         self.p.resetBaseVelocity(o.body, [0, 0, 0], [0, 0, 0])
+        self.revision += 1
 
     def object_speed(self, key: str) -> float:
         lin, ang = self.p.getBaseVelocity(self.objects[key].body)
@@ -371,6 +389,7 @@ class SimWorld:
     def step(self, n: int = 1) -> None:
         for _ in range(n):
             self.p.stepSimulation()
+            self.revision += 1
             self.time += self.dt
             self._step_count += 1
             if self._step_count % self.steps_per_sample == 0:

@@ -58,7 +58,8 @@ def test_optimized_episode_packs_densely_without_overlaps(printed, config):
             if b == a:
                 continue
             pts = transform_points(result.final_poses[b], printed[b].cloud).astype(np.float32)
-            depth = -scene.compute_signed_distance(o3d.core.Tensor(pts)).numpy().min()
+            # the sign is a vote of 9 rays: one ray grazing an edge of the mesh flips it
+            depth = -scene.compute_signed_distance(o3d.core.Tensor(pts), nsamples=9).numpy().min()
             assert depth < config.geometry.contact_skin + 0.001, (a, b, depth)
 
 

@@ -1,4 +1,4 @@
-"""Physics fixtures: a sim config with a per-session cache, and a fresh station per test."""
+"""Physics fixtures: an oracle-perception config and a fresh station per test."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from robot.episode import PhysicsEpisode
 
 
 @pytest.fixture(scope="session")
-def sim_config(config: DensepackConfig, tmp_path_factory: pytest.TempPathFactory) -> DensepackConfig:
-    cache = str(tmp_path_factory.mktemp("sim-cache"))
-    return config.model_copy(update={"sim": config.sim.model_copy(update={"cache_dir": cache})})
+def oracle_config(sim_config: DensepackConfig) -> DensepackConfig:
+    """The sim config with ground-truth perception, for tests about execution rather than sight."""
+    return sim_config.model_copy(update={"perception": sim_config.perception.model_copy(update={"source": "oracle"})})
 
 
 @pytest.fixture

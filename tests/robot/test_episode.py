@@ -14,17 +14,17 @@ def test_unknown_object_fails_before_any_motion(printed, sim_config):
         run_physics_episode(printed, ["support", "teapot"], sim_config)
 
 
-def test_an_unreachable_staging_area_is_a_recorded_failure(printed, sim_config):
-    far = sim_config.sim.layout.model_copy(update={"staging_center": (1.4, 0.0)})
-    config = sim_config.model_copy(update={"sim": sim_config.sim.model_copy(update={"layout": far})})
+def test_an_unreachable_staging_area_is_a_recorded_failure(printed, oracle_config):
+    far = oracle_config.sim.layout.model_copy(update={"staging_center": (1.4, 0.0)})
+    config = oracle_config.model_copy(update={"sim": oracle_config.sim.model_copy(update={"layout": far})})
     result = run_physics_episode(printed, ["l_1", "l_2"], config, seed=1)
     assert [p.failure for p in result.placements] == ["unreachable pose", "unreachable pose"]
     assert "no IK solution" in result.placements[0].detail
     assert result.summary["objects_packed"] == 0 and not result.summary["end_to_end_success"]
 
 
-def test_a_physics_blow_up_ends_the_episode_as_a_recorded_fault(printed, sim_config):
-    with PhysicsEpisode(printed, sim_config, seed=2) as episode:
+def test_a_physics_blow_up_ends_the_episode_as_a_recorded_fault(printed, oracle_config):
+    with PhysicsEpisode(printed, oracle_config, seed=2) as episode:
 
         def fling(p) -> None:
             if len(episode.placed) == 1:  # after the first placement, kick the placed object hard
@@ -38,13 +38,13 @@ def test_a_physics_blow_up_ends_the_episode_as_a_recorded_fault(printed, sim_con
 
 
 @pytest.mark.slow
-def test_optimized_episode_in_physics_succeeds_end_to_end(printed, sim_config):
+def test_optimized_episode_in_physics_succeeds_end_to_end(printed, oracle_config):
     """The whole loop in physics: plan, pick, carry, guarded descent, release, push, judge.
 
     Seed 2 is one the station completes end to end; `densepack bench sim` reports all five
     (the 4-of-5 bar is not met yet: on the other seeds an L finds no stable, gripper-feasible
     pose left at the end)."""
-    result = run_physics_episode(printed, list(SEQUENCES["optimized"]), sim_config, seed=2)
+    result = run_physics_episode(printed, list(SEQUENCES["optimized"]), oracle_config, seed=2)
     s = result.summary
     assert s["end_to_end_success"], [(p.object_id, p.failure, p.detail) for p in result.placements]
     assert s["utilization"] == pytest.approx(1.0) and s["objects_packed"] == 7

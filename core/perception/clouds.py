@@ -1,0 +1,82 @@
+"""Depth to clouds: averaging, back-projection, table removal (RANSAC), crops, clusters (DBSCAN)."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from core.geometry import transform_points
+
+
+def average_depth(frames: np.ndarray, min_valid_fraction: float) -> np.ndarray:
+    """(H, W) mean over the captures (n, H, W) of the returns each pixel got; 0 where fewer than
+    `min_valid_fraction` of the captures returned depth (holes and flicker are dropped, not smeared)."""
+    frames = np.asarray(frames, np.float32)
+    valid = frames > 0
+    count = valid.sum(axis=0)
+    mean = frames.sum(axis=0) / np.maximum(count, 1)
+    mean[count < min_valid_fraction * len(frames)] = 0.0
+    return mean
+
+
+def depth_to_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N, 3) camera-frame points (OpenCV: x right, y down, z forward) of the pixels with depth."""
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    return np.column_stack([x, y, z])
+
+
+def crop_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    keep = np.all((points >= lo) & (points <= hi), axis=1)
+    return points[keep]
+
+
+def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+
+
+def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
+    if len(points) == 0:
+        return np.zeros((0, 3))
+    return np.asarray(_cloud(points).voxel_down_sample(voxel).points)
+
+
+def fit_plane(points: np.ndarray, distance: float, iterations: int, seed: int = 0) -> np.ndarray:
+    """(a, b, c, d) of the dominant plane (RANSAC), normal facing +z: a x + b y + c z + d = 0."""
+    if len(points) < 3:
+        raise ValueError("too few points to fit a plane")
+    o3d.utility.random.seed(seed)
+    plane, _ = _cloud(points).segment_plane(distance, 3, iterations)
+    plane = np.asarray(plane, np.float64)
+    plane /= np.linalg.norm(plane[:3])
+    return -plane if plane[2] < 0 else plane
+
+
+def above_plane(points: np.ndarray, plane: np.ndarray, clearance: float) -> np.ndarray:
+    """The points more than `clearance` above the plane."""
+    return points[points @ plane[:3] + plane[3] > clearance]
+
+
+def clusters(points: np.ndarray, eps: float, min_points: int) -> list[np.ndarray]:
+    """DBSCAN clusters, largest first (noise dropped)."""
+    if len(points) == 0:
+        return []
+    labels = np.asarray(_cloud(points).cluster_dbscan(eps, min_points, print_progress=False))
+    groups = [points[labels == k] for k in range(labels.max() + 1)]
+    return sorted(groups, key=len, reverse=True)
+
+
+def merge_views(views: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """One cloud in `base` from (T_base_cam, camera-frame points) pairs."""
+    parts = [transform_points(T, p) for T, p in views]
+    return np.concatenate(parts) if parts else np.zeros((0, 3))
+
+
+def chamfer(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Mean nearest-neighbour distance a -> b and b -> a (metres)."""
+    if len(a) == 0 or len(b) == 0:
+        return float("inf"), float("inf")
+    return float(cKDTree(b).query(a)[0].mean()), float(cKDTree(a).query(b)[0].mean())

@@ -1,0 +1,31 @@
+"""What perception can fail with; each names what it could not do and why."""
+
+from __future__ import annotations
+
+
+class PerceptionError(RuntimeError):
+    """Perception could not produce what was asked."""
+
+
+class CalibrationError(PerceptionError):
+    """A camera's extrinsics could not be estimated (the marker not visible, a degenerate solve)."""
+
+    def __init__(self, camera: str, reason: str) -> None:
+        super().__init__(f"calibration of camera {camera!r} failed: {reason}")
+        self.camera = camera
+
+
+class NoObjectFound(PerceptionError):
+    """Nothing object-sized in the staging area."""
+
+
+class UnrecognisedObject(PerceptionError):
+    """The staged object matches no catalog object well enough."""
+
+    def __init__(self, best_id: str, chamfer: float, threshold: float) -> None:
+        super().__init__(
+            f"unrecognised object: best match {best_id!r} at Chamfer {chamfer * 1000:.1f} mm "
+            f"(threshold {threshold * 1000:.1f} mm)"
+        )
+        self.best_id = best_id
+        self.chamfer = chamfer

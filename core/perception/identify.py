@@ -1,0 +1,211 @@
+"""Which catalog object lies in the staging area, and where: ICP against every catalog model from
+several initial yaws, scored by a visibility-aware Chamfer distance.
+
+The observed cluster sees only the object's camera-facing surface, so the match registers the
+cluster onto the full model (every observed point has a true partner) and scores it both ways:
+cluster -> model, and the model points the cameras could see (facing one, above the table) ->
+cluster. Objects whose meshes are identical are one model (geometry cannot tell them apart).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+import trimesh
+from scipy.spatial import cKDTree
+
+from core.geometry import transform_points
+from core.perception.errors import UnrecognisedObject
+
+#: model points this close above the table are hidden underneath the object
+HIDDEN_BOTTOM = 0.004
+#: observed points kept for the coarse registration from every initial yaw
+COARSE_POINTS = 300
+#: every this-many model samples make the coarse model
+COARSE_MODEL_STRIDE = 4
+#: stable rests this likely and within this tilt of upright are starting orientations too
+REST_PROBABILITY = 0.1
+REST_TILT = np.radians(30.0)
+
+
+@dataclass
+class ModelCloud:
+    """One catalog shape: its surface samples and normals in the object frame."""
+
+    ids: tuple[str, ...]  # catalog ids with this exact mesh, first is reported
+    points: np.ndarray  # (N, 3)
+    normals: np.ndarray  # (N, 3)
+    rests: list[np.ndarray]  # (3, 3) starting orientations: as modelled, and near-upright rests
+    tree: cKDTree = field(repr=False)
+    target: o3d.geometry.PointCloud = field(repr=False)  # for ICP (point-to-plane)
+    coarse: ModelCloud | None = field(default=None, repr=False)  # thinned, for the coarse stage
+
+
+@dataclass
+class Identification:
+    object_id: str
+    same_shape: tuple[str, ...]  # every catalog id that shares the matched mesh
+    T_base_obj: np.ndarray
+    chamfer: float  # metres, symmetric mean of the two directions
+    scores: dict[str, float]  # best Chamfer per model (its first id)
+    points: int  # observed points used
+
+
+def mesh_digest(mesh: trimesh.Trimesh) -> str:
+    return hashlib.sha1(
+        np.ascontiguousarray(mesh.vertices, np.float64).tobytes() + np.ascontiguousarray(mesh.faces, np.int64).tobytes()
+    ).hexdigest()
+
+
+def model_library(meshes: Sequence[tuple[str, trimesh.Trimesh]], spacing: float, seed: int = 0) -> list[ModelCloud]:
+    """Surface samples (one per spacing^2 of area) of every distinct mesh among (id, mesh) pairs."""
+    groups: dict[str, list[tuple[str, trimesh.Trimesh]]] = {}
+    for object_id, mesh in meshes:
+        groups.setdefault(mesh_digest(mesh), []).append((object_id, mesh))
+    models = []
+    for members in groups.values():
+        mesh = members[0][1]
+        count = max(int(mesh.area / spacing**2), 200)
+        points, faces = trimesh.sample.sample_surface(mesh, count, seed=seed)
+        normals = np.asarray(mesh.face_normals)[faces]
+        ids, rests = tuple(i for i, _ in members), resting_orientations(mesh)
+        model = _model(ids, points, normals, rests)
+        thin = slice(None, None, COARSE_MODEL_STRIDE)
+        model.coarse = _model(ids, points[thin], normals[thin], rests)
+        models.append(model)
+    return models
+
+
+def _model(ids: tuple[str, ...], points: np.ndarray, normals: np.ndarray, rests: list[np.ndarray]) -> ModelCloud:
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    target.normals = o3d.utility.Vector3dVector(normals)
+    return ModelCloud(ids, points, normals, rests, cKDTree(points), target)
+
+
+def resting_orientations(mesh: trimesh.Trimesh) -> list[np.ndarray]:
+    """Where a staged object can start from: upright as modelled, plus the stable rests (trimesh's
+    quasi-static estimate) within REST_TILT of it that are likely, e.g. a banana rolled onto its side."""
+    rests = [np.eye(3)]
+    if mesh.is_watertight:
+        transforms, probabilities = mesh.compute_stable_poses(n_samples=1)
+        for T, prob in zip(transforms, probabilities, strict=True):
+            R = np.asarray(T)[:3, :3]
+            tilt = np.arccos(np.clip(R[2, 2], -1.0, 1.0))
+            if prob >= REST_PROBABILITY and tilt <= REST_TILT and all(_tilt_between(R, Q) > 0.09 for Q in rests):
+                rests.append(R)
+    return rests
+
+
+def _tilt_between(R: np.ndarray, Q: np.ndarray) -> float:
+    """Angle between the directions the two orientations turn the object's z axis to (yaw is free)."""
+    return float(np.arccos(np.clip(R[2] @ Q[2], -1.0, 1.0)))
+
+
+def visible_points(model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float) -> np.ndarray:
+    """Model points (base) that face at least one viewpoint and are not under the object."""
+    p = transform_points(T_base_obj, model.points)
+    n = model.normals @ T_base_obj[:3, :3].T
+    facing = np.einsum("nk,cnk->cn", n, viewpoints[:, None, :] - p[None]) > 0
+    return p[facing.any(axis=0) & (p[:, 2] > table_z + HIDDEN_BOTTOM)]
+
+
+def _yaw(a: float) -> np.ndarray:
+    R = np.eye(4)
+    R[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    return R
+
+
+def _icp(source: o3d.geometry.PointCloud, model: ModelCloud, T_obj_base: np.ndarray, distance: float, iters: int):
+    return o3d.pipelines.registration.registration_icp(
+        source,
+        model.target,
+        distance,
+        T_obj_base,
+        o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iters),
+    ).transformation
+
+
+def match_model(
+    cluster: np.ndarray,
+    model: ModelCloud,
+    *,
+    table_z: float,
+    viewpoints: np.ndarray,
+    yaws: int,
+    max_distance: float,
+    iterations: int,
+) -> tuple[float, np.ndarray]:
+    """(Chamfer, T_base_obj) of the best registration of `cluster` onto `model` over `yaws` starts.
+
+    Each start stands the model upright on the table at the cluster's xy centre, turned by one
+    yaw; a coarse ICP runs from every start and the best two are refined at a tighter distance."""
+    # the coarse stage works on a thinned cluster: a few hundred points settle the yaw
+    sparse = cluster[:: max(len(cluster) // COARSE_POINTS, 1)]
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cluster))
+    sparse_source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sparse))
+    centre = cluster[:, :2].mean(axis=0)
+    model_centre = model.points[:, :2].mean(axis=0)
+    trees = {len(cluster): cKDTree(cluster), len(sparse): cKDTree(sparse)}
+
+    def score(m: ModelCloud, T_base_obj: np.ndarray, observed: np.ndarray) -> float:
+        seen = visible_points(m, T_base_obj, viewpoints, table_z)
+        forward = m.tree.query(transform_points(np.linalg.inv(T_base_obj), observed))[0].mean()
+        backward = trees[len(observed)].query(seen)[0].mean() if len(seen) else np.inf
+        return float((forward + backward) / 2)
+
+    rough = model.coarse or model
+    coarse = []
+    for R_rest in model.rests:
+        for a in np.arange(yaws) * 2 * np.pi / yaws:
+            T = _yaw(a)
+            T[:3, :3] = T[:3, :3] @ R_rest
+            T[:2, 3] = centre - (T[:3, :3] @ np.r_[model_centre, 0.0])[:2]
+            T[2, 3] = table_z - float((model.points @ T[:3, :3].T)[:, 2].min())
+            T_obj_base = _icp(sparse_source, rough, np.linalg.inv(T), max_distance, max(iterations // 3, 5))
+            T_base_obj = np.linalg.inv(T_obj_base)
+            coarse.append((score(rough, T_base_obj, sparse), T_base_obj))
+    coarse.sort(key=lambda c: c[0])
+    best = (np.inf, np.eye(4))
+    for _, T_base_obj in coarse[:2]:
+        T_fine = np.linalg.inv(_icp(source, model, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
+        s = score(model, T_fine, cluster)
+        if s < best[0]:
+            best = (s, T_fine)
+    return best
+
+
+def identify(
+    cluster: np.ndarray,
+    models: Sequence[ModelCloud],
+    *,
+    table_z: float,
+    viewpoints: np.ndarray,
+    yaws: int,
+    max_distance: float,
+    iterations: int,
+    unrecognised: float,
+) -> Identification:
+    """The catalog shape and pose that explain `cluster` (base) best; UnrecognisedObject when even
+    the best Chamfer exceeds `unrecognised` metres."""
+    results = []
+    for model in models:
+        chamfer, T = match_model(
+            cluster,
+            model,
+            table_z=table_z,
+            viewpoints=np.asarray(viewpoints, np.float64).reshape(-1, 3),
+            yaws=yaws,
+            max_distance=max_distance,
+            iterations=iterations,
+        )
+        results.append((chamfer, T, model))
+    chamfer, T, model = min(results, key=lambda r: r[0])
+    if chamfer > unrecognised:
+        raise UnrecognisedObject(model.ids[0], chamfer, unrecognised)
+    scores = {m.ids[0]: c for c, _, m in results}
+    return Identification(model.ids[0], model.ids, T, chamfer, scores, len(cluster))

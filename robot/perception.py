@@ -1,0 +1,152 @@
+"""The station's perception step: cameras in, C_k and the staged object's id and pose out.
+
+`CameraPerception` runs the core/perception pipeline on any `robot.base.Camera` (simulated or
+RealSense): calibrate each camera on the table marker once, then per step average depth over
+captures, merge both views in `base`, remove the table (RANSAC), crop the container (C_k, in ws)
+and the staging area, cluster it (DBSCAN) and identify the largest cluster (ICP + Chamfer).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from core.catalog import Catalog
+from core.config import DensepackConfig
+from core.geometry import transform_points
+from core.perception.calibration import camera_extrinsics, marker_frame
+from core.perception.clouds import (
+    above_plane,
+    average_depth,
+    clusters,
+    crop_box,
+    depth_to_points,
+    fit_plane,
+    merge_views,
+    voxel_down,
+)
+from core.perception.errors import CalibrationError, NoObjectFound
+from core.perception.identify import Identification, ModelCloud, identify, model_library
+from robot.base import Camera, CameraFault
+
+#: the table plane is fitted on a cloud thinned to this voxel (metres): plenty for a plane
+PLANE_VOXEL = 0.01
+#: at most this many cluster points go into identification
+MAX_MATCH_POINTS = 1500
+
+
+@dataclass
+class Percept:
+    container_cloud: np.ndarray  # (N, 3) C_k in ws
+    target: Identification
+    seconds: float
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class Perception(Protocol):
+    name: str
+
+    def perceive(self) -> Percept:
+        """C_k and the staged object; raises NoObjectFound / UnrecognisedObject / CameraFault."""
+        ...
+
+
+def staging_box(config: DensepackConfig) -> tuple[np.ndarray, np.ndarray]:
+    """xy bounds (base) of where a staged object can lie: the staging area plus a margin."""
+    lay = config.sim.layout
+    half = np.asarray(lay.staging_half_size) + config.perception.staging_margin
+    return np.asarray(lay.staging_center) - half, np.asarray(lay.staging_center) + half
+
+
+def container_box(config: DensepackConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The C_k crop in ws: inside the walls, above the floor, up to a little over the rim."""
+    p, c = config.perception, config.container
+    lo = np.array([p.container_inset, p.container_inset, p.container_floor_clearance])
+    hi = np.array([c.inner[0] - p.container_inset, c.inner[1] - p.container_inset, c.inner[2] + 0.05])
+    return lo, hi
+
+
+class CameraPerception:
+    name = "cameras"
+
+    def __init__(
+        self, cameras: Sequence[Camera], catalog: Catalog, config: DensepackConfig, T_base_ws: np.ndarray, seed: int = 0
+    ) -> None:
+        self.cameras = list(cameras)
+        self.config = config
+        self.T_base_ws = T_base_ws
+        self.seed = seed
+        self.models: list[ModelCloud] = model_library(
+            [(o.id, o.mesh) for o in catalog.objects.values()], config.perception.model_spacing, seed=seed
+        )
+        self.extrinsics: dict[str, np.ndarray] = {}
+        self.T_base_marker = marker_frame(config.perception.marker.position, config.perception.marker.yaw)
+
+    def calibrate(self) -> dict[str, np.ndarray]:
+        """T_base_cam of every camera from the marker; CalibrationError names a camera that fails."""
+        m, p = self.config.perception.marker, self.config.perception
+        for cam in self.cameras:
+            colors = [f.color for f in cam.captures(p.calibration_captures, depth=False) if f.color is not None]
+            K = cam.capture(color=False, depth=False).K
+            self.extrinsics[cam.name] = camera_extrinsics(
+                cam.name, colors, K, self.T_base_marker, dictionary=m.dictionary, marker_id=m.id, length=m.length
+            )
+        return dict(self.extrinsics)
+
+    def _views(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        p = self.config.perception
+        views = []
+        for cam in self.cameras:
+            if cam.name not in self.extrinsics:
+                raise CalibrationError(cam.name, "not calibrated; run calibrate() first")
+            frames = list(cam.captures(p.captures, color=False))
+            depth = average_depth(np.stack([f.depth for f in frames if f.depth is not None]), p.min_valid_fraction)
+            coverage = float(np.mean(depth > 0))
+            if coverage < p.min_depth_coverage:
+                raise CameraFault(f"camera {cam.name!r} returned no depth ({coverage:.0%} of its pixels)")
+            views.append((self.extrinsics[cam.name], depth_to_points(depth, frames[0].K)))
+        return views
+
+    def perceive(self) -> Percept:
+        p = self.config.perception
+        t0 = time.perf_counter()
+        cloud = merge_views(self._views())
+        t1 = time.perf_counter()
+        # the table and what stands on it: a box around container and staging area
+        (slo, shi), (clo, chi) = staging_box(self.config), container_box(self.config)
+        ws_lo, ws_hi = transform_points(self.T_base_ws, clo[None])[0], transform_points(self.T_base_ws, chi[None])[0]
+        lo = np.minimum(np.r_[slo, -0.05], ws_lo) - [0.03, 0.03, 0.0]
+        hi = np.maximum(np.r_[shi, ws_hi[2]], ws_hi) + [0.03, 0.03, 0.0]
+        cloud = crop_box(cloud, lo, hi)
+        plane = fit_plane(voxel_down(cloud, PLANE_VOXEL), p.plane_distance, p.plane_iterations, seed=self.seed)
+        above = above_plane(cloud, plane, p.plane_distance)
+        t2 = time.perf_counter()
+        in_ws = transform_points(np.linalg.inv(self.T_base_ws), above)
+        container = voxel_down(crop_box(in_ws, clo, chi), p.voxel)
+        staged = voxel_down(crop_box(above, np.r_[slo, -np.inf], np.r_[shi, np.inf]), p.voxel)
+        found = [c for c in clusters(staged, p.dbscan_eps, p.dbscan_min_points) if len(c) >= p.min_cluster_points]
+        if not found:
+            raise NoObjectFound(f"no object found in the staging area ({len(staged)} points above the table there)")
+        cluster = found[0]
+        if len(cluster) > MAX_MATCH_POINTS:
+            cluster = cluster[np.random.default_rng(self.seed).choice(len(cluster), MAX_MATCH_POINTS, replace=False)]
+        t3 = time.perf_counter()
+        centre = cluster.mean(axis=0)
+        table_z = -(plane[0] * centre[0] + plane[1] * centre[1] + plane[3]) / plane[2]
+        target = identify(
+            cluster,
+            self.models,
+            table_z=float(table_z),
+            viewpoints=np.array([T[:3, 3] for T in self.extrinsics.values()]),
+            yaws=p.icp_yaws,
+            max_distance=p.icp_max_distance,
+            iterations=p.icp_iterations,
+            unrecognised=p.unrecognised_chamfer,
+        )
+        t4 = time.perf_counter()
+        timings = {"capture": t1 - t0, "table": t2 - t1, "crop_cluster": t3 - t2, "identify": t4 - t3}
+        return Percept(container, target, t4 - t0, timings)

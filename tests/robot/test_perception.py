@@ -1,0 +1,123 @@
+"""Perception in the loop: rendered RGB-D cameras through the real pipeline, against ground truth."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from core.catalog import Catalog
+from core.config import DensepackConfig
+from core.geometry import transform_points
+from core.perception.clouds import chamfer
+from core.perception.errors import CalibrationError, NoObjectFound
+from robot.base import Camera, CameraFault
+from robot.episode import PhysicsEpisode, run_physics_episode, stage_object
+from robot.perception import CameraPerception
+from robot.sim.rig import sim_cameras
+from robot.sim.world import SimWorld, rotation_angle
+
+
+@pytest.fixture(scope="module")
+def rig(printed: Catalog, sim_config: DensepackConfig) -> Iterator[tuple[SimWorld, list, CameraPerception]]:
+    world = SimWorld(sim_config, seed=0)
+    cameras = sim_cameras(world, sim_config, seed=0)
+    perception = CameraPerception(cameras, printed, sim_config, world.T_base_ws)
+    perception.calibrate()
+    yield world, cameras, perception
+    world.close()
+
+
+def _with(config: DensepackConfig, **sections) -> DensepackConfig:
+    return config.model_copy(update=sections)
+
+
+def test_sim_cameras_implement_the_protocol_and_render_metric_depth_on_the_pinhole_model(rig):
+    world, cameras, _ = rig
+    for cam in cameras:
+        assert isinstance(cam, Camera)
+        frame = cam.capture()
+        assert frame.color is not None and frame.color.shape == (cam.spec.height, cam.spec.width, 3)
+        # the marker centre lies on the table top: its pixel's true depth is its camera-frame z
+        p = transform_points(np.linalg.inv(cam.T_base_cam), np.array([world.config.perception.marker.position]))[0]
+        u, v = (cam.K @ p)[:2] / p[2]
+        assert cam.true_depth()[round(v), round(u)] == pytest.approx(p[2], abs=0.002)
+        # the noise grows with the square of depth, as stereo does: a few mm at about 1 m
+        residual = (frame.depth - cam.true_depth())[frame.depth > 0]
+        assert 0.0003 < np.std(residual) < 0.004
+        in_range = (cam.true_depth() > cam.spec.min_depth) & (cam.true_depth() < cam.spec.max_depth)
+        assert 0.9 < np.mean(frame.depth[in_range] > 0) < 0.999  # holes at edges and dropouts, not blank
+
+
+def test_both_cameras_calibrate_on_the_marker_within_3_mm_and_half_a_degree(rig):
+    _, cameras, perception = rig
+    for cam in cameras:
+        T = perception.extrinsics[cam.name]
+        assert np.linalg.norm(T[:3, 3] - cam.T_base_cam[:3, 3]) < 0.003
+        assert np.degrees(rotation_angle(T[:3, :3], cam.T_base_cam[:3, :3])) < 0.5
+
+
+def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, printed):
+    world, _, perception = rig
+    with pytest.raises(NoObjectFound, match="no object found in the staging area"):
+        perception.perceive()
+    duck = printed["duck_1"]
+    T_ws = np.eye(4)
+    T_ws[:3, 3] = [0.07, 0.15, -duck.mesh.vertices[:, 2].min() + 0.001]
+    world.add_object("c:duck", duck, world.T_base_ws @ T_ws)
+    stage_object(world, "s:l_1", printed["l_1"], np.random.default_rng(5))
+    world.step(120)
+    try:
+        percept = perception.perceive()
+        target = percept.target
+        assert target.object_id == "l_1" and target.same_shape == ("l_1", "l_2")
+        truth = world.object_pose("s:l_1")
+        assert np.linalg.norm(target.T_base_obj[:3, 3] - truth[:3, 3]) < 0.005
+        assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 5.0
+        # C_k: the duck's visible surface, in ws, close to where the duck truly is
+        surface = transform_points(np.linalg.inv(world.T_base_ws) @ world.object_pose("c:duck"), duck.cloud)
+        near, _ = chamfer(percept.container_cloud, surface)
+        assert len(percept.container_cloud) > 300 and near < 0.003
+        assert set(percept.timings) == {"capture", "table", "crop_cluster", "identify"}
+    finally:
+        world.remove_object("c:duck")
+        world.remove_object("s:l_1")
+
+
+def test_a_camera_without_depth_is_a_named_camera_fault(rig, printed):
+    world, cameras, perception = rig
+    stage_object(world, "s:duck", printed["duck_1"], np.random.default_rng(1))
+    cameras[1].fault = "no depth"
+    try:
+        with pytest.raises(CameraFault, match=r"camera 'd455' returned no depth \(0% of its pixels\)"):
+            perception.perceive()
+    finally:
+        cameras[1].fault = None
+        world.remove_object("s:duck")
+
+
+def test_a_camera_that_cannot_see_the_marker_fails_calibration_by_name(printed, sim_config):
+    away = sim_config.sim.cameras[1].model_copy(update={"target": (0.47, 2.5, 0.6)})
+    config = _with(sim_config, sim=sim_config.sim.model_copy(update={"cameras": (sim_config.sim.cameras[0], away)}))
+    world = SimWorld(config)
+    try:
+        perception = CameraPerception(sim_cameras(world, config), printed, config, world.T_base_ws)
+        with pytest.raises(CalibrationError, match=r"camera 'd455' failed: marker DICT_4X4_50 #7 not visible"):
+            perception.calibrate()
+        # the same fault in an episode is a recorded station fault, not a crash
+        result = run_physics_episode(printed, ["l_1"], config)
+        assert result.placements == [] and "d455" in result.summary["station_fault"]
+        assert not result.summary["end_to_end_success"]
+    finally:
+        world.close()
+
+
+def test_an_unrecognised_object_is_a_recorded_failure_and_the_episode_goes_on(printed, sim_config):
+    strict = _with(sim_config, perception=sim_config.perception.model_copy(update={"unrecognised_chamfer": 0.0002}))
+    with PhysicsEpisode(printed, strict, seed=4) as episode:
+        result = episode.run(["l_1", "duck_1"])
+    assert [p.failure for p in result.placements] == ["unrecognised object", "unrecognised object"]
+    assert "best match 'l_1' at Chamfer" in result.placements[0].detail
+    assert result.summary["objects_packed"] == 0 and result.summary["station_fault"] is None
+    assert all(key not in episode.placed for key in ("0:l_1", "1:duck_1"))
