@@ -334,6 +334,29 @@ class PerceptionConfig(_Model):
     unrecognised_chamfer: Positive = 0.004
 
 
+class NetFTConfig(_Model):
+    """An ATI Net F/T box on the wrist (robot/real/netft.py)."""
+
+    #: the box's address; no default: it lives in the station's config file (config/panda.yaml)
+    host: str | None = None
+    port: Annotated[int, Field(ge=1, le=65535)] = 49152
+    #: from the box's calibration page (cfgcpf, cfgcpt): counts per newton and per newton-metre
+    counts_per_force: Positive = 1_000_000.0
+    counts_per_torque: Positive = 1_000_000.0
+    #: the box's RDT output rate (Hz) as configured on it
+    rate: Positive = 100.0
+    #: seconds without a sample before the box counts as not answering
+    timeout: Positive = 1.0
+    #: samples averaged by bias()
+    bias_samples: Annotated[int, Field(ge=1)] = 20
+
+
+class HardwareConfig(_Model):
+    """The real station's devices (config/panda.yaml sets the addresses)."""
+
+    ft: NetFTConfig = NetFTConfig()
+
+
 class DensepackConfig(_Model):
     container: ContainerConfig = ContainerConfig()
     gripper: GripperConfig = GripperConfig()
@@ -346,6 +369,7 @@ class DensepackConfig(_Model):
     execution: ExecutionConfig = ExecutionConfig()
     sim: SimConfig = SimConfig()
     perception: PerceptionConfig = PerceptionConfig()
+    hardware: HardwareConfig = HardwareConfig()
 
 
 class ConfigError(ValueError):

@@ -1,0 +1,161 @@
+"""ATI Net F/T over UDP RDT: a small client for the box's raw data transfer protocol.
+
+The box answers a 8-byte request (header 0x1234, command, sample count; big-endian) with
+36-byte records: RDT sequence, F/T sequence, status word, then Fx Fy Fz Tx Ty Tz as signed
+counts. Counts become newtons and newton-metres through the counts-per-force/torque of the
+box's calibration (its web page, or config). A background thread receives the stream; gaps in
+the RDT sequence are counted as lost packets; a box that does not answer within the timeout is
+a DeviceError naming its address.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+
+from core.config import NetFTConfig
+from robot.base import Device, DeviceError, Wrench, requires_connection
+
+HEADER = 0x1234
+CMD_STOP = 0x0000
+CMD_START_STREAMING = 0x0002
+CMD_SET_SOFTWARE_BIAS = 0x0042
+REQUEST = struct.Struct(">HHI")
+RECORD = struct.Struct(">III6i")
+
+
+def request(command: int, count: int = 0) -> bytes:
+    return REQUEST.pack(HEADER, command, count)
+
+
+def parse_record(data: bytes) -> tuple[int, int, int, np.ndarray]:
+    """(rdt sequence, F/T sequence, status, six counts) of one RDT record."""
+    if len(data) != RECORD.size:
+        raise ValueError(f"RDT record must be {RECORD.size} bytes, got {len(data)}")
+    rdt, ft, status, *counts = RECORD.unpack(data)
+    return rdt, ft, status, np.array(counts, np.float64)
+
+
+class NetFTSensor(Device):
+    """Implements robot.base.ForceTorqueSensor on an ATI Net F/T box.
+
+    Wrenches are in the sensor frame unless `rotation` gives R_base_sensor at read time (the
+    station passes the flange orientation times the mounting rotation)."""
+
+    def __init__(self, config: NetFTConfig, rotation: Callable[[], np.ndarray] | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.name = f"ATI Net F/T at {config.host}:{config.port}"
+        self.rate = config.rate
+        self.rotation = rotation
+        self._socket: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._cond = threading.Condition()
+        self._stream: deque[Wrench] = deque(maxlen=4096)
+        self._received = 0
+        self._last_rdt: int | None = None
+        self.lost_packets = 0
+        self.status = 0  # the last non-zero status word (0 = healthy)
+        self._bias = Wrench(np.zeros(3), np.zeros(3), 0.0)
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def connect(self) -> None:
+        if self.config.host is None:
+            raise DeviceError("ATI Net F/T: hardware.ft.host is not set in the config")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.settimeout(self.config.timeout)
+        try:
+            sock.connect((self.config.host, self.config.port))
+            sock.send(request(CMD_START_STREAMING))
+            first = sock.recv(RECORD.size * 4)
+        except (TimeoutError, OSError) as err:
+            sock.close()
+            reason = "did not answer" if isinstance(err, TimeoutError) else f"is unreachable ({err})"
+            raise DeviceError(f"{self.name} {reason} within {self.config.timeout:.1f} s") from None
+        self._socket = sock
+        self._running = True
+        self._ingest(first)
+        self._thread = threading.Thread(target=self._receive, name="netft-rdt", daemon=True)
+        self._thread.start()
+        super().connect()
+
+    def disconnect(self) -> None:
+        self._running = False
+        if self._socket is not None:
+            with contextlib.suppress(OSError):  # a box gone away cannot be told to stop
+                self._socket.send(request(CMD_STOP))
+        if self._thread is not None:
+            self._thread.join(timeout=2 * self.config.timeout)
+        if self._socket is not None:
+            self._socket.close()
+        self._socket, self._thread = None, None
+        super().disconnect()
+
+    # --- stream --------------------------------------------------------------------------------
+    def _receive(self) -> None:
+        assert self._socket is not None
+        while self._running:
+            try:
+                data = self._socket.recv(RECORD.size * 4)
+            except TimeoutError:
+                continue  # judged by the reader: samples() times out with a clear error
+            except OSError:
+                break
+            self._ingest(data)
+
+    def _ingest(self, data: bytes) -> None:
+        c = self.config
+        for offset in range(0, len(data) - RECORD.size + 1, RECORD.size):
+            rdt, _, status, counts = parse_record(data[offset : offset + RECORD.size])
+            if self._last_rdt is not None and rdt > self._last_rdt + 1:
+                self.lost_packets += rdt - self._last_rdt - 1
+            self._last_rdt = rdt
+            if status:
+                self.status = status
+            force, torque = counts[:3] / c.counts_per_force, counts[3:] / c.counts_per_torque
+            if self.rotation is not None:
+                R = self.rotation()
+                force, torque = R @ force, R @ torque
+            with self._cond:
+                self._stream.append(Wrench(force, torque, time.monotonic()))
+                self._received += 1
+                self._cond.notify_all()
+
+    def _wait_for(self, total: int, timeout: float) -> None:
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._received >= total, timeout):
+                raise DeviceError(
+                    f"{self.name} stopped streaming: no sample for {timeout:.1f} s "
+                    f"({self.lost_packets} packets lost so far)"
+                )
+
+    @requires_connection
+    def read(self) -> Wrench:
+        """The latest sample, bias removed."""
+        self._wait_for(1, self.config.timeout)
+        with self._cond:
+            return self._stream[-1] - self._bias
+
+    @requires_connection
+    def samples(self, count: int) -> list[Wrench]:
+        """The next `count` samples of the stream, bias removed."""
+        with self._cond:
+            start = self._received
+        self._wait_for(start + count, self.config.timeout + count / self.rate)
+        with self._cond:
+            fresh = list(self._stream)[-(self._received - start) :][:count]
+        return [w - self._bias for w in fresh]
+
+    @requires_connection
+    def bias(self) -> None:
+        """Zero the sensor at the current load: the mean of the next `bias_samples` samples."""
+        self._bias = Wrench(np.zeros(3), np.zeros(3), 0.0)
+        self._bias = Wrench.mean(self.samples(self.config.bias_samples))

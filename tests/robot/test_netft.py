@@ -1,0 +1,118 @@
+"""The ATI Net F/T client against a loopback RDT box with scripted force profiles."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from core.config import NetFTConfig
+from robot.base import DeviceError, ForceTorqueSensor, NotConnectedError
+from robot.real.netft import CMD_START_STREAMING, CMD_STOP, NetFTSensor, parse_record, request
+from robot.skills import force_guard
+from tests.robot.fake_rdt import FakeNetFT
+
+RATE = 500.0
+
+
+def _config(port: int, **kw) -> NetFTConfig:
+    return NetFTConfig(host="127.0.0.1", port=port, rate=RATE, timeout=kw.pop("timeout", 0.5), **kw)
+
+
+def _steady(force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0)):
+    return lambda i: (np.asarray(force, float), np.asarray(torque, float))
+
+
+def test_rdt_messages_round_trip():
+    assert request(CMD_START_STREAMING) == bytes([0x12, 0x34, 0x00, 0x02, 0, 0, 0, 0])
+    record = bytes.fromhex("000000070000000900000000") + np.array([1, -2, 3, -4, 5, -6], ">i4").tobytes()
+    rdt, ft, status, counts = parse_record(record)
+    assert (rdt, ft, status) == (7, 9, 0) and counts.tolist() == [1, -2, 3, -4, 5, -6]
+    with pytest.raises(ValueError, match="RDT record must be 36 bytes, got 35"):
+        parse_record(record[:-1])
+
+
+def test_stream_in_newtons_and_bias_removes_the_resting_load():
+    box = FakeNetFT(_steady((0.5, -1.0, -7.25), (0.01, 0.0, -0.02)), rate=RATE, counts_per_unit=1e6)
+    sensor = NetFTSensor(_config(box.port))
+    try:
+        with pytest.raises(NotConnectedError, match="is not connected"):
+            sensor.read()
+        sensor.connect()
+        assert isinstance(sensor, ForceTorqueSensor)
+        w = sensor.read()
+        assert np.allclose(w.force, [0.5, -1.0, -7.25]) and np.allclose(w.torque, [0.01, 0.0, -0.02])
+        t0 = time.monotonic()
+        batch = sensor.samples(50)
+        assert len(batch) == 50 and time.monotonic() - t0 == pytest.approx(50 / RATE, abs=0.08)
+        sensor.bias()
+        assert np.allclose(sensor.read().force, 0.0, atol=1e-9)
+        assert sensor.lost_packets == 0 and sensor.status == 0
+    finally:
+        sensor.disconnect()
+        box.close()
+    assert box.commands[0] == CMD_START_STREAMING and box.commands[-1] == CMD_STOP
+
+
+def test_a_force_step_trips_the_descent_guard():
+    # 6 N of resting load, then contact adds 4 N along z from sample 150 on
+    box = FakeNetFT(lambda i: (np.array([0.0, 0.0, -6.0 + (4.0 if i >= 150 else 0.0)]), np.zeros(3)), rate=RATE)
+    sensor = NetFTSensor(_config(box.port))
+    try:
+        sensor.connect()
+        reference = sensor.read()
+        guard = force_guard(sensor, reference, 3.0, (2,))
+        polls = 0
+        while not guard():
+            polls += 1
+            sensor.samples(1)
+            assert polls < 400, "the guard never tripped"
+        assert sensor.read().force[2] == pytest.approx(-2.0)
+    finally:
+        sensor.disconnect()
+        box.close()
+
+
+def test_lost_packets_are_counted_and_a_status_word_is_kept():
+    box = FakeNetFT(
+        _steady((0, 0, 1)), rate=RATE, drop=lambda i: i % 10 == 5, status=lambda i: 0x8001 if i == 30 else 0
+    )
+    sensor = NetFTSensor(_config(box.port))
+    try:
+        sensor.connect()
+        sensor.samples(90)
+        assert 8 <= sensor.lost_packets <= 11
+        assert sensor.status == 0x8001
+    finally:
+        sensor.disconnect()
+        box.close()
+
+
+def test_a_box_that_stops_streaming_is_a_clear_timeout():
+    box = FakeNetFT(_steady(), rate=RATE, silent_after=20)
+    sensor = NetFTSensor(_config(box.port, timeout=0.3))
+    try:
+        sensor.connect()
+        with pytest.raises(DeviceError, match=r"ATI Net F/T at 127\.0\.0\.1:\d+ stopped streaming: no sample for"):
+            sensor.samples(100)
+    finally:
+        sensor.disconnect()
+        box.close()
+
+
+def test_a_box_that_does_not_answer_fails_to_connect_within_the_timeout():
+    quiet = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    quiet.bind(("127.0.0.1", 0))  # a port where nothing answers
+    port = quiet.getsockname()[1]
+    try:
+        sensor = NetFTSensor(_config(port, timeout=0.3))
+        t0 = time.monotonic()
+        with pytest.raises(DeviceError, match=rf"ATI Net F/T at 127\.0\.0\.1:{port} did not answer within 0\.3 s"):
+            sensor.connect()
+        assert time.monotonic() - t0 < 1.0
+    finally:
+        quiet.close()
+    with pytest.raises(DeviceError, match=r"hardware\.ft\.host is not set"):
+        NetFTSensor(NetFTConfig()).connect()
