@@ -351,10 +351,25 @@ class NetFTConfig(_Model):
     bias_samples: Annotated[int, Field(ge=1)] = 20
 
 
+class RealSenseConfig(_Model):
+    """One Intel RealSense camera (robot/real/realsense.py), selected by serial number."""
+
+    name: str
+    serial: str | None = None
+    #: a recorded file (.db3 / .bag) to play back instead of a live camera (offline runs)
+    playback: str | None = None
+    width: Annotated[int, Field(ge=16)] = 848
+    height: Annotated[int, Field(ge=16)] = 480
+    fps: Annotated[int, Field(ge=1)] = 30
+    #: seconds to wait for a frame before the camera counts as not answering
+    timeout: Positive = 2.0
+
+
 class HardwareConfig(_Model):
     """The real station's devices (config/panda.yaml sets the addresses)."""
 
     ft: NetFTConfig = NetFTConfig()
+    cameras: tuple[RealSenseConfig, ...] = ()
 
 
 class DensepackConfig(_Model):

@@ -2,73 +2,37 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from core.geometry import transform_points
-from core.perception.calibration import (
-    camera_extrinsics,
-    detect_marker,
-    marker_corners_3d,
-    marker_frame,
-    mean_pose,
-)
+from core.perception.calibration import camera_extrinsics, detect_marker, marker_frame, mean_pose
 from core.perception.clouds import above_plane, average_depth, clusters, depth_to_points, fit_plane
 from core.perception.errors import CalibrationError, UnrecognisedObject
 from core.perception.identify import identify, model_library, visible_points
 from core.perception.metrics import pose_error, symmetries
-
-K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
-
-
-def _pose(rotvec, t) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-    T[:3, 3] = t
-    return T
+from tests.synthetic import K, marker_image, pose
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return float(np.degrees(Rotation.from_matrix(Ra.T @ Rb).magnitude()))
 
 
-def _marker_image(T_cam_marker: np.ndarray, length: float, marker_id: int = 7) -> np.ndarray:
-    """A grey table with the printed marker seen by camera K at T_cam_marker (exact homography)."""
-    side = 600
-    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), marker_id, side)
-    corners = transform_points(T_cam_marker, marker_corners_3d(length))
-    pixels = (corners @ K.T)[:, :2] / corners[:, 2:]
-    src = np.array([[0, 0], [side, 0], [side, side], [0, side]], np.float32) - 0.5
-    H = cv2.getPerspectiveTransform(src, pixels.astype(np.float32))
-    image = np.full((480, 640), 140, np.uint8)
-    warped = cv2.warpPerspective(marker, H, (640, 480), flags=cv2.INTER_AREA, borderValue=0)
-    mask = cv2.warpPerspective(np.full_like(marker, 255), H, (640, 480), flags=cv2.INTER_AREA, borderValue=0)
-    # a white border around the black square, as printed
-    border = cv2.warpPerspective(
-        np.full_like(marker, 255), H @ cv2.getPerspectiveTransform(src, src * 1.3 - 0.15 * side), (640, 480)
-    )
-    image[border > 0] = 255
-    image[mask > 128] = warped[mask > 128]
-    return cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-
-
 def test_mean_pose_recovers_the_pose_that_noisy_estimates_scatter_around():
     rng = np.random.default_rng(0)
-    truth = _pose([0.3, -0.2, 1.0], [0.4, 0.1, 0.6])
-    noisy = [truth @ _pose(rng.normal(0, 0.01, 3), rng.normal(0, 0.002, 3)) for _ in range(200)]
+    truth = pose([0.3, -0.2, 1.0], [0.4, 0.1, 0.6])
+    noisy = [truth @ pose(rng.normal(0, 0.01, 3), rng.normal(0, 0.002, 3)) for _ in range(200)]
     mean = mean_pose(noisy)
     assert np.linalg.norm(mean[:3, 3] - truth[:3, 3]) < 0.0005
     assert _angle_deg(mean[:3, :3], truth[:3, :3]) < 0.15
     assert np.allclose(mean[:3, :3] @ mean[:3, :3].T, np.eye(3), atol=1e-9)
 
 
-def test_extrinsics_from_a_marker_image_match_the_camera_pose():
+def test_extrinsics_from_a_marker_image_match_the_camerapose():
     T_base_marker = marker_frame((0.7, 0.1, 0.0), 0.4)
-    T_cam_marker = _pose([2.4, 0.3, 0.2], [0.02, -0.03, 0.75])
-    image = _marker_image(T_cam_marker, 0.16)
+    T_cam_marker = pose([2.4, 0.3, 0.2], [0.02, -0.03, 0.75])
+    image = marker_image(T_cam_marker, 0.16)
     corners = detect_marker(image, "DICT_4X4_50", 7)
     assert corners is not None
     T = camera_extrinsics("cam", [image] * 3, K, T_base_marker, dictionary="DICT_4X4_50", marker_id=7, length=0.16)
@@ -79,7 +43,7 @@ def test_extrinsics_from_a_marker_image_match_the_camera_pose():
 
 def test_a_marker_that_no_capture_shows_is_a_calibration_error_naming_the_camera():
     blank = np.full((480, 640, 3), 140, np.uint8)
-    other = _marker_image(_pose([2.4, 0.3, 0.2], [0.0, 0.0, 0.75]), 0.16, marker_id=3)
+    other = marker_image(pose([2.4, 0.3, 0.2], [0.0, 0.0, 0.75]), 0.16, marker_id=3)
     with pytest.raises(CalibrationError, match=r"camera 'left'.*DICT_4X4_50 #7 not visible in any of 2 captures"):
         camera_extrinsics("left", [blank, other], K, np.eye(4), dictionary="DICT_4X4_50", marker_id=7, length=0.16)
 
@@ -152,7 +116,7 @@ def test_identification_finds_the_shape_and_its_pose_from_a_partial_noisy_view(l
     viewpoints = np.array([[0.9, -0.3, 0.6], [0.9, 0.6, 0.6]])
     assert [m.ids for m in library] == [("box", "twin"), ("cylinder",), ("flat",)]
     for model, yaw in [(library[0], 0.7), (library[2], -2.0)]:
-        truth = _pose([0, 0, yaw], [0.45, 0.38, 0.0])
+        truth = pose([0, 0, yaw], [0.45, 0.38, 0.0])
         got = identify(
             _observe(model, truth, viewpoints, rng),
             library,
@@ -173,7 +137,7 @@ def test_a_shape_unlike_every_model_is_unrecognised_with_its_score(library):
     rng = np.random.default_rng(5)
     sphere = model_library([("ball", trimesh.creation.icosphere(4, 0.05).apply_translation([0, 0, 0.05]))], 0.002)[0]
     viewpoints = np.array([[0.9, -0.3, 0.6], [0.9, 0.6, 0.6]])
-    cluster = _observe(sphere, _pose([0, 0, 0], [0.45, 0.38, 0.0]), viewpoints, rng)
+    cluster = _observe(sphere, pose([0, 0, 0], [0.45, 0.38, 0.0]), viewpoints, rng)
     with pytest.raises(
         UnrecognisedObject, match=r"best match '\w+' at Chamfer \d+\.\d mm \(threshold 4\.0 mm\)"
     ) as err:
@@ -205,11 +169,11 @@ def test_symmetries_of_a_box_a_cylinder_a_sphere_and_an_l():
 def test_pose_error_forgives_a_symmetric_turn_but_not_a_real_one():
     points = trimesh.sample.sample_surface(_box((0.09, 0.05, 0.04)), 6000, seed=0)[0]
     sym = symmetries(points, 0.0003)
-    truth = _pose([0, 0, 0.3], [0.4, 0.3, 0.0])
+    truth = pose([0, 0, 0.3], [0.4, 0.3, 0.0])
     centre = np.eye(4)
     centre[:3, 3] = points.mean(axis=0)
-    half_turn = truth @ centre @ _pose([0, 0, np.pi], [0, 0, 0]) @ np.linalg.inv(centre)
+    half_turn = truth @ centre @ pose([0, 0, np.pi], [0, 0, 0]) @ np.linalg.inv(centre)
     c, a, add_s = pose_error(half_turn, truth, points, sym)
     assert c < 1e-9 and a < 1e-6 and add_s < 0.002
-    c, a, _ = pose_error(truth @ _pose([0, 0, np.radians(10)], [0.003, 0, 0]), truth, points, sym)
+    c, a, _ = pose_error(truth @ pose([0, 0, np.radians(10)], [0.003, 0, 0]), truth, points, sym)
     assert np.degrees(a) == pytest.approx(10.0, abs=1e-6) and c > 0.002
