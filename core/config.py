@@ -365,9 +365,40 @@ class RealSenseConfig(_Model):
     timeout: Positive = 2.0
 
 
+class PandaConfig(_Model):
+    """A Franka Panda through franky-control (robot/real/panda.py)."""
+
+    #: the robot's FCI address; no default: it lives in the station's config file
+    host: str | None = None
+    #: libfranka's real-time scheduling: true needs a PREEMPT_RT kernel (as on the real station)
+    realtime: bool = False
+    #: franky's global relative dynamics factor (velocity, acceleration and jerk), 0-1
+    dynamics_factor: Annotated[float, Field(gt=0, le=1)] = 0.2
+    #: the Panda's Cartesian translation velocity limit, m/s (speeds map to fractions of it)
+    cartesian_speed_limit: Positive = 1.7
+    #: commanded speeds above this are refused, m/s
+    max_speed: Positive = 0.5
+    #: the robot's own collision reflex, set above both guards (descent 3 N, carry 8 N)
+    collision_force: Positive = 40.0
+    collision_torque: Positive = 30.0
+    #: commanded tcp positions must lie in this box (base, metres)
+    workspace_lo: tuple[float, float, float] = (0.15, -0.50, 0.0)
+    workspace_hi: tuple[float, float, float] = (0.85, 0.60, 0.75)
+    #: the home posture, joint radians (the simulator's HOME_Q)
+    home: tuple[float, float, float, float, float, float, float] = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.7853981633974483)
+    #: how often a motion's guard is polled, Hz (the wrist sensor's rate)
+    guard_rate: Positive = 100.0
+    #: the robot's own force reaction fires at this multiple of a guard's threshold: its estimate
+    #: of the external force is coarser than the wrist sensor, so it is the backstop
+    reaction_margin: Annotated[float, Field(ge=1)] = 2.0
+    #: gripper finger speed, m/s
+    gripper_speed: Positive = 0.05
+
+
 class HardwareConfig(_Model):
     """The real station's devices (config/panda.yaml sets the addresses)."""
 
+    panda: PandaConfig = PandaConfig()
     ft: NetFTConfig = NetFTConfig()
     cameras: tuple[RealSenseConfig, ...] = ()
 

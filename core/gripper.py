@@ -18,6 +18,10 @@ from core.config import GripperConfig
 PALM_BAND = 0.025
 
 
+#: the hand is mounted on the Panda flange turned by this about the flange z (radians)
+HAND_YAW = -np.pi / 4
+
+
 class GraspWidthError(ValueError):
     """A jaw width the gripper cannot open to."""
 
@@ -30,6 +34,19 @@ class FinRayGripper:
     def finger_base_z(self) -> float:
         """z (tcp frame, metres) of the palm face where the fingers are mounted."""
         return self.config.pad_offset - self.config.finger_length
+
+    @property
+    def flange_to_tcp(self) -> float:
+        """Distance (metres) from the Panda flange down the tool axis to the tcp."""
+        return self.config.palm[2] - self.finger_base_z
+
+    def T_flange_tcp(self) -> np.ndarray:
+        """The tcp in the flange frame: the hand turned by HAND_YAW, the tcp flange_to_tcp below."""
+        c, s = np.cos(HAND_YAW), np.sin(HAND_YAW)
+        T = np.eye(4)
+        T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+        T[2, 3] = self.flange_to_tcp
+        return T
 
     @property
     def tip_z(self) -> float:

@@ -121,6 +121,7 @@ def force_guard(ft: ForceTorqueSensor, reference: Wrench, threshold: float, axes
     def tripped() -> bool:
         return bool(np.linalg.norm((ft.read().force - reference.force)[idx]) > threshold)
 
+    tripped.force_limit = (axes, threshold)  # type: ignore[attr-defined]  # drivers with a force reaction use it
     return tripped
 
 

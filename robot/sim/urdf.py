@@ -15,13 +15,11 @@ import numpy as np
 import pybullet_data
 
 from core.config import GripperConfig
-from core.gripper import FinRayGripper
+from core.gripper import HAND_YAW, FinRayGripper
 
 #: pybullet's collision margin on convex meshes, metres (robot/sim/world.py shrinks objects by it)
 CONVEX_MARGIN = 0.001
 
-#: Panda flange to hand rotation (the hand is mounted at -45 deg about the flange z)
-HAND_YAW = -np.pi / 4
 HAND_MASS = 0.73
 FINGER_MASS = 0.05
 
@@ -70,7 +68,6 @@ def build_panda_urdf(gripper: GripperConfig, finger_friction: float, spinning_fr
     fingers = {side: hand.finger_mesh(2 * CONVEX_MARGIN, side) for side in (+1, -1)}
     for side, mesh in fingers.items():
         mesh.export(out / f"finger_{'left' if side > 0 else 'right'}.obj")
-    flange_to_tcp = -(hand.finger_base_z - gripper.palm[2])
     # fin-ray compliance: soft pad contacts; friction anchors keep a grasped object from creeping
     pad = (
         f'<contact><friction_anchor/><lateral_friction value="{finger_friction}"/>'
@@ -81,7 +78,7 @@ def build_panda_urdf(gripper: GripperConfig, finger_friction: float, spinning_fr
     parts = [
         _arm_part(Path(pybullet_data.getDataPath())),
         f'<joint name="panda_hand_joint" type="fixed"><parent link="panda_link8"/><child link="panda_hand"/>'
-        f'<origin rpy="0 0 {HAND_YAW}" xyz="0 0 {flange_to_tcp}"/></joint>',
+        f'<origin rpy="0 0 {HAND_YAW}" xyz="0 0 {hand.flange_to_tcp}"/></joint>',
         _mesh_link("panda_hand", out / "palm.obj", HAND_MASS, np.asarray(palm.bounds), "", "0.9 0.9 0.9 1"),
     ]
     for side, name in ((+1, "left"), (-1, "right")):

@@ -1,0 +1,190 @@
+"""The Franka Panda and its gripper through franky-control.
+
+Motions are franky Cartesian (linear) and joint motions. A guarded motion runs asynchronously
+and its guard (the skills' wrist-force check) is polled at the sensor rate; when it trips, the
+motion is preempted by franky's stop. The robot's own collision reflex is set above both guards
+so the guard, not the reflex, ends a contact. Targets outside the configured workspace box, and
+speeds beyond the configured limit, are refused before anything moves. A reflex or a lost
+connection raises DeviceError with the robot's message; `recover()` clears it.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from core.config import GripperConfig, PandaConfig
+from core.gripper import FinRayGripper
+from robot.base import Device, DeviceError, Guard, MotionResult, UnreachablePoseError, requires_connection
+
+
+def _franky() -> Any:  # imported on use: the simulator does not need libfranka
+    try:
+        import franky
+    except ImportError:
+        raise DeviceError("franky-control is not installed: pip install 'densepack[hardware]'") from None
+    return franky
+
+
+class FrankyArm(Device):
+    """Implements robot.base.Arm on a Panda (or franky-sim) at `config.host`."""
+
+    def __init__(self, config: PandaConfig, gripper: GripperConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.name = f"Panda at {config.host}"
+        self.T_flange_tcp = FinRayGripper(gripper).T_flange_tcp()
+        self.robot: Any = None
+
+    # --- lifecycle -------------------------------------------------------------------------------
+    def connect(self) -> None:
+        franky, c = _franky(), self.config
+        if c.host is None:
+            raise DeviceError("Panda: hardware.panda.host is not set in the config")
+        realtime = franky.RealtimeConfig.Enforce if c.realtime else franky.RealtimeConfig.Ignore
+        try:
+            self.robot = franky.Robot(c.host, realtime_config=realtime)
+            self.robot.recover_from_errors()
+            self.robot.relative_dynamics_factor = c.dynamics_factor
+            self.robot.set_collision_behavior([c.collision_torque] * 7, [c.collision_force] * 6)
+        except franky.Exception as err:
+            self.robot = None
+            raise DeviceError(f"{self.name} is unreachable: {err}") from None
+        super().connect()
+
+    def disconnect(self) -> None:
+        self.robot = None
+        super().disconnect()
+
+    # --- frames ---------------------------------------------------------------------------------
+    def _T_ee_tcp(self) -> np.ndarray:
+        """The tcp in franky's configured end-effector frame (flange -> EE from the robot state)."""
+        F_T_EE = np.asarray(self.robot.state.F_T_EE.matrix)
+        return np.linalg.inv(F_T_EE) @ self.T_flange_tcp
+
+    @requires_connection
+    def tcp_pose(self) -> np.ndarray:
+        O_T_EE = np.asarray(self.robot.current_cartesian_state.pose.end_effector_pose.matrix)
+        return O_T_EE @ self._T_ee_tcp()
+
+    def reachable(self, T_base_tcp: np.ndarray) -> bool:
+        """Inside the configured workspace box (the robot's own IK decides the rest)."""
+        p = T_base_tcp[:3, 3]
+        return bool(np.all(p >= self.config.workspace_lo) and np.all(p <= self.config.workspace_hi))
+
+    # --- motion ---------------------------------------------------------------------------------
+    def _run(self, motion: Any, guard: Guard | None, goal: np.ndarray | None) -> MotionResult:
+        franky = _franky()
+        t0 = time.monotonic()
+        stopped = False
+        try:
+            self.robot.move(motion, asynchronous=True)
+            # join with a timeout of one sensor period: the guard is checked between the waits
+            while not self.robot.join_motion(1.0 / self.config.guard_rate):
+                if guard is not None and guard():
+                    # a stop motion takes over from the running one (franky queues it seamlessly)
+                    stop = franky.JointStopMotion() if isinstance(motion, franky.JointMotion) else None
+                    self.robot.move(stop or franky.CartesianStopMotion())
+                    stopped = True
+                    break
+        except franky.Exception as err:
+            raise DeviceError(f"{self.name}: {err} (call recover() before the next motion)") from None
+        T = self.tcp_pose()
+        reached = not stopped and (goal is None or float(np.linalg.norm(T[:3, 3] - goal[:3, 3])) < 0.002)
+        return MotionResult(reached, stopped, T, time.monotonic() - t0)
+
+    def _check(self, T_base_tcp: np.ndarray, speed: float) -> None:
+        if not self.reachable(T_base_tcp):
+            raise UnreachablePoseError(
+                f"{self.name}: tcp position {np.round(T_base_tcp[:3, 3], 3).tolist()} is outside the workspace "
+                f"{list(self.config.workspace_lo)}..{list(self.config.workspace_hi)}"
+            )
+        if speed > self.config.max_speed:
+            raise UnreachablePoseError(f"{self.name}: {speed} m/s is above the configured {self.config.max_speed} m/s")
+
+    @requires_connection
+    def move_linear(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
+        franky = _franky()
+        self._check(T_base_tcp, speed)
+        T_ee = T_base_tcp @ np.linalg.inv(self._T_ee_tcp())
+        factor = min(speed / self.config.cartesian_speed_limit / self.config.dynamics_factor, 1.0)
+        motion = franky.CartesianMotion(
+            franky.Affine(T_ee), franky.ReferenceType.Absolute, relative_dynamics_factor=factor
+        )
+        limit = getattr(guard, "force_limit", None)
+        if limit is not None:
+            # the fast guard: the robot's own external-force estimate switches to a stop motion in
+            # its 1 kHz loop; the polled wrist reading is the slower, more precise one
+            axes, threshold = limit
+            measures = [franky.Measure.FORCE_X, franky.Measure.FORCE_Y, franky.Measure.FORCE_Z]
+            for axis in axes:
+                fast = threshold * self.config.reaction_margin
+                condition = (measures[axis] > fast) | (measures[axis] < -fast)
+                motion.add_reaction(franky.Reaction(condition, franky.CartesianStopMotion()))
+        return self._run(motion, guard, T_base_tcp)
+
+    @requires_connection
+    def move_to(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
+        """Free-space move at `speed` (a fraction of the joint limits, as for the simulator): franky
+        runs it as a Cartesian motion and the robot solves the posture on its way."""
+        linear = min(speed, 1.0) * self.config.max_speed
+        return self.move_linear(T_base_tcp, linear, guard)
+
+    @requires_connection
+    def home(self, speed: float) -> MotionResult:
+        franky = _franky()
+        motion = franky.JointMotion(np.asarray(self.config.home), relative_dynamics_factor=min(speed, 1.0))
+        return self._run(motion, None, None)
+
+    @requires_connection
+    def stop(self) -> None:
+        self.robot.stop()
+
+    @requires_connection
+    def recover(self) -> None:
+        self.robot.recover_from_errors()
+
+    def joint_positions(self) -> np.ndarray:
+        return np.asarray(self.robot.current_joint_positions)
+
+
+class FrankyGripper(Device):
+    """Implements robot.base.Gripper on the Franka Hand through franky.Gripper."""
+
+    def __init__(self, config: PandaConfig, gripper: GripperConfig) -> None:
+        super().__init__()
+        self.config, self.gripper_config = config, gripper
+        self.name = f"Franka Hand at {config.host}"
+        self.hand: Any = None
+
+    def connect(self) -> None:
+        franky = _franky()
+        if self.config.host is None:
+            raise DeviceError("Franka Hand: hardware.panda.host is not set in the config")
+        try:
+            self.hand = franky.Gripper(self.config.host)
+        except franky.Exception as err:
+            raise DeviceError(f"{self.name} is unreachable: {err}") from None
+        super().connect()
+
+    def disconnect(self) -> None:
+        self.hand = None
+        super().disconnect()
+
+    @requires_connection
+    def open(self, width: float) -> None:
+        self.hand.move(min(width, self.gripper_config.max_opening), self.config.gripper_speed)
+
+    @requires_connection
+    def grasp(self, width: float, force: float) -> bool:
+        return bool(self.hand.grasp(width, self.config.gripper_speed, force, epsilon_inner=0.01, epsilon_outer=0.01))
+
+    @requires_connection
+    def is_holding(self) -> bool:
+        return bool(self.hand.is_grasped)
+
+    @requires_connection
+    def width(self) -> float:
+        return float(self.hand.width)
