@@ -155,6 +155,21 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_check_hardware(args: argparse.Namespace) -> int:
+    from robot.real.check import check_hardware
+
+    config = load_config(args.config)
+    checks = check_hardware(config)
+    for c in checks:
+        print(f"{c.device:<14} {'ok' if c.ok else 'UNREACHABLE':<12} {c.seconds:4.1f} s  {c.detail}", flush=True)
+    failed = [c.device for c in checks if not c.ok]
+    print(
+        f"{len(checks) - len(failed)} of {len(checks)} devices answer"
+        + (f"; check {', '.join(failed)}" if failed else "")
+    )
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="densepack", description="Gripper-aware dense packing of irregular objects")
     p.add_argument("--config", help="YAML config (default: config/default.yaml)")
@@ -191,6 +206,11 @@ def build_parser() -> argparse.ArgumentParser:
     show = cat_sub.add_parser("show", help="print each object's extents, volume and grasp")
     show.add_argument("path")
     show.set_defaults(func=cmd_catalog_show)
+
+    check = sub.add_parser(
+        "check-hardware", help="try the real station's devices (--config config/panda.yaml) and report each"
+    )
+    check.set_defaults(func=cmd_check_hardware)
 
     bench = sub.add_parser("bench", help="benchmarks")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)

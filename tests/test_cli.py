@@ -41,3 +41,23 @@ def test_pack_in_sim_mode_refuses_an_unknown_object_before_any_motion(capsys):
     assert main(["pack", "--mode", "sim", "--order", "support,teapot"]) == 2
     err = capsys.readouterr().err
     assert "unknown object id(s) teapot; known ids: support" in err
+
+
+def test_check_hardware_names_every_device_that_does_not_answer(tmp_path, capsys):
+    import time
+
+    config = tmp_path / "loopback.yaml"
+    config.write_text(
+        "hardware:\n"
+        "  panda: {host: 127.0.0.1}\n"
+        "  ft: {host: 127.0.0.1, timeout: 0.5}\n"
+        "  cameras: [{name: d415, serial: '111111111111'}]\n"
+    )
+    t0 = time.monotonic()
+    assert main(["--config", str(config), "check-hardware"]) == 1
+    assert time.monotonic() - t0 < 10
+    out = capsys.readouterr().out
+    assert "panda          UNREACHABLE" in out and "Connection to FCI refused" in out
+    assert "wrist F/T      UNREACHABLE" in out and "127.0.0.1:49152 is unreachable" in out
+    assert "camera d415    UNREACHABLE" in out and "serial 111111111111 is not connected" in out
+    assert "0 of 4 devices answer; check panda, gripper, wrist F/T, camera d415" in out

@@ -78,8 +78,9 @@ class NetFTSensor(Device):
             first = sock.recv(RECORD.size * 4)
         except (TimeoutError, OSError) as err:
             sock.close()
-            reason = "did not answer" if isinstance(err, TimeoutError) else f"is unreachable ({err})"
-            raise DeviceError(f"{self.name} {reason} within {self.config.timeout:.1f} s") from None
+            if isinstance(err, TimeoutError):
+                raise DeviceError(f"{self.name} did not answer within {self.config.timeout:.1f} s") from None
+            raise DeviceError(f"{self.name} is unreachable ({err.strerror or err})") from None
         self._socket = sock
         self._running = True
         self._ingest(first)

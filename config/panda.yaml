@@ -1,0 +1,26 @@
+# The real station: a Franka Panda with the fin-ray gripper, an ATI Net F/T on the wrist and two
+# RealSense cameras. Edit the addresses and serials for your cell; everything not set here comes
+# from config/default.yaml. Try it with:  densepack --config config/panda.yaml check-hardware
+hardware:
+  panda:
+    host: 172.16.0.2              # the robot's FCI address (Desk: Settings > Network)
+    realtime: true                # needs a PREEMPT_RT kernel; false only for testing off the robot
+    dynamics_factor: 0.2          # franky's global velocity/acceleration/jerk factor
+    max_speed: 0.5                # m/s: commanded Cartesian speeds above this are refused
+    collision_force: 40.0         # N: the robot's reflex, above both guards (descent 3 N, carry 8 N)
+    collision_torque: 30.0        # N m
+    workspace_lo: [0.15, -0.50, 0.0]    # m, base: commanded tcp positions outside this box are refused
+    workspace_hi: [0.85, 0.60, 0.75]
+    reaction_margin: 2.0          # the robot's own force reaction fires at 2x a guard's threshold
+  ft:
+    host: 192.168.1.1             # the Net F/T box (factory default address)
+    port: 49152
+    counts_per_force: 1000000     # from the box's calibration page (cfgcpf)
+    counts_per_torque: 1000000    # (cfgcpt)
+    rate: 100                     # Hz, as set on the box's RDT output rate
+    timeout: 1.0
+  cameras:
+    - name: d415
+      serial: "000000000000"      # printed on the camera; `rs-enumerate-devices` lists them
+    - name: d455
+      serial: "000000000000"

@@ -1,0 +1,65 @@
+"""Try every configured device of the real station once and say which answers and which does not."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from core.config import DensepackConfig
+from robot.base import Device, DeviceError
+from robot.real.netft import NetFTSensor
+from robot.real.panda import FrankyArm, FrankyGripper
+from robot.real.realsense import RealSenseCamera
+
+
+@dataclass
+class DeviceCheck:
+    device: str
+    ok: bool
+    detail: str
+    seconds: float
+
+
+def _try(label: str, make: Callable[[], Device], probe: Callable[[Device], str]) -> DeviceCheck:
+    t0 = time.monotonic()
+    try:
+        device = make()
+        device.connect()
+        try:
+            detail = probe(device)
+        finally:
+            device.disconnect()
+        return DeviceCheck(label, True, detail, time.monotonic() - t0)
+    except DeviceError as err:
+        return DeviceCheck(label, False, str(err), time.monotonic() - t0)
+
+
+def check_hardware(config: DensepackConfig) -> list[DeviceCheck]:
+    hw = config.hardware
+    checks = [
+        _try(
+            "panda",
+            lambda: FrankyArm(hw.panda, config.gripper),
+            lambda d: f"tcp at {[round(v, 3) for v in d.tcp_pose()[:3, 3]]}",  # type: ignore[attr-defined]
+        ),
+        _try(
+            "gripper",
+            lambda: FrankyGripper(hw.panda, config.gripper),
+            lambda d: f"width {d.width() * 1000:.0f} mm",  # type: ignore[attr-defined]
+        ),
+        _try(
+            "wrist F/T",
+            lambda: NetFTSensor(hw.ft),
+            lambda d: f"force {[round(v, 2) for v in d.read().force]} N",  # type: ignore[attr-defined]
+        ),
+    ]
+    for cam in hw.cameras:
+        checks.append(
+            _try(
+                f"camera {cam.name}",
+                lambda cam=cam: RealSenseCamera(cam),  # type: ignore[misc]
+                lambda d: f"serial {d.serial}, {d.config.width}x{d.config.height}",  # type: ignore[attr-defined]
+            )
+        )
+    return checks
