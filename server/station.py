@@ -1,0 +1,338 @@
+"""The station state machine: perceive, plan, (approve), execute, verify, per object of an order.
+
+No web framework here: the server, the CLI and the benchmarks drive the same machine. The loop
+runs in a worker thread and calls a `PlacementLoop` (the physics or the real station) phase by
+phase; between phases it passes a checkpoint where operator actions take effect. Every state
+change goes through `TRANSITIONS`; an action the current state does not allow raises
+`ActionRefused` naming the state (the server answers 409), it is never silently dropped.
+
+Modes: auto runs through; supervised stops in awaiting-approval after every plan (approve, or
+reject to replan with a new seed); step stops before every phase until `step`. Pause takes
+effect at the next phase boundary (a motion in progress completes its phase); abort ends the
+order at the next boundary and asks the loop to stop the robot at once.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+
+class State(StrEnum):
+    IDLE = "idle"
+    PERCEIVING = "perceiving"
+    PLANNING = "planning"
+    AWAITING_APPROVAL = "awaiting_approval"
+    EXECUTING = "executing"
+    VERIFYING = "verifying"
+    DONE = "done"
+    FAILED = "failed"
+    PAUSED = "paused"
+    FAULTED = "faulted"
+    ABORTED = "aborted"
+
+
+class Mode(StrEnum):
+    AUTO = "auto"
+    SUPERVISED = "supervised"
+    STEP = "step"
+
+
+class Action(StrEnum):
+    APPROVE = "approve"
+    REJECT = "reject"
+    STEP = "step"
+    PAUSE = "pause"
+    RESUME = "resume"
+    ABORT = "abort"
+
+
+#: execution phases, in order
+PHASES = ("pick", "descend", "release", "push")
+
+ACTIVE = {State.PERCEIVING, State.PLANNING, State.AWAITING_APPROVAL, State.EXECUTING, State.VERIFYING}
+TERMINAL = {State.DONE, State.FAILED, State.ABORTED}
+
+#: every allowed state change; anything else is a bug and raises
+TRANSITIONS: dict[State, set[State]] = {
+    State.IDLE: {State.PERCEIVING, State.ABORTED},
+    State.PERCEIVING: {State.PLANNING, State.VERIFYING, State.FAULTED, State.PAUSED, State.ABORTED},
+    State.PLANNING: {
+        State.AWAITING_APPROVAL,
+        State.EXECUTING,
+        State.VERIFYING,
+        State.FAULTED,
+        State.PAUSED,
+        State.ABORTED,
+    },
+    State.AWAITING_APPROVAL: {State.EXECUTING, State.PLANNING, State.PAUSED, State.ABORTED},
+    State.EXECUTING: {State.EXECUTING, State.VERIFYING, State.FAULTED, State.PAUSED, State.ABORTED},
+    State.VERIFYING: {State.PERCEIVING, State.DONE, State.FAILED, State.FAULTED, State.PAUSED, State.ABORTED},
+    State.PAUSED: ACTIVE | {State.ABORTED},
+    # a fault needs the operator: resume re-perceives (the scene may have changed), abort ends
+    State.FAULTED: {State.PERCEIVING, State.ABORTED},
+    State.DONE: set(),
+    State.FAILED: set(),
+    State.ABORTED: set(),
+}
+
+#: where each operator action is allowed (step also needs the machine to be held for it)
+ALLOWED: dict[Action, set[State]] = {
+    Action.APPROVE: {State.AWAITING_APPROVAL},
+    Action.REJECT: {State.AWAITING_APPROVAL},
+    Action.STEP: ACTIVE | {State.IDLE},  # in step mode the first step starts the order
+    Action.PAUSE: ACTIVE,
+    Action.RESUME: {State.PAUSED, State.FAULTED},
+    Action.ABORT: ACTIVE | {State.IDLE, State.PAUSED, State.FAULTED},
+}
+
+
+class ActionRefused(RuntimeError):
+    """An operator action the current state does not allow."""
+
+    def __init__(self, action: Action, state: State, why: str = "") -> None:
+        super().__init__(f"cannot {action.value} while {state.value}" + (f": {why}" if why else ""))
+        self.action, self.state = action, state
+
+
+class Aborted(Exception):
+    """Raised inside the worker at the next checkpoint after an abort."""
+
+
+class StationFault(Exception):
+    """Raised by a loop when the station cannot go on (a device fault, a blind camera)."""
+
+
+@dataclass
+class PlanOutcome:
+    feasible: bool
+    summary: dict[str, Any]  # what the console shows: pose, score, per-term breakdown
+
+
+class PlacementLoop(Protocol):
+    """What the station drives, one object `k` of the order at a time."""
+
+    def perceive(self, k: int) -> str | None:
+        """Perceive for object k; a recorded failure's category (nothing placed), or None."""
+        ...
+
+    def plan(self, k: int, seed: int, progress: Callable[[dict[str, Any]], None]) -> PlanOutcome: ...
+
+    def execute(self, k: int, phase: str) -> str | None:
+        """Run one execution phase; a failure category ends the placement early, or None."""
+        ...
+
+    def verify(self, k: int, failure: str | None) -> dict[str, Any]:
+        """Judge and record placement k (its failure so far, if any); the placement record."""
+        ...
+
+    def stop(self) -> None:
+        """Stop the robot at once (abort)."""
+        ...
+
+
+@dataclass
+class Snapshot:
+    state: State
+    mode: Mode
+    k: int
+    phase: str | None
+    held: bool  # waiting for step / approval
+    paused_in: State | None
+    fault: str | None
+    last_plan: dict[str, Any] | None
+    placements: list[dict[str, Any]] = field(default_factory=list)
+
+
+class Station:
+    """The state machine around one order; `run()` blocks (call it from a worker thread)."""
+
+    def __init__(
+        self,
+        loop: PlacementLoop,
+        n_objects: int,
+        mode: Mode = Mode.AUTO,
+        *,
+        seed: int = 0,
+        on_event: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.loop, self.n, self.mode, self.seed = loop, n_objects, mode, seed
+        self.on_event = on_event or (lambda e: None)
+        self.state = State.IDLE
+        self.k = 0
+        self.phase: str | None = None
+        self.fault: str | None = None
+        self.last_plan: dict[str, Any] | None = None
+        self.placements: list[dict[str, Any]] = []
+        self._cond = threading.Condition()
+        self._held = False  # the worker waits for step (step mode) or approval
+        self._step_granted = False
+        self._decision: Action | None = None
+        self._paused_in: State | None = None
+        self._pause_requested = False
+        self._abort_requested = False
+        self._resume_requested = False
+
+    # --- operator side -----------------------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        with self._cond:
+            return Snapshot(
+                self.state,
+                self.mode,
+                self.k,
+                self.phase,
+                self._held,
+                self._paused_in,
+                self.fault,
+                self.last_plan,
+                list(self.placements),
+            )
+
+    def act(self, action: Action | str) -> State:
+        """Apply an operator action; ActionRefused when the current state does not allow it."""
+        action = Action(action)
+        with self._cond:
+            state = self.state
+            if state not in ALLOWED[action]:
+                raise ActionRefused(action, state)
+            if action is Action.STEP:
+                if self.mode is not Mode.STEP:
+                    raise ActionRefused(action, state, "not in step mode")
+                if not self._held or self._step_granted:
+                    raise ActionRefused(action, state, "not holding for a step")
+            if action in (Action.APPROVE, Action.REJECT):
+                self._decision = action
+            elif action is Action.STEP:
+                self._step_granted = True
+            elif action is Action.PAUSE:
+                self._pause_requested = True
+            elif action is Action.RESUME:
+                self._resume_requested = True
+            elif action is Action.ABORT:
+                self._abort_requested = True
+            self._cond.notify_all()
+        if action is Action.ABORT and state in ACTIVE:
+            self.loop.stop()
+        return state
+
+    # --- worker side -------------------------------------------------------------------------
+    def _go(self, to: State, **detail: Any) -> None:
+        with self._cond:
+            if to not in TRANSITIONS[self.state]:
+                raise RuntimeError(f"illegal transition {self.state.value} -> {to.value}")
+            previous, self.state = self.state, to
+            self._cond.notify_all()
+        self.on_event(
+            {"type": "state", "from": previous.value, "to": to.value, "k": self.k, "phase": self.phase, **detail}
+        )
+
+    def _wait(self, predicate: Callable[[], bool]) -> None:
+        with self._cond:
+            self._cond.wait_for(lambda: predicate() or self._abort_requested or self._pause_requested)
+
+    def _checkpoint(self, hold_for_step: bool = True) -> None:
+        """Between phases: honour abort, pause (until resume) and, in step mode, wait for step."""
+        while True:
+            if self._abort_requested:
+                raise Aborted
+            if self._pause_requested:
+                with self._cond:
+                    self._pause_requested = False
+                    self._paused_in = self.state
+                self._go(State.PAUSED)
+                with self._cond:
+                    self._cond.wait_for(lambda: self._resume_requested or self._abort_requested)
+                    self._resume_requested = False
+                if self._abort_requested:
+                    raise Aborted
+                resumed, self._paused_in = self._paused_in, None
+                assert resumed is not None
+                self._go(resumed, resumed=True)
+                continue
+            if self.mode is Mode.STEP and hold_for_step:
+                with self._cond:
+                    self._held = True
+                self._wait(lambda: self._step_granted)
+                with self._cond:
+                    self._held = False
+                    granted, self._step_granted = self._step_granted, False
+                if not granted:
+                    continue  # woken by pause or abort: handle it above
+            return
+
+    def _approval(self) -> Action:
+        with self._cond:
+            self._held, self._decision = True, None
+        while True:
+            self._wait(lambda: self._decision is not None)
+            if self._decision is not None:
+                with self._cond:
+                    self._held = False
+                    decision, self._decision = self._decision, None
+                return decision
+            self._checkpoint(hold_for_step=False)  # pause or abort while waiting
+
+    def _place(self, k: int, *, after_fault: bool = False) -> None:
+        self.k, self.phase = k, None
+        if not after_fault:
+            self._checkpoint()
+        self._go(State.PERCEIVING, resumed=after_fault)
+        failure = self.loop.perceive(k)
+        seed = self.seed * 1000 + k
+        while failure is None:
+            self._checkpoint()
+            self._go(State.PLANNING, seed=seed)
+            outcome = self.loop.plan(k, seed, lambda p: self.on_event({"type": "progress", "k": k, **p}))
+            self.last_plan = outcome.summary
+            self.on_event({"type": "plan", "k": k, "feasible": outcome.feasible, "plan": outcome.summary})
+            if not outcome.feasible:
+                failure = "optimizer-infeasible"
+                break
+            if self.mode is Mode.SUPERVISED:
+                self._go(State.AWAITING_APPROVAL)
+                if self._approval() is Action.REJECT:
+                    seed += 7919  # a new seed: another CMA-ES run, another plan
+                    continue
+            break
+        if failure is None:
+            for phase in PHASES:
+                self._checkpoint()
+                self.phase = phase
+                self._go(State.EXECUTING)
+                failure = self.loop.execute(k, phase)
+                self.on_event({"type": "phase", "k": k, "phase": phase, "failure": failure})
+                if failure is not None:
+                    break
+        self._checkpoint()
+        self.phase = None
+        self._go(State.VERIFYING)
+        record = self.loop.verify(k, failure)
+        self.placements.append(record)
+        self.on_event({"type": "placement", "k": k, "placement": record})
+
+    def run(self) -> State:
+        """Pack the order; returns the terminal state (done, failed or aborted)."""
+        k, after_fault = 0, False
+        try:
+            while k < self.n:
+                try:
+                    self._place(k, after_fault=after_fault)
+                    k, after_fault = k + 1, False
+                except StationFault as err:
+                    self.fault = str(err)
+                    self._go(State.FAULTED, fault=self.fault)
+                    with self._cond:
+                        self._cond.wait_for(lambda: self._resume_requested or self._abort_requested)
+                        self._resume_requested = False
+                    if self._abort_requested:
+                        raise Aborted from None
+                    self.fault, after_fault = None, True  # resume: this object again, re-perceived
+        except Aborted:
+            self._go(State.ABORTED)
+            return self.state
+        ok = all(p.get("failure") is None for p in self.placements)
+        self._go(State.DONE if ok else State.FAILED)
+        return self.state

@@ -1,0 +1,195 @@
+"""The station state machine, driven by a scripted placement loop."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from server.station import (
+    PHASES,
+    TRANSITIONS,
+    Action,
+    ActionRefused,
+    Mode,
+    PlanOutcome,
+    State,
+    Station,
+    StationFault,
+)
+
+
+class ScriptedLoop:
+    """Records every call; `failures` scripts what a phase returns, `faults` what raises."""
+
+    def __init__(self, failures=None, faults=None, gate: threading.Event | None = None) -> None:
+        self.calls: list[tuple] = []
+        self.failures = failures or {}
+        self.faults = dict(faults or {})
+        self.gate = gate
+        self.stopped = 0
+
+    def perceive(self, k):
+        self.calls.append(("perceive", k))
+        return self.failures.get(("perceive", k))
+
+    def plan(self, k, seed, progress):
+        self.calls.append(("plan", k, seed))
+        if self.gate is not None:
+            self.gate.wait(5)
+        progress({"generation": 1, "best": 0.5, "sigma": 0.9})
+        return PlanOutcome(self.failures.get(("plan", k)) is None, {"k": k, "seed": seed, "terms": {"volume": 0.1}})
+
+    def execute(self, k, phase):
+        self.calls.append((phase, k))
+        if self.faults.pop((phase, k), None):
+            raise StationFault(f"camera 'd455' returned no depth during {phase}")
+        return self.failures.get((phase, k))
+
+    def verify(self, k, failure):
+        self.calls.append(("verify", k))
+        return {"k": k, "failure": failure}
+
+    def stop(self):
+        self.stopped += 1
+
+
+def _start(station: Station) -> threading.Thread:
+    t = threading.Thread(target=station.run, daemon=True)
+    t.start()
+    return t
+
+
+def _until(station: Station, state: State, held: bool | None = None, timeout: float = 5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        snap = station.snapshot()
+        if snap.state is state and (held is None or snap.held == held):
+            return snap
+        time.sleep(0.002)
+    raise AssertionError(f"station never reached {state} (held={held}); it is {station.snapshot()}")
+
+
+def test_auto_mode_runs_every_phase_in_order_and_ends_done():
+    events = []
+    loop = ScriptedLoop()
+    station = Station(loop, 2, Mode.AUTO, on_event=events.append)
+    assert station.run() is State.DONE
+    states = [e["to"] for e in events if e["type"] == "state"]
+    one = ["perceiving", "planning", *["executing"] * len(PHASES), "verifying"]
+    assert states == one + one + ["done"]
+    assert [c[0] for c in loop.calls[:7]] == ["perceive", "plan", *PHASES, "verify"]
+    assert [e["type"] for e in events if e["type"] in ("progress", "plan", "placement")].count("placement") == 2
+    for a, b in zip(["idle", *states], states, strict=False):
+        assert State(b) in TRANSITIONS[State(a)]
+
+
+def test_a_failed_placement_is_recorded_and_the_order_ends_failed():
+    loop = ScriptedLoop(
+        failures={("perceive", 0): "unrecognised object", ("plan", 1): "x", ("descend", 2): "insertion abort"}
+    )
+    station = Station(loop, 3)
+    assert station.run() is State.FAILED
+    assert [p["failure"] for p in station.placements] == [
+        "unrecognised object",
+        "optimizer-infeasible",
+        "insertion abort",
+    ]
+    assert ("plan", 0, 0) not in loop.calls and ("release", 2) not in loop.calls  # nothing after a failure
+
+
+def test_actions_the_state_does_not_allow_are_refused_naming_it():
+    station = Station(ScriptedLoop(), 1, Mode.AUTO)
+    with pytest.raises(ActionRefused, match="cannot approve while idle"):
+        station.act("approve")
+    with pytest.raises(ActionRefused, match="cannot resume while idle"):
+        station.act(Action.RESUME)
+    station.run()
+    with pytest.raises(ActionRefused, match="cannot abort while done"):
+        station.act("abort")
+    with pytest.raises(ValueError):
+        station.act("dance")
+
+
+def test_supervised_mode_waits_for_approval_and_a_rejection_replans_with_a_new_seed():
+    loop = ScriptedLoop()
+    station = Station(loop, 1, Mode.SUPERVISED, seed=3)
+    worker = _start(station)
+    snap = _until(station, State.AWAITING_APPROVAL, held=True)
+    assert snap.last_plan["seed"] == 3000 and not any(c[0] == "pick" for c in loop.calls)
+    with pytest.raises(ActionRefused, match="cannot step while awaiting_approval: not in step mode"):
+        station.act("step")
+    station.act("reject")
+    deadline = time.monotonic() + 5
+    while sum(c[0] == "plan" for c in loop.calls) < 2 and time.monotonic() < deadline:
+        time.sleep(0.002)
+    _until(station, State.AWAITING_APPROVAL, held=True)
+    seeds = [c[2] for c in loop.calls if c[0] == "plan"]
+    assert len(seeds) == 2 and seeds[1] != seeds[0]
+    station.act("approve")
+    worker.join(5)
+    assert station.state is State.DONE and station.last_plan["seed"] == seeds[1]
+
+
+def test_step_mode_holds_before_every_phase_until_step():
+    loop = ScriptedLoop()
+    station = Station(loop, 1, Mode.STEP)
+    worker = _start(station)
+    steps = 0
+    while worker.is_alive():
+        try:
+            _until(station, station.snapshot().state, held=True, timeout=0.5)
+            station.act("step")
+            steps += 1
+        except (AssertionError, ActionRefused):
+            pass
+    # before perceiving, planning, each of the four phases and verifying
+    assert steps == 7 and station.state is State.DONE
+
+
+def test_pause_takes_effect_at_the_next_boundary_and_resume_continues_where_it_was():
+    gate = threading.Event()
+    loop = ScriptedLoop(gate=gate)
+    events = []
+    station = Station(loop, 1, on_event=events.append)
+    worker = _start(station)
+    _until(station, State.PLANNING)
+    station.act("pause")
+    gate.set()  # the plan finishes; the pause lands before the first phase
+    snap = _until(station, State.PAUSED)
+    assert snap.paused_in is State.PLANNING and not any(c[0] == "pick" for c in loop.calls)
+    with pytest.raises(ActionRefused, match="cannot pause while paused"):
+        station.act("pause")
+    station.act("resume")
+    worker.join(5)
+    assert station.state is State.DONE
+    assert [e["to"] for e in events if e["type"] == "state"][2:4] == ["paused", "planning"]
+
+
+def test_abort_stops_the_robot_and_ends_the_order():
+    gate = threading.Event()
+    loop = ScriptedLoop(gate=gate)
+    station = Station(loop, 3)
+    worker = _start(station)
+    _until(station, State.PLANNING)
+    station.act("abort")
+    assert loop.stopped == 1  # at once, not at the boundary
+    gate.set()
+    worker.join(5)
+    assert station.state is State.ABORTED and not any(c[0] == "pick" for c in loop.calls)
+
+
+def test_a_station_fault_waits_for_the_operator_and_resume_re_perceives_the_same_object():
+    loop = ScriptedLoop(faults={("release", 0): True})
+    station = Station(loop, 2)
+    worker = _start(station)
+    snap = _until(station, State.FAULTED)
+    assert "camera 'd455' returned no depth during release" in snap.fault
+    with pytest.raises(ActionRefused, match="cannot approve while faulted"):
+        station.act("approve")
+    station.act("resume")
+    worker.join(5)
+    assert station.state is State.DONE
+    assert [c for c in loop.calls if c[0] == "perceive"] == [("perceive", 0), ("perceive", 0), ("perceive", 1)]
+    assert len(station.placements) == 2
