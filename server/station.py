@@ -157,9 +157,11 @@ class Station:
         mode: Mode = Mode.AUTO,
         *,
         seed: int = 0,
+        start: int = 0,
         on_event: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         self.loop, self.n, self.mode, self.seed = loop, n_objects, mode, seed
+        self.start = start  # an interrupted order resumes at its first unfinished object
         self.on_event = on_event or (lambda e: None)
         self.state = State.IDLE
         self.k = 0
@@ -315,7 +317,7 @@ class Station:
 
     def run(self) -> State:
         """Pack the order; returns the terminal state (done, failed or aborted)."""
-        k, after_fault = 0, False
+        k, after_fault = self.start, False
         try:
             while k < self.n:
                 try:

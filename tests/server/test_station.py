@@ -7,52 +7,8 @@ import time
 
 import pytest
 
-from server.station import (
-    PHASES,
-    TRANSITIONS,
-    Action,
-    ActionRefused,
-    Mode,
-    PlanOutcome,
-    State,
-    Station,
-    StationFault,
-)
-
-
-class ScriptedLoop:
-    """Records every call; `failures` scripts what a phase returns, `faults` what raises."""
-
-    def __init__(self, failures=None, faults=None, gate: threading.Event | None = None) -> None:
-        self.calls: list[tuple] = []
-        self.failures = failures or {}
-        self.faults = dict(faults or {})
-        self.gate = gate
-        self.stopped = 0
-
-    def perceive(self, k):
-        self.calls.append(("perceive", k))
-        return self.failures.get(("perceive", k))
-
-    def plan(self, k, seed, progress):
-        self.calls.append(("plan", k, seed))
-        if self.gate is not None:
-            self.gate.wait(5)
-        progress({"generation": 1, "best": 0.5, "sigma": 0.9})
-        return PlanOutcome(self.failures.get(("plan", k)) is None, {"k": k, "seed": seed, "terms": {"volume": 0.1}})
-
-    def execute(self, k, phase):
-        self.calls.append((phase, k))
-        if self.faults.pop((phase, k), None):
-            raise StationFault(f"camera 'd455' returned no depth during {phase}")
-        return self.failures.get((phase, k))
-
-    def verify(self, k, failure):
-        self.calls.append(("verify", k))
-        return {"k": k, "failure": failure}
-
-    def stop(self):
-        self.stopped += 1
+from server.station import PHASES, TRANSITIONS, Action, ActionRefused, Mode, State, Station
+from tests.server.scripted import ScriptedLoop
 
 
 def _start(station: Station) -> threading.Thread:

@@ -1,0 +1,214 @@
+"""The REST API under /api and the event WebSocket, over the runner, the store and the catalog.
+
+Every response has a pydantic model (OpenAPI at /docs). An operator action the station's state
+does not allow is answered 409 with the state named; an unknown id 404 naming it; an order with
+unknown catalog ids 422 listing them. With a token configured (DENSEPACK_TOKEN), every route
+but /api/health needs `Authorization: Bearer <token>` (the WebSocket: `?token=`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any, Literal
+
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, WebSocket, WebSocketDisconnect, status
+from pydantic import BaseModel, Field
+
+from core.catalog import Catalog
+from core.sequencing import largest_first
+from server.db import Order
+from server.runner import Runner
+from server.station import Action, ActionRefused
+
+
+class OrderIn(BaseModel):
+    items: list[str] = Field(min_length=1, description="catalog ids, in order")
+    sequencing: Literal["given", "largest-first"] = "given"
+    mode: Literal["auto", "supervised", "step"] = "auto"
+
+
+class OrderOut(BaseModel):
+    id: int
+    items: list[str]
+    sequencing: str
+    mode: str
+    status: str
+    detail: str
+    summary: dict[str, Any] | None
+
+
+class CatalogItem(BaseModel):
+    id: str
+    volume_cm3: float
+    mass: float
+    extents_mm: list[float]
+    grasp_generated: bool
+
+
+class StationOut(BaseModel):
+    state: str
+    mode: str | None
+    order_id: int | None
+    k: int | None
+    phase: str | None
+    held: bool
+    fault: str | None
+    last_plan: dict[str, Any] | None
+
+
+class ActionOut(BaseModel):
+    action: str
+    was: str
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    station: str
+
+
+def _order_out(o: Order) -> OrderOut:
+    return OrderOut(
+        id=o.id,
+        items=o.items,
+        sequencing=o.sequencing,
+        mode=o.mode,
+        status=o.status,
+        detail=o.detail,
+        summary=o.summary,
+    )
+
+
+def create_app(runner: Runner, catalog: Catalog, token: str | None = None) -> FastAPI:
+    store = runner.store
+
+    def authorised(authorization: str | None = Header(default=None)) -> None:
+        if token and authorization != f"Bearer {token}":
+            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing or wrong bearer token")
+
+    api = APIRouter(prefix="/api", dependencies=[Depends(authorised)])
+
+    def get_order(order_id: int) -> Order:
+        order = store.order(order_id)
+        if order is None:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"no order {order_id}")
+        return order
+
+    @api.post("/orders", status_code=status.HTTP_201_CREATED, response_model=OrderOut)
+    def create_order(body: OrderIn) -> OrderOut:
+        unknown = [i for i in body.items if i not in catalog.objects]
+        if unknown:
+            raise HTTPException(
+                status.HTTP_422_UNPROCESSABLE_CONTENT,
+                f"unknown object id(s) {', '.join(unknown)}; known ids: {', '.join(catalog.ids)}",
+            )
+        items = body.items
+        if body.sequencing == "largest-first":
+            items = [o.id for o in largest_first([catalog[i] for i in items])]
+        order = store.add_order(items, body.sequencing, body.mode)
+        runner.notify()
+        return _order_out(order)
+
+    @api.get("/orders", response_model=list[OrderOut])
+    def list_orders() -> list[OrderOut]:
+        return [_order_out(o) for o in store.orders()]
+
+    @api.get("/orders/{order_id}", response_model=OrderOut)
+    def read_order(order_id: int) -> OrderOut:
+        return _order_out(get_order(order_id))
+
+    @api.post("/orders/{order_id}/cancel", response_model=OrderOut)
+    def cancel_order(order_id: int) -> OrderOut:
+        get_order(order_id)
+        try:
+            runner.cancel(order_id)
+        except ValueError as err:
+            raise HTTPException(status.HTTP_409_CONFLICT, str(err)) from None
+        return _order_out(get_order(order_id))
+
+    @api.get("/runs/{order_id}", response_model=list[dict[str, Any]])
+    def read_run(order_id: int) -> list[dict[str, Any]]:
+        get_order(order_id)
+        return store.placements(order_id)
+
+    @api.get("/catalog", response_model=list[CatalogItem])
+    def list_catalog() -> list[CatalogItem]:
+        return [_catalog_item(catalog, i) for i in catalog.ids]
+
+    @api.get("/catalog/{object_id}", response_model=CatalogItem)
+    def read_catalog_item(object_id: str) -> CatalogItem:
+        if object_id not in catalog.objects:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown object id {object_id!r}")
+        return _catalog_item(catalog, object_id)
+
+    @api.get("/station", response_model=StationOut)
+    def read_station() -> StationOut:
+        station = runner.station
+        if station is None or runner.order_id is None:
+            return StationOut(
+                state="idle", mode=None, order_id=None, k=None, phase=None, held=False, fault=None, last_plan=None
+            )
+        snap = station.snapshot()
+        return StationOut(
+            state=snap.state.value,
+            mode=snap.mode.value,
+            order_id=runner.order_id,
+            k=snap.k,
+            phase=snap.phase,
+            held=snap.held,
+            fault=snap.fault,
+            last_plan=snap.last_plan,
+        )
+
+    @api.post("/station/{action}", response_model=ActionOut)
+    def station_action(action: Action) -> ActionOut:
+        station = runner.station
+        if station is None or runner.order_id is None:
+            raise HTTPException(status.HTTP_409_CONFLICT, f"cannot {action.value} while idle: no order is running")
+        try:
+            was = station.act(action)
+        except ActionRefused as err:
+            raise HTTPException(status.HTTP_409_CONFLICT, str(err)) from None
+        return ActionOut(action=action.value, was=was.value)
+
+    app = FastAPI(title="densepack", description="Operator console API of the densepack packing station")
+
+    @app.get("/api/health", response_model=Health)
+    def health() -> Health:
+        return Health(station="running" if runner.order_id is not None else "idle")
+
+    app.include_router(api)
+
+    @app.websocket("/api/events")
+    async def events(ws: WebSocket) -> None:
+        if token and ws.query_params.get("token") != token:
+            await ws.close(code=4401)
+            return
+        await ws.accept()
+        queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
+        loop = asyncio.get_running_loop()
+
+        def listener(event: dict[str, Any]) -> None:
+            loop.call_soon_threadsafe(queue.put_nowait, event)
+
+        runner.listeners.append(listener)
+        try:
+            while True:
+                await ws.send_json(await queue.get())
+        except WebSocketDisconnect:
+            pass
+        finally:
+            runner.listeners.remove(listener)
+
+    return app
+
+
+def _catalog_item(catalog: Catalog, object_id: str) -> CatalogItem:
+    o = catalog[object_id]
+    lo, hi = o.bounds
+    return CatalogItem(
+        id=o.id,
+        volume_cm3=o.volume * 1e6,
+        mass=o.mass,
+        extents_mm=[float(v) * 1000 for v in hi - lo],
+        grasp_generated=o.grasp.generated,
+    )

@@ -1,0 +1,140 @@
+"""The REST API and event WebSocket over a real SQLite store and a scripted station loop."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.db import Store
+from server.runner import Runner
+from tests.server.scripted import ScriptedLoop
+
+
+@pytest.fixture
+def served(tmp_path, printed):
+    store = Store(f"sqlite:///{tmp_path / 'var' / 'densepack.db'}")
+    loops: list[ScriptedLoop] = []
+
+    def factory(order, finished):
+        loops.append(ScriptedLoop())
+        loops[-1].finished = finished
+        return loops[-1]
+
+    runner = Runner(store, factory)
+    runner.start()
+    with TestClient(create_app(runner, printed, token="s3cret")) as client:
+        client.headers["Authorization"] = "Bearer s3cret"
+        yield client, store, runner, loops
+    runner.stop()
+
+
+def _wait_status(client, order_id, wanted, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        order = client.get(f"/api/orders/{order_id}").json()
+        if order["status"] in wanted:
+            return order
+        time.sleep(0.01)
+    raise AssertionError(f"order {order_id} stayed {order['status']}")
+
+
+def test_an_order_runs_to_done_with_its_placements_and_summary(served):
+    client, store, _, _ = served
+    r = client.post("/api/orders", json={"items": ["support", "duck_1", "l_1"], "sequencing": "largest-first"})
+    assert r.status_code == 201
+    order = r.json()
+    assert order["status"] == "queued" and order["items"][0] == "support"
+    done = _wait_status(client, order["id"], {"done"})
+    assert done["summary"] == {"objects_packed": 3, "utilization": 0.5}
+    run = client.get(f"/api/runs/{order['id']}").json()
+    assert [p["k"] for p in run] == [0, 1, 2] and all(p["failure"] is None for p in run)
+    assert [o["id"] for o in client.get("/api/orders").json()] == [order["id"]]
+    kinds = {e["type"] for e in store.events(order["id"])}
+    assert {"state", "progress", "plan", "phase", "placement"} <= kinds
+
+
+def test_bad_requests_are_answered_with_what_is_wrong(served):
+    client, *_ = served
+    r = client.post("/api/orders", json={"items": ["support", "teapot"]})
+    assert r.status_code == 422 and "unknown object id(s) teapot; known ids: support" in r.json()["detail"]
+    assert client.post("/api/orders", json={"items": []}).status_code == 422
+    assert client.post("/api/orders", json={"items": ["l_1"], "mode": "fast"}).status_code == 422
+    r = client.get("/api/orders/999")
+    assert r.status_code == 404 and r.json()["detail"] == "no order 999"
+    assert client.get("/api/catalog/teapot").status_code == 404
+    r = client.post("/api/station/approve")
+    assert r.status_code == 409 and "cannot approve while idle" in r.json()["detail"]
+    assert client.post("/api/station/dance").status_code == 422
+
+
+def test_the_token_guards_everything_but_health(served):
+    client, *_ = served
+    bare = TestClient(client.app)
+    assert bare.get("/api/health").json() == {"status": "ok", "station": "idle"}
+    assert bare.get("/api/orders").status_code == 401
+    assert client.get("/api/catalog").json()[0]["id"] == "support"
+
+
+def test_a_supervised_order_waits_for_approval_and_refuses_other_actions(served):
+    client, *_ = served
+    order = client.post("/api/orders", json={"items": ["l_1"], "mode": "supervised"}).json()
+    deadline = time.monotonic() + 10
+    while client.get("/api/station").json()["state"] != "awaiting_approval":
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    station = client.get("/api/station").json()
+    assert station["order_id"] == order["id"] and station["held"] and station["last_plan"]["terms"] == {"volume": 0.1}
+    r = client.post("/api/station/resume")
+    assert r.status_code == 409 and r.json()["detail"] == "cannot resume while awaiting_approval"
+    assert client.post("/api/station/approve").json() == {"action": "approve", "was": "awaiting_approval"}
+    _wait_status(client, order["id"], {"done"})
+
+
+def test_the_websocket_streams_state_changes_and_placements(served):
+    client, *_ = served
+    with client.websocket_connect("/api/events?token=s3cret") as ws:
+        client.post("/api/orders", json={"items": ["l_1"]})
+        seen = []
+        while not any(e["type"] == "placement" for e in seen):
+            seen.append(ws.receive_json())
+    states = [e["to"] for e in seen if e["type"] == "state"]
+    assert states[:2] == ["perceiving", "planning"] and "executing" in states
+
+
+def test_a_cancelled_queued_order_never_runs(served):
+    client, _, runner, loops = served
+    gate = threading.Event()
+    runner.loop_factory = lambda order, finished: loops.append(ScriptedLoop(gate=gate)) or loops[-1]
+    first = client.post("/api/orders", json={"items": ["l_1"]}).json()
+    second = client.post("/api/orders", json={"items": ["duck_1"]}).json()
+    assert client.post(f"/api/orders/{second['id']}/cancel").json()["status"] == "cancelled"
+    gate.set()
+    _wait_status(client, first["id"], {"done"})
+    assert client.get(f"/api/orders/{second['id']}").json()["status"] == "cancelled" and len(loops) == 1
+    assert client.post(f"/api/orders/{second['id']}/cancel").status_code == 409
+
+
+def test_after_a_restart_an_interrupted_order_resumes_at_its_first_unfinished_object(tmp_path, printed):
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    order = store.add_order(["support", "duck_1", "l_1"], "given", "auto")
+    store.set_status(order.id, "running")
+    store.record_event(order.id, {"type": "placement", "k": 0, "placement": {"k": 0, "failure": None}})
+    loops = []
+    runner = Runner(Store(url), lambda o, finished: loops.append((finished, ScriptedLoop())) or loops[-1][1])
+    runner.start()
+    try:
+        deadline = time.monotonic() + 10
+        while store.order(order.id).status != "done":
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+    finally:
+        runner.stop()
+    finished, loop = loops[0]
+    assert finished == [{"k": 0, "failure": None}]
+    assert [c for c in loop.calls if c[0] == "perceive"] == [("perceive", 1), ("perceive", 2)]
+    assert [p["k"] for p in store.placements(order.id)] == [0, 1, 2]
