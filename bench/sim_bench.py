@@ -18,7 +18,7 @@ from typing import Any
 from core.catalog import Catalog
 from core.config import DensepackConfig
 from core.sequencing import SEQUENCES
-from robot.episode import run_physics_episode
+from server.headless import run_physics_episode
 
 HEADER = (
     f"{'ablation':<8} {'seed':>4} {'util %':>7} {'packed':>6} {'e2e':>5} {'plan s':>7} {'exec s':>7} "

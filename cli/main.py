@@ -61,7 +61,7 @@ def cmd_pack(args: argparse.Namespace) -> int:
     )
     options = dict(planner=args.planner, ablation=args.ablation, seed=args.seed, on_placement=show)
     if args.mode == "sim":
-        from robot.episode import run_physics_episode
+        from server.headless import run_physics_episode
 
         result = run_physics_episode(catalog, order, config, **options)
     else:

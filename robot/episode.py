@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -26,17 +27,19 @@ from core.episode import (
     plan_one,
     summarise,
 )
-from core.geometry import transform_points
+from core.geometry import matrix_to_xyz_rpy, transform_points
 from core.perception.errors import CalibrationError, NoObjectFound, UnrecognisedObject
 from core.planner import PlanResult
 from core.push import PushOutcome
-from core.scene import build_container_state
+from core.scene import ContainerState, build_container_state
 from robot.base import CameraFault, DeviceError, UnreachablePoseError
-from robot.perception import Perception
+from robot.loop import PlanOutcome, StationFault
+from robot.perception import Percept, Perception
 from robot.sim.drivers import SimArm, SimForceTorqueSensor, SimGripper
 from robot.sim.rig import sim_perception
 from robot.sim.world import ContactWatch, SimWorld
 from robot.skills import (
+    DescentResult,
     Station,
     choose_flip,
     consolidation_push,
@@ -90,6 +93,49 @@ class Judge:
             if moved > ex.disturbance_distance or tilt > ex.disturbance_angle:
                 out.append(f"{key} ({moved * 1000:.0f} mm, {np.degrees(tilt):.0f} deg)")
         return out
+
+
+@dataclass
+class _Attempt:
+    """What one placement has gathered so far, phase by phase."""
+
+    k: int
+    obj: CatalogObject
+    key: str  # the object's name in the world
+    percept: Percept | None = None
+    state: ContainerState | None = None
+    plan: PlanResult | None = None
+    perceived_id: str | None = None
+    perception_seconds: float = 0.0
+    scene_seconds: float = 0.0
+    t_exec: float = 0.0
+    sim0: float = 0.0
+    before: dict[str, np.ndarray] = field(default_factory=dict)
+    goal: np.ndarray | None = None
+    hang: float = 0.0
+    descent: DescentResult | None = None
+    touch: ContactWatch | None = None
+    pushes: list[PushOutcome] = field(default_factory=list)
+    late_failure: str | None = None
+    detail: str = ""
+    notes: list[str] = field(default_factory=list)
+
+
+def plan_summary(plan: PlanResult) -> dict[str, Any]:
+    """What the console shows of a plan: pose, score, per-term breakdown, effort."""
+    xyz, rpy = matrix_to_xyz_rpy(plan.T_ws_obj)
+    return {
+        "object_id": plan.object_id,
+        "planner": plan.planner,
+        "feasible": plan.feasible,
+        "xyz": xyz,
+        "rpy": rpy,
+        "score": plan.score,
+        "terms": plan.terms,
+        "seconds": plan.seconds,
+        "generations": plan.generations,
+        "evaluations": plan.evaluations,
+    }
 
 
 class PhysicsEpisode:
@@ -146,188 +192,214 @@ class PhysicsEpisode:
             pass
         self.arm.home(self.config.execution.joint_speed)
 
-    # --- one placement ------------------------------------------------------------------------
-    def place(self, k: int, obj: CatalogObject, bodies: BodyCache, planner: Planner, ablation: Ablation) -> Placement:
-        key = f"{k}:{obj.id}"
-        self.stage(key, obj)
+    # --- the placement loop: one phase at a time (the station state machine drives it) ----------
+    def begin(self, order: list[str], *, planner: Planner = "cma", ablation: Ablation = "A0") -> int:
+        """Prepare to pack `order` (catalog ids); unknown ids fail here, before any motion."""
+        check_choices(planner, ablation)
+        self.objects = self.catalog.resolve(order)
+        self.planner, self.ablation = planner, ablation
+        self.bodies = BodyCache(self.config)
+        self.placements: list[Placement] = []
+        self.station_fault: str | None = None
+        return len(self.objects)
+
+    def perceive(self, k: int) -> str | None:
+        """Stage object k and perceive; a recorded failure's category, or None. Raises StationFault
+        when the station cannot see (a camera fault, a failed calibration) or physics blew up."""
+        fault = self.world.blown_up()
+        if fault:
+            raise StationFault(fault)
+        obj = self.objects[k]
+        a = self._attempt = _Attempt(k, obj, f"{k}:{obj.id}")
+        self.stage(a.key, obj)
         t0 = time.perf_counter()
         try:
-            percept = self.perception.perceive()  # a CameraFault is a station fault: run() stops
+            a.percept = self.perception.perceive()
+        except (CalibrationError, CameraFault) as err:
+            self._discard(a.key)
+            raise StationFault(str(err)) from None
         except (NoObjectFound, UnrecognisedObject) as err:
-            self._discard(key)
-            why = "unrecognised object" if isinstance(err, UnrecognisedObject) else "no object found"
-            return self._unplanned(obj, planner, why, str(err), time.perf_counter() - t0)
-        seen = percept.target
+            self._discard(a.key)
+            a.perception_seconds = time.perf_counter() - t0
+            a.detail = str(err)
+            return "unrecognised object" if isinstance(err, UnrecognisedObject) else "no object found"
+        seen = a.percept.target
+        a.perceived_id, a.perception_seconds = seen.object_id, a.percept.seconds
         if obj.id not in seen.same_shape:
-            self._discard(key)
-            return self._unplanned(
-                obj,
-                planner,
-                "misidentified",
-                f"staged {obj.id!r}, perception saw {seen.object_id!r} (Chamfer {seen.chamfer * 1000:.1f} mm)",
-                percept.seconds,
-                perceived_id=seen.object_id,
-            )
-        T_base_obj_seen = seen.T_base_obj
-        state = build_container_state(percept.container_cloud, self.config, device=self.config.cma.device)
-        t1 = time.perf_counter()
-        plan, _ = plan_one(
-            obj, state, self.config, bodies, planner=planner, ablation=ablation, seed=self.seed * 1000 + k
-        )
-        scene_seconds = (t1 - t0) + (time.perf_counter() - t1 - plan.seconds)
-        T_ws_base = np.linalg.inv(self.world.T_base_ws)
+            self._discard(a.key)
+            a.detail = f"staged {obj.id!r}, perception saw {seen.object_id!r} (Chamfer {seen.chamfer * 1000:.1f} mm)"
+            return "misidentified"
+        a.state = build_container_state(a.percept.container_cloud, self.config, device=self.config.cma.device)
+        a.scene_seconds = time.perf_counter() - t0
+        return None
 
-        def record(failure: str | None, pushes: list[PushOutcome], detail: str = "", **extra: object) -> Placement:
-            T_final = T_ws_base @ self.world.object_pose(key) if key in self.world.objects else plan.T_ws_obj
-            return make_placement(
-                obj,
-                plan,
-                planner,
-                T_final,
-                failure,
-                scene_seconds,
-                pushes,
-                detail=detail,
-                execution_seconds=time.perf_counter() - t_exec,
-                sim_seconds=self.world.time - sim0,
-                perceived_id=seen.object_id,
-                perception_seconds=percept.seconds,
-                **extra,
-            )
+    def plan(self, k: int, seed: int, progress: Callable[[dict[str, Any]], None]) -> PlanOutcome:
+        a = self._attempt
+        assert a.state is not None, "perceive() first"
 
-        t_exec, sim0 = time.perf_counter(), self.world.time
-        self.arm.home(self.config.execution.joint_speed)  # a known arm configuration for every placement
-        if not plan.feasible:
-            self._discard(key)
-            return record("optimizer-infeasible", [], "no feasible pose found")
-        before = {p: self.world.object_pose(p) for p in self.placed}
-        T_base_plan = self.world.T_base_ws @ plan.T_ws_obj
-        ex = self.config.execution
-        # the grasp must serve at the pick, after the lift, above the goal and at the goal
-        lifted = [T.copy() for T in (T_base_obj_seen, T_base_plan)]
-        lifted[0][2, 3] += ex.lift_height
-        lifted[1][2, 3] = self.station.transport_z + ex.approach_offset
-        grasp = choose_flip(
-            obj.grasp.T_obj_tcp, [T_base_obj_seen, T_base_plan, *lifted], ex.neutral_yaw, self.arm.reachable
+        def report(generation: int, best: float, sigma: float) -> None:
+            progress({"generation": generation, "best": best, "sigma": sigma})
+
+        t0 = time.perf_counter()
+        a.plan, _ = plan_one(
+            a.obj,
+            a.state,
+            self.config,
+            self.bodies,
+            planner=self.planner,
+            ablation=self.ablation,
+            seed=seed,
+            progress=report,
         )
+        a.scene_seconds += time.perf_counter() - t0 - a.plan.seconds
+        if not a.plan.feasible:
+            self._discard(a.key)
+            a.detail = "no feasible pose found"
+        return PlanOutcome(a.plan.feasible, plan_summary(a.plan))
+
+    def execute(self, k: int, phase: str) -> str | None:
+        """One execution phase of the planned placement (pick, descend, release, push); a failure
+        category ends the placement (recovered: gripper open, arm home), or None."""
+        a = self._attempt
         try:
-            staged_z = self.world.object_pose(key)[2, 3]
-            picked = pick(self.station, T_base_obj_seen @ grasp, obj.grasp.width)
-            rose = self.world.object_pose(key)[2, 3] - staged_z
-            if rose < self.config.execution.hold_fraction * self.config.execution.lift_height:
-                self._recover()
-                self._discard(key)
-                return record(
-                    "grasp failure",
-                    [],
-                    f"object rose {rose * 1000:.0f} mm of the "
-                    f"{self.config.execution.lift_height * 1000:.0f} mm lift (gripper says holding={picked.holding})",
-                )
-            goal = T_base_plan @ grasp
-            hang = float(np.linalg.norm(transform_points(np.linalg.inv(grasp), obj.cloud), axis=1).max())
-            self.world.watch = watch = ContactWatch()
-            carried = move_above(self.station, goal, hang)
-            self.world.watch = None
-            if carried.stopped_by_guard or watch.max_force > APPROACH_CONTACT_FORCE:
-                detail = f"{watch.part} hit {watch.other} ({watch.max_force:.1f} N at {watch.point}) while carrying"
-                if carried.stopped_by_guard:
-                    self._recover()
-                    self.placed.append(key)  # it dropped where it was stopped; judge it with the rest
-                    return record("approach collision", [], detail + "; the force guard stopped the arm")
-                approach_failure: str | None = "approach collision"
-            else:
-                approach_failure, detail = None, ""
-            self.world.watch = touch = ContactWatch()
-            descent = guarded_descent(self.station, goal)
-            self.world.watch = None
-            release(self.station, obj.grasp.width)
-            retract(self.station)
-            self.placed.append(key)
-            pushes: list[PushOutcome] = []
-            if self.config.push.enabled and ablation != "A2":
-                believed = plan.T_ws_obj.copy()
-                believed[2, 3] += descent.contact_z - descent.planned_z
-                pushes = consolidation_push(self.station, bodies.get(obj, with_gripper=False), believed, state)
+            return getattr(self, f"_{phase}")(a)
         except UnreachablePoseError as err:
             self.world.watch = None
             self._recover()
-            self._discard(key)
-            return record("unreachable pose", [], str(err))
-        self.world.step(int(0.3 / self.world.dt))
-        failure, notes = approach_failure, [detail] if detail else []
-        if descent.above_plan > self.config.execution.insertion_abort_margin:
-            failure = failure or "insertion abort"
-            notes.append(
-                f"descent stopped {descent.above_plan * 1000:.0f} mm above the plan: {touch.part} on "
-                f"{touch.other} at {touch.point}"
+            self._discard(a.key)
+            a.detail = str(err)
+            return "unreachable pose"
+
+    def _pick(self, a: _Attempt) -> str | None:
+        assert a.plan is not None and a.percept is not None
+        ex = self.config.execution
+        a.t_exec, a.sim0 = time.perf_counter(), self.world.time
+        self.arm.home(ex.joint_speed)  # a known arm configuration for every placement
+        a.before = {p: self.world.object_pose(p) for p in self.placed}
+        T_seen = a.percept.target.T_base_obj
+        T_base_plan = self.world.T_base_ws @ a.plan.T_ws_obj
+        # the grasp must serve at the pick, after the lift, above the goal and at the goal
+        lifted = [T.copy() for T in (T_seen, T_base_plan)]
+        lifted[0][2, 3] += ex.lift_height
+        lifted[1][2, 3] = self.station.transport_z + ex.approach_offset
+        grasp = choose_flip(a.obj.grasp.T_obj_tcp, [T_seen, T_base_plan, *lifted], ex.neutral_yaw, self.arm.reachable)
+        staged_z = self.world.object_pose(a.key)[2, 3]
+        picked = pick(self.station, T_seen @ grasp, a.obj.grasp.width)
+        rose = self.world.object_pose(a.key)[2, 3] - staged_z
+        if rose < ex.hold_fraction * ex.lift_height:
+            self._recover()
+            self._discard(a.key)
+            a.detail = (
+                f"object rose {rose * 1000:.0f} mm of the {ex.lift_height * 1000:.0f} mm lift "
+                f"(gripper says holding={picked.holding})"
             )
-        moved = self.judge.disturbed(before)
-        if moved:
-            failure = failure or "post-release disturbance"
-            notes.append(f"disturbed {', '.join(moved)}")
-        ws_z = self.world.T_base_ws[2, 3]
-        return record(
+            return "grasp failure"
+        a.goal = T_base_plan @ grasp
+        a.hang = float(np.linalg.norm(transform_points(np.linalg.inv(grasp), a.obj.cloud), axis=1).max())
+        return None
+
+    def _descend(self, a: _Attempt) -> str | None:
+        assert a.goal is not None
+        self.world.watch = watch = ContactWatch()
+        carried = move_above(self.station, a.goal, a.hang)
+        self.world.watch = None
+        if carried.stopped_by_guard or watch.max_force > APPROACH_CONTACT_FORCE:
+            a.notes.append(f"{watch.part} hit {watch.other} ({watch.max_force:.1f} N at {watch.point}) while carrying")
+            if carried.stopped_by_guard:
+                self._recover()
+                self.placed.append(a.key)  # it dropped where it was stopped; judge it with the rest
+                a.notes[-1] += "; the force guard stopped the arm"
+                return "approach collision"
+            a.late_failure = "approach collision"  # it went on; judged after the release
+        self.world.watch = a.touch = ContactWatch()
+        a.descent = guarded_descent(self.station, a.goal)
+        self.world.watch = None
+        return None
+
+    def _release(self, a: _Attempt) -> str | None:
+        release(self.station, a.obj.grasp.width)
+        retract(self.station)
+        self.placed.append(a.key)
+        return None
+
+    def _push(self, a: _Attempt) -> str | None:
+        assert a.plan is not None and a.descent is not None and a.state is not None
+        if self.config.push.enabled and self.ablation != "A2":
+            believed = a.plan.T_ws_obj.copy()
+            believed[2, 3] += a.descent.contact_z - a.descent.planned_z
+            a.pushes = consolidation_push(self.station, self.bodies.get(a.obj, with_gripper=False), believed, a.state)
+        return None
+
+    def verify(self, k: int, failure: str | None) -> dict[str, Any]:
+        """Judge placement k from the physics and record it; the record as a plain dict."""
+        a = self._attempt
+        plan = a.plan or PlanResult.unplanned(a.obj.id, self.planner)
+        extra: dict[str, Any] = {}
+        if failure is None and a.descent is not None:
+            self.world.step(int(0.3 / self.world.dt))
+            failure = a.late_failure
+            if a.descent.above_plan > self.config.execution.insertion_abort_margin:
+                failure = failure or "insertion abort"
+                touch = a.touch or ContactWatch()
+                a.notes.append(
+                    f"descent stopped {a.descent.above_plan * 1000:.0f} mm above the plan: {touch.part} on "
+                    f"{touch.other} at {touch.point}"
+                )
+            moved = self.judge.disturbed(a.before)
+            if moved:
+                failure = failure or "post-release disturbance"
+                a.notes.append(f"disturbed {', '.join(moved)}")
+            ws_z = self.world.T_base_ws[2, 3]
+            extra = {"contact_height": a.descent.contact_z - ws_z, "planned_tcp_height": a.descent.planned_z - ws_z}
+        elif failure == "approach collision":
+            self.world.step(int(0.3 / self.world.dt))
+        T_ws_base = np.linalg.inv(self.world.T_base_ws)
+        T_final = T_ws_base @ self.world.object_pose(a.key) if a.key in self.world.objects else plan.T_ws_obj
+        fault = self.world.blown_up()
+        if fault:
+            failure, a.notes = "physics fault", [fault]
+        placement = make_placement(
+            a.obj,
+            plan,
+            self.planner,
+            T_final,
             failure,
-            pushes,
-            "; ".join(notes),
-            contact_height=descent.contact_z - ws_z,
-            planned_tcp_height=descent.planned_z - ws_z,
+            a.scene_seconds,
+            a.pushes,
+            detail="; ".join([a.detail, *a.notes] if a.detail else a.notes),
+            execution_seconds=time.perf_counter() - a.t_exec if a.t_exec else 0.0,
+            sim_seconds=self.world.time - a.sim0 if a.t_exec else 0.0,
+            perceived_id=a.perceived_id,
+            perception_seconds=a.perception_seconds,
+            **extra,
         )
+        self.placements.append(placement)
+        return asdict(placement)
 
-    def _unplanned(
-        self, obj: CatalogObject, planner: str, failure: str, detail: str, seconds: float, **extra: object
-    ) -> Placement:
-        """A placement that perception stopped before planning; nothing moved."""
-        plan = PlanResult.unplanned(obj.id, planner)
-        return make_placement(
-            obj, plan, planner, plan.T_ws_obj, failure, seconds, [], detail=detail, perception_seconds=seconds, **extra
-        )
+    def stop(self) -> None:
+        """Abort: stop the arm where it is."""
+        self.arm.stop()
 
-    # --- the episode ---------------------------------------------------------------------------
-    def run(
-        self,
-        order: list[str],
-        *,
-        planner: Planner = "cma",
-        ablation: Ablation = "A0",
-        on_placement: Callable[[Placement], None] | None = None,
-    ) -> EpisodeResult:
-        check_choices(planner, ablation)
-        objects = self.catalog.resolve(order)  # unknown ids fail here, before any motion
-        bodies = BodyCache(self.config)
-        placements: list[Placement] = []
-        station_fault: str | None = None
-        for k, obj in enumerate(objects):
-            try:
-                p = self.place(k, obj, bodies, planner, ablation)
-            except (CalibrationError, CameraFault) as err:
-                station_fault = str(err)  # the station cannot see: stop, nothing is guessed
-                break
-            fault = self.world.blown_up()
-            if fault:
-                p.failure, p.placed, p.detail = "physics fault", False, fault
-            placements.append(p)
-            if on_placement is not None:
-                on_placement(p)
-            if fault:
-                break
+    def result(self) -> EpisodeResult:
+        """The episode so far: placements, summary (as `densepack pack --json`) and final poses."""
         T_ws_base = np.linalg.inv(self.world.T_base_ws)
         final = {key: T_ws_base @ self.world.object_pose(key) for key in self.placed}
         placed = [(self.world.objects[key].obj, T) for key, T in final.items()]
-        summary = summarise(objects, placed, placements, self.config)
+        placements = self.placements
+        summary = summarise(self.objects, placed, placements, self.config)
         execution = [p.execution_seconds for p in placements]
         sim = [p.sim_seconds for p in placements]
         perceive = [p.perception_seconds for p in placements if p.perception_seconds > 0]
         summary.update(
             mode="sim",
             perception=self.config.perception.source,
-            station_fault=station_fault,
+            station_fault=self.station_fault,
             perception_seconds_median=float(np.median(perceive)) if perceive else 0.0,
             end_to_end_success=bool(
-                station_fault is None
-                and len(placements) == len(objects)
+                self.station_fault is None
+                and len(placements) == len(self.objects)
                 and all(p.failure is None for p in placements)
-                and summary["objects_packed"] == len(objects)
+                and summary["objects_packed"] == len(self.objects)
             ),
             execution_seconds=execution,
             execution_seconds_median=float(np.median(execution)) if execution else 0.0,
@@ -336,18 +408,5 @@ class PhysicsEpisode:
         )
         return EpisodeResult(placements, summary, {key.split(":", 1)[1]: T for key, T in final.items()})
 
-
-def run_physics_episode(
-    catalog: Catalog,
-    order: list[str],
-    config: DensepackConfig,
-    *,
-    planner: Planner = "cma",
-    ablation: Ablation = "A0",
-    seed: int = 0,
-    on_placement: Callable[[Placement], None] | None = None,
-) -> EpisodeResult:
-    """Pack `order` (catalog ids) with the simulated Panda; unknown ids fail before any motion."""
-    catalog.resolve(order)
-    with PhysicsEpisode(catalog, config, seed=seed) as episode:
-        return episode.run(order, planner=planner, ablation=ablation, on_placement=on_placement)
+    def summary(self) -> dict[str, Any]:
+        return self.result().summary

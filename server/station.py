@@ -18,7 +18,9 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, Protocol
+from typing import Any
+
+from robot.loop import PHASES, PlacementLoop, StationFault
 
 
 class State(StrEnum):
@@ -49,9 +51,6 @@ class Action(StrEnum):
     RESUME = "resume"
     ABORT = "abort"
 
-
-#: execution phases, in order
-PHASES = ("pick", "descend", "release", "push")
 
 ACTIVE = {State.PERCEIVING, State.PLANNING, State.AWAITING_APPROVAL, State.EXECUTING, State.VERIFYING}
 TERMINAL = {State.DONE, State.FAILED, State.ABORTED}
@@ -102,38 +101,6 @@ class Aborted(Exception):
     """Raised inside the worker at the next checkpoint after an abort."""
 
 
-class StationFault(Exception):
-    """Raised by a loop when the station cannot go on (a device fault, a blind camera)."""
-
-
-@dataclass
-class PlanOutcome:
-    feasible: bool
-    summary: dict[str, Any]  # what the console shows: pose, score, per-term breakdown
-
-
-class PlacementLoop(Protocol):
-    """What the station drives, one object `k` of the order at a time."""
-
-    def perceive(self, k: int) -> str | None:
-        """Perceive for object k; a recorded failure's category (nothing placed), or None."""
-        ...
-
-    def plan(self, k: int, seed: int, progress: Callable[[dict[str, Any]], None]) -> PlanOutcome: ...
-
-    def execute(self, k: int, phase: str) -> str | None:
-        """Run one execution phase; a failure category ends the placement early, or None."""
-        ...
-
-    def verify(self, k: int, failure: str | None) -> dict[str, Any]:
-        """Judge and record placement k (its failure so far, if any); the placement record."""
-        ...
-
-    def stop(self) -> None:
-        """Stop the robot at once (abort)."""
-        ...
-
-
 @dataclass
 class Snapshot:
     state: State
@@ -159,9 +126,12 @@ class Station:
         seed: int = 0,
         start: int = 0,
         on_event: Callable[[dict[str, Any]], None] | None = None,
+        wait_on_fault: bool = True,
     ) -> None:
         self.loop, self.n, self.mode, self.seed = loop, n_objects, mode, seed
         self.start = start  # an interrupted order resumes at its first unfinished object
+        #: the console waits for the operator after a fault; a headless run ends the order
+        self.wait_on_fault = wait_on_fault
         self.on_event = on_event or (lambda e: None)
         self.state = State.IDLE
         self.k = 0
@@ -326,6 +296,8 @@ class Station:
                 except StationFault as err:
                     self.fault = str(err)
                     self._go(State.FAULTED, fault=self.fault)
+                    if not self.wait_on_fault:
+                        raise Aborted from None
                     with self._cond:
                         self._cond.wait_for(lambda: self._resume_requested or self._abort_requested)
                         self._resume_requested = False
@@ -338,3 +310,4 @@ class Station:
         ok = all(p.get("failure") is None for p in self.placements)
         self._go(State.DONE if ok else State.FAILED)
         return self.state
+

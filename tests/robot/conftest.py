@@ -19,8 +19,8 @@ def oracle_config(sim_config: DensepackConfig) -> DensepackConfig:
 
 
 @pytest.fixture
-def station(printed: Catalog, sim_config: DensepackConfig) -> Iterator[PhysicsEpisode]:
-    with PhysicsEpisode(printed, sim_config, seed=3) as episode:
+def station(printed: Catalog, oracle_config: DensepackConfig) -> Iterator[PhysicsEpisode]:
+    with PhysicsEpisode(printed, oracle_config, seed=3) as episode:
         yield episode
 
 

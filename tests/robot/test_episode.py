@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from core.sequencing import SEQUENCES
-from robot.episode import PhysicsEpisode, run_physics_episode
+from robot.episode import PhysicsEpisode
+from server.headless import run_order, run_physics_episode
 
 
 def test_unknown_object_fails_before_any_motion(printed, sim_config):
@@ -23,7 +24,7 @@ def test_an_unreachable_staging_area_is_a_recorded_failure(printed, oracle_confi
     assert result.summary["objects_packed"] == 0 and not result.summary["end_to_end_success"]
 
 
-def test_a_physics_blow_up_ends_the_episode_as_a_recorded_fault(printed, oracle_config):
+def test_a_physics_blow_up_ends_the_episode_as_a_recorded_station_fault(printed, oracle_config):
     with PhysicsEpisode(printed, oracle_config, seed=2) as episode:
 
         def fling(p) -> None:
@@ -31,10 +32,9 @@ def test_a_physics_blow_up_ends_the_episode_as_a_recorded_fault(printed, oracle_
                 body = episode.world.objects[episode.placed[0]].body
                 episode.world.p.resetBaseVelocity(body, [80.0, 0.0, 40.0], [0.0, 0.0, 0.0])
 
-        result = episode.run(["l_1", "l_2", "duck_1"], on_placement=fling)
-    assert result.placements[-1].failure == "physics fault"
-    assert "physics blow-up" in result.placements[-1].detail
-    assert len(result.placements) == 2  # the episode stopped at the fault
+        result = run_order(episode, ["l_1", "l_2", "duck_1"], on_placement=fling)
+    assert "physics blow-up" in result.summary["station_fault"]
+    assert len(result.placements) == 1 and not result.summary["end_to_end_success"]  # it stopped there
 
 
 @pytest.mark.slow

@@ -13,10 +13,11 @@ from core.geometry import transform_points
 from core.perception.clouds import chamfer
 from core.perception.errors import CalibrationError, NoObjectFound
 from robot.base import Camera, CameraFault
-from robot.episode import PhysicsEpisode, run_physics_episode, stage_object
+from robot.episode import PhysicsEpisode, stage_object
 from robot.perception import CameraPerception
 from robot.sim.rig import sim_cameras
 from robot.sim.world import SimWorld, rotation_angle
+from server.headless import run_order, run_physics_episode
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +117,7 @@ def test_a_camera_that_cannot_see_the_marker_fails_calibration_by_name(printed, 
 def test_an_unrecognised_object_is_a_recorded_failure_and_the_episode_goes_on(printed, sim_config):
     strict = _with(sim_config, perception=sim_config.perception.model_copy(update={"unrecognised_chamfer": 0.0002}))
     with PhysicsEpisode(printed, strict, seed=4) as episode:
-        result = episode.run(["l_1", "duck_1"])
+        result = run_order(episode, ["l_1", "duck_1"])
     assert [p.failure for p in result.placements] == ["unrecognised object", "unrecognised object"]
     assert "best match 'l_1' at Chamfer" in result.placements[0].detail
     assert result.summary["objects_packed"] == 0 and result.summary["station_fault"] is None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 
-from server.station import PlanOutcome, StationFault
+from robot.loop import PlanOutcome, StationFault
 
 
 class ScriptedLoop:
