@@ -155,6 +155,18 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from server.serve import database_url, serve
+
+    config = load_config(args.config)
+    updates = {k: v for k, v in (("host", args.host), ("port", args.port), ("viewer_port", args.viewer_port)) if v}
+    config = config.model_copy(update={"server": config.server.model_copy(update=updates)})
+    s = config.server
+    print(f"densepack console: http://{s.host}:{s.port}/docs   database {database_url(config)}", flush=True)
+    serve(config)
+    return 0
+
+
 def cmd_check_hardware(args: argparse.Namespace) -> int:
     from robot.real.check import check_hardware
 
@@ -206,6 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
     show = cat_sub.add_parser("show", help="print each object's extents, volume and grasp")
     show.add_argument("path")
     show.set_defaults(func=cmd_catalog_show)
+
+    srv = sub.add_parser("serve", help="the station with its REST API (and the console), sim driver by default")
+    srv.add_argument("--host", help="bind address (default 127.0.0.1)")
+    srv.add_argument("--port", type=int, help="API port (default 8000)")
+    srv.add_argument("--viewer-port", type=int, help="3D view port (default 8080)")
+    srv.set_defaults(func=cmd_serve)
 
     check = sub.add_parser(
         "check-hardware", help="try the real station's devices (--config config/panda.yaml) and report each"

@@ -403,6 +403,20 @@ class HardwareConfig(_Model):
     cameras: tuple[RealSenseConfig, ...] = ()
 
 
+class ServerConfig(_Model):
+    """`densepack serve`: the REST API and the 3D view, one process."""
+
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=1, le=65535)] = 8000
+    viewer_port: Annotated[int, Field(ge=1, le=65535)] = 8080
+    #: bearer token for the API; null: from DENSEPACK_TOKEN, and none if that is unset
+    token: str | None = None
+    #: any SQLAlchemy URL; null: from DENSEPACK_DB_URL, else a SQLite file under var/
+    db_url: str | None = None
+    #: the object set orders pick from
+    catalog: str | None = None
+
+
 class DensepackConfig(_Model):
     container: ContainerConfig = ContainerConfig()
     gripper: GripperConfig = GripperConfig()
@@ -416,6 +430,7 @@ class DensepackConfig(_Model):
     sim: SimConfig = SimConfig()
     perception: PerceptionConfig = PerceptionConfig()
     hardware: HardwareConfig = HardwareConfig()
+    server: ServerConfig = ServerConfig()
 
 
 class ConfigError(ValueError):

@@ -203,6 +203,20 @@ class PhysicsEpisode:
         self.station_fault: str | None = None
         return len(self.objects)
 
+    def restore(self, finished: list[dict[str, Any]]) -> None:
+        """Resume an interrupted order: the placements it already made are put back where they
+        ended (their records' T_ws_obj), so perception finds the container as it was."""
+        for record in finished:
+            placement = Placement(**record)
+            self.placements.append(placement)
+            if placement.placed:
+                k = len(self.placements) - 1
+                key = f"{k}:{placement.object_id}"
+                T_base = self.world.T_base_ws @ np.asarray(placement.T_ws_obj)
+                self.world.add_object(key, self.catalog[placement.object_id], T_base)
+                self.placed.append(key)
+        self.world.step(int(0.5 / self.world.dt))
+
     def perceive(self, k: int) -> str | None:
         """Stage object k and perceive; a recorded failure's category, or None. Raises StationFault
         when the station cannot see (a camera fault, a failed calibration) or physics blew up."""

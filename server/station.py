@@ -310,4 +310,3 @@ class Station:
         ok = all(p.get("failure") is None for p in self.placements)
         self._go(State.DONE if ok else State.FAILED)
         return self.state
-
