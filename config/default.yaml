@@ -44,6 +44,7 @@ objective:
   stability_contact: 0.002          # hull points this close to the heightmap below them support the object
   stability_margin: 0.005           # the centroid must lie this far inside the support points' xy box
   stability_required: true          # a hard rule, like collision and bounds
+  stability_fallback: true          # nothing passes the rule: replan without it (paper objective); measured, such late L's settle level in pybullet
   frontier_gate: 0.70               # paper: frontier term active only while floor occupancy < 70 %
   cone_half_angle: 0.7853981633974483   # paper: 45 deg hard cone on the gripper approach axis
   feasibility_unit: 0.001           # penetration/overflow normaliser: 1 mm of summed depth scores 1.0

@@ -81,6 +81,10 @@ class ObjectiveConfig(_Model):
     stability_contact: Positive = 0.002
     stability_margin: NonNegative = 0.005
     stability_required: bool = True
+    #: when no pose passes the stability rule, plan once more without it (the paper's objective)
+    #: rather than leave the object out: late objects in a full container often have only
+    #: poses whose heightmap support is misjudged (5 mm cells, hovering at the Eq. zground height)
+    stability_fallback: bool = True
     #: container leaf centres sampled for the packing-gap term
     packing_gap_samples: Annotated[int, Field(ge=1)] = 64
     #: metres: a pose is feasible when no leaf penetrates or overflows more than this

@@ -59,6 +59,7 @@ class Placement:
     execution_seconds: float = 0.0  # wall seconds executing (physics and skills)
     sim_seconds: float = 0.0  # simulated seconds of that execution
     detail: str = ""  # what went wrong, in words, when `failure` is set
+    stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
 
 
 def make_placement(
@@ -93,6 +94,7 @@ def make_placement(
         evaluations=plan.evaluations,
         pushes=[asdict(o) for o in pushes],
         T_ws_obj=T_final.tolist(),
+        stability_relaxed=plan.stability_relaxed,
         **extra,
     )
 
@@ -134,7 +136,42 @@ def plan_one(
     seed: int = 0,
     progress: Progress | None = None,
 ) -> tuple[PlanResult, Objective]:
-    """Plan one placement against C_k with the chosen planner and ablation."""
+    """Plan one placement against C_k with the chosen planner and ablation.
+
+    With `objective.stability_fallback`, a search that finds no pose passing the stability rule
+    is run once more without it (the paper's objective); the plan then says `stability_relaxed`.
+    """
+    plan, objective = _plan_once(obj, state, config, bodies, planner, ablation, seed, progress)
+    o = config.objective
+    if plan.feasible or not o.stability_fallback or (o.weights.stability == 0 and not o.stability_required):
+        return plan, objective
+    relaxed = config.model_copy(
+        update={
+            "objective": o.model_copy(
+                update={"stability_required": False, "weights": o.weights.model_copy(update={"stability": 0.0})}
+            )
+        }
+    )
+    again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress)
+    if not again.feasible:
+        return plan, objective
+    again.stability_relaxed = True
+    again.seconds += plan.seconds
+    again.generations += plan.generations
+    again.evaluations += plan.evaluations
+    return again, objective2
+
+
+def _plan_once(
+    obj: CatalogObject,
+    state: ContainerState,
+    config: DensepackConfig,
+    bodies: BodyCache,
+    planner: Planner,
+    ablation: Ablation,
+    seed: int,
+    progress: Progress | None,
+) -> tuple[PlanResult, Objective]:
     no_gripper = ablation == "A3"
     body = bodies.get(obj, prism=ablation == "A1", with_gripper=not no_gripper)
     objective = Objective(body, state, config, use_orientation=not no_gripper, device=config.cma.device)

@@ -42,6 +42,7 @@ class PlanResult:
     generations: int
     evaluations: int
     history: list[float] = field(default_factory=list)  # best score after each generation
+    stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
 
 
 def search_scale(config: DensepackConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -4,8 +4,9 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from core.episode import run_episode
+from core.episode import BodyCache, plan_one, run_episode
 from core.geometry import transform_points
+from core.scene import build_container_state
 from core.sequencing import SEQUENCES, largest_first
 
 
@@ -69,3 +70,21 @@ def test_a3_reports_gripper_collisions(printed, config):
     assert result.summary["gripper_collisions"] == sum(q.gripper_collision for q in p)
     assert result.summary["gripper_collisions"] >= 1
     assert all(q.failure == "approach collision" for q in p if q.gripper_collision)
+
+
+def test_stability_fallback_plans_without_the_rule_only_when_nothing_passes_it(printed, config):
+    obj = printed["l_1"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    # a margin no pose can meet: the rule rejects everything
+    strict = config.model_copy(update={"objective": config.objective.model_copy(update={"stability_margin": 0.5})})
+    plan, _ = plan_one(obj, state, strict, BodyCache(strict), seed=0)
+    assert plan.feasible and plan.stability_relaxed
+    assert plan.terms["stability"] == 0.0 and plan.max_penetration <= config.objective.feasible_tolerance
+    no_fallback = strict.model_copy(
+        update={"objective": strict.objective.model_copy(update={"stability_fallback": False})}
+    )
+    plan, _ = plan_one(obj, state, no_fallback, BodyCache(no_fallback), seed=0)
+    assert not plan.feasible and not plan.stability_relaxed
+    # the default rule is met on an empty floor: no fallback
+    plan, _ = plan_one(obj, state, config, BodyCache(config), seed=0)
+    assert plan.feasible and not plan.stability_relaxed
