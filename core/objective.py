@@ -66,6 +66,34 @@ def _t(a: np.ndarray, device: str) -> torch.Tensor:
     return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)
 
 
+def stability_on(config: DensepackConfig) -> bool:
+    """Whether the stability rule takes part (as a term or a hard rule)."""
+    o = config.objective
+    return o.weights.stability > 0 or o.stability_required
+
+
+def support_shortfall(
+    hull: torch.Tensor,
+    centroid: torch.Tensor,
+    heightmap: torch.Tensor,
+    config: DensepackConfig,
+    directions: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """(B,) metres the centroids (B, 3) fall short of lying `stability_margin` inside the support
+    points of the hull (B, V, 3) on `heightmap`, summed over the directions (2, K) (see
+    Objective._unsupported)."""
+    o = config.objective
+    if directions is None:
+        angles = torch.arange(STABILITY_DIRECTIONS, device=hull.device) * (2 * math.pi / STABILITY_DIRECTIONS)
+        directions = torch.stack([torch.cos(angles), torch.sin(angles)])
+    under = cell_heights(heightmap, hull[..., :2], config.heightmap.cell)
+    gap = hull[..., 2] - under
+    touching = gap < gap.amin(dim=1, keepdim=True) + o.stability_contact
+    reach = (hull[..., :2] - centroid[:, None, :2]) @ directions  # (B, V, K)
+    reach = torch.where(touching[..., None], reach, torch.full_like(reach, -1.0))
+    return torch.relu(o.stability_margin - reach.amax(dim=1)).sum(dim=1)
+
+
 class Objective:
     """f(x) for x = (x, y, theta1, theta2, theta3) in ws metres / axis-angle radians.
 
@@ -237,15 +265,9 @@ class Objective:
         the hull and the heightmap below it (where the object comes to rest when dropped). The
         centroid is inside their convex hull when, in every direction, some support point lies
         at least the margin beyond it; the shortfall is summed over STABILITY_DIRECTIONS."""
-        o = self.config.objective
-        if o.weights.stability == 0 and not o.stability_required:
+        if not stability_on(self.config):
             return torch.zeros(len(hull), device=hull.device)
-        under = cell_heights(self.heightmap, hull[..., :2], self.cell)
-        gap = hull[..., 2] - under
-        touching = gap < gap.amin(dim=1, keepdim=True) + o.stability_contact
-        reach = (hull[..., :2] - centroid[:, None, :2]) @ self._directions  # (B, V, K)
-        reach = torch.where(touching[..., None], reach, torch.full_like(reach, -1.0))
-        return torch.relu(o.stability_margin - reach.amax(dim=1)).sum(dim=1)
+        return support_shortfall(hull, centroid, self.heightmap, self.config, self._directions)
 
     def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
         """Gripper corners (B, V, 3) plus, per edge, the point where it crosses the rim plane.

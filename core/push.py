@@ -16,6 +16,7 @@ import torch
 from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.heightmap import ground_z
+from core.objective import stability_on, support_shortfall
 from core.scene import ContainerState, PlanningBody
 
 
@@ -74,6 +75,15 @@ def slide_distance(
     blocked = (pen.amax(dim=1) > tol).cpu().numpy()
     if blocked[0]:
         return 0.0
+    if stability_on(config):
+        # an object resting on another one is pushed no further than it stays supported there:
+        # a push past the support's edge slides it off (measured: an L pushed off a duck's back)
+        hull_t = torch.as_tensor(hull, dtype=torch.float32, device=dev)[None] + shift
+        centroid = torch.as_tensor(transform_points(T, body.obj_centers).mean(axis=0), dtype=torch.float32, device=dev)
+        h = torch.as_tensor(state.heightmap, dtype=torch.float32, device=dev)
+        short = support_shortfall(hull_t, centroid[None] + shift[:, 0], h, config).cpu().numpy()
+        if short[0] <= tol:
+            blocked |= short > tol
     first = int(np.argmax(blocked)) if blocked.any() else len(steps)
     return float(min(steps[first - 1], max(to_wall, 0.0)))
 

@@ -61,3 +61,42 @@ def test_skip_rules(printed, duck, config):
     behind = transform_points(pose(x + hi[0] + 0.031 + 0.004, 0.2), printed["vase_1"].cloud)
     _, out = consolidate(body, pose(x, 0.2), build_container_state(behind, config), config)
     assert (out[0].done, out[0].reason) == (False, "corridor occupied")
+
+
+def test_push_keeps_an_object_on_its_support(printed, config):
+    """An object resting on another one slides no further than it stays supported there: the
+    push would otherwise slide it off the support's edge (and in physics it falls)."""
+    support, vase = printed["support"], printed["vase_1"]
+    body = build_body(vase, config, with_gripper=False)
+    # the support lies flat with its near edge 60 mm from the origin wall, nothing else around
+    T_support = pose(0.0, 0.0)
+    T_support[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    s_lo = transform_points(T_support, support.cloud).min(axis=0)
+    T_support[:3, 3] = [0.060 - s_lo[0], 0.010 - s_lo[1], -s_lo[2]]
+    under = transform_points(T_support, support.cloud)
+    state = build_container_state(under, config)
+    top, edge = float(under[:, 2].max()), float(under[:, 0].min())
+    v_lo, v_hi = extent(vase, pose(0, 0))
+    centre = -(v_lo + v_hi) / 2
+    # the vase stands on the support, its centre 15 mm inside the near edge (12 mm above it,
+    # clear of the bulge of the support's large flat-face leaf spheres, as a plan would hover)
+    T = pose(edge + 0.015 + centre[0], 0.08 + centre[1], top - v_lo[2] + 0.012)
+    T2, out = consolidate(body, T, state, config)
+    assert out[0].axis == "x" and out[0].done
+    moved = T[0, 3] - T2[0, 3]
+    # it stops with its centre still the stability margin inside the edge, not at the wall
+    assert 0.0 < moved <= 0.015 - config.objective.stability_margin + config.push.step
+    assert T2[2, 3] == pytest.approx(top - v_lo[2], abs=1e-3)  # it rests on the support, not the floor
+    # without the stability rule the same push slides it off toward the wall (the old behaviour)
+    off = config.model_copy(
+        update={
+            "objective": config.objective.model_copy(
+                update={
+                    "stability_required": False,
+                    "weights": config.objective.weights.model_copy(update={"stability": 0.0}),
+                }
+            )
+        }
+    )
+    T3, _ = consolidate(body, T, state, off)
+    assert T[0, 3] - T3[0, 3] > 0.03
