@@ -80,6 +80,7 @@ push:
   wall_touch: 0.003                 # object closer than this to the origin wall counts as touching it
   corridor_height: 0.010            # corridor cells higher than this behind the object count as occupied
   pusher_width: 0.02                # gripper footprint behind the object during a push
+  perceive_released: true          # push from the released object's perceived pose: plan + release drift let a push shove neighbours 11-15 mm
 
 execution:                          # the skills (robot/skills.py), shared by the simulated and the real station
   transport_speed: 0.30             # m/s, Cartesian-linear moves in free space

@@ -137,6 +137,9 @@ class PushConfig(_Model):
     corridor_height: NonNegative = 0.010
     #: metres: the gripper footprint behind the object during a push
     pusher_width: Positive = 0.02
+    #: the push starts from the released object's perceived pose rather than the plan corrected
+    #: by the contact height, so release drift does not turn into shoving a neighbour
+    perceive_released: bool = True
 
 
 class GripperConfig(_Model):

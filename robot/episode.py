@@ -208,8 +208,11 @@ class PhysicsEpisode:
             self.placed.append(key)
             pushes: list[PushOutcome] = []
             if self.config.push.enabled and ablation != "A2":
-                believed = plan.T_ws_obj.copy()
-                believed[2, 3] += descent.contact_z - descent.planned_z
+                if self.config.push.perceive_released:
+                    believed = T_ws_base @ self.perception.object_pose(key)
+                else:
+                    believed = plan.T_ws_obj.copy()
+                    believed[2, 3] += descent.contact_z - descent.planned_z
                 pushes = consolidation_push(self.station, bodies.get(obj, with_gripper=False), believed, state)
         except UnreachablePoseError as err:
             self.world.watch = None

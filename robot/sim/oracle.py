@@ -28,6 +28,11 @@ class OraclePerception:
 
     def staged_pose(self, key: str) -> np.ndarray:
         """T_base_obj of the staged object as perception would estimate it (truth + noise)."""
+        return self.object_pose(key)
+
+    def object_pose(self, key: str) -> np.ndarray:
+        """T_base_obj of object `key` (staged or just released) as perception would estimate it:
+        the truth plus the configured position and yaw noise."""
         sim = self.world.config.sim
         T = self.world.object_pose(key)
         noise = np.eye(4)
