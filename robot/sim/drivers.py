@@ -22,6 +22,8 @@ MAX_ROTATION_SPEED = 1.0
 #: at this speed (m/s)
 MAX_JOINT_MOVE_DIP = 0.02
 LINEAR_FALLBACK_SPEED = 0.25
+#: metres a via waypoint lies above the start or the goal of a joint move that would dip
+VIA_RISE = 0.15
 #: random IK seeds tried after the structured ones fail
 RANDOM_SEEDS = 12
 #: largest joint change (rad) between two IK points of a linear move
@@ -180,11 +182,43 @@ class SimArm(Device):
                 "joint limits"
             )
         path = self._joint_path(goal, speed)
-        # a joint move between distant branches can swing the hand low: then go in a straight line
+        # a joint move between distant branches can swing the hand low: then go in a straight line,
+        # and where the line has no IK (the wrist turning far), through the home configuration
         low = min(world.tcp_pose()[2, 3], T_base_tcp[2, 3]) - MAX_JOINT_MOVE_DIP
-        if any(self.kin.fk(q)[2, 3] < low for q in path[:: max(len(path) // 20, 1)]):
-            return self.move_linear(T_base_tcp, LINEAR_FALLBACK_SPEED, guard)
+        if self._dips(path, low):
+            try:
+                return self.move_linear(T_base_tcp, LINEAR_FALLBACK_SPEED, guard)
+            except UnreachablePoseError:
+                via = self._via_home(T_base_tcp, speed, low)
+                if via is None:
+                    raise
+                path = via
         return self._track(path, T_base_tcp, guard, start_time)
+
+    def _dips(self, path: list[np.ndarray], low: float) -> bool:
+        assert self.kin is not None
+        return any(self.kin.fk(q)[2, 3] < low for q in path[:: max(len(path) // 20, 1)])
+
+    def _via_home(self, T_base_tcp: np.ndarray, speed: float, low: float) -> list[np.ndarray] | None:
+        """Joint targets through a waypoint (HOME_Q, or the start or the goal raised by
+        VIA_RISE) and on to the pose, or None where every such path dips below `low`."""
+        assert self.kin is not None
+        here = self.kin.fk(self._q_cmd)
+        waypoints = [HOME_Q]
+        for T in (here, T_base_tcp):
+            up = T.copy()
+            up[2, 3] += VIA_RISE
+            q = self.kin.ik_anywhere(up, self._q_cmd)
+            if q is not None:
+                waypoints.append(q)
+        for via in waypoints:
+            goal = self.kin.ik_anywhere(T_base_tcp, via)
+            if goal is None:
+                continue
+            path = self._joint_path(via, speed) + self._joint_path(goal, speed, q0=via)
+            if not self._dips(path, low):
+                return path
+        return None
 
     def _track(
         self, path: list[np.ndarray], T_base_tcp: np.ndarray, guard: Guard | None, start_time: float
@@ -215,10 +249,11 @@ class SimArm(Device):
         assert self.kin is not None
         return self._track(self._joint_path(HOME_Q, speed), self.kin.fk(HOME_Q), None, self.world.time)
 
-    def _joint_path(self, goal: np.ndarray, speed: float) -> list[np.ndarray]:
-        """Joint targets, one per sensor tick, from the commanded configuration to `goal` with
-        smoothstep timing; the slowest joint runs at about `speed` of its velocity limit."""
-        world, q0 = self.world, self._q_cmd
+    def _joint_path(self, goal: np.ndarray, speed: float, q0: np.ndarray | None = None) -> list[np.ndarray]:
+        """Joint targets, one per sensor tick, from q0 (default: the commanded configuration) to
+        `goal` with smoothstep timing; the slowest joint runs at about `speed` of its velocity limit."""
+        world = self.world
+        q0 = self._q_cmd if q0 is None else q0
         tick = world.steps_per_sample * world.dt
         n = max(int(np.ceil(float(np.max(np.abs(goal - q0) / (world.q_velocity * speed))) * 1.5 / tick)), 1)
         return [q0 + (goal - q0) * (u * u * (3 - 2 * u)) for u in np.linspace(0.0, 1.0, n + 1)[1:]]

@@ -8,7 +8,7 @@ import pytest
 from core.catalog import Catalog
 from core.geometry import transform_points
 from core.scene import build_container_state
-from robot.base import Arm, ForceTorqueSensor, Gripper, NotConnectedError
+from robot.base import Arm, ForceTorqueSensor, Gripper, NotConnectedError, UnreachablePoseError
 from robot.episode import PhysicsEpisode
 from robot.sim.drivers import SimArm
 from robot.skills import baseline, choose_flip, consolidation_push, guarded_descent, move_above, pick, shifted
@@ -56,6 +56,36 @@ class TestDrivers:
         assert result.reached
         assert np.linalg.norm(result.T_base_tcp[:3, 3] - goal[:3, 3]) < 0.002
         assert max(off_line) < 0.003  # metres off the straight line at any sensor tick
+
+    def test_a_free_move_that_would_swing_low_and_has_no_line_goes_through_a_waypoint(self, station):
+        """Staging area to above the container with the wrist turning far: the direct joint move
+        dips more than allowed and the straight line leaves the joint limits (both measured for
+        this pair), so the arm goes through a waypoint and still arrives, never dipping."""
+        from robot.sim.drivers import MAX_JOINT_MOVE_DIP
+
+        def pose(x: float, y: float, yaw: float) -> np.ndarray:
+            T = np.eye(4)
+            c, s = np.cos(yaw), np.sin(yaw)
+            T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.diag([1.0, -1.0, -1.0])
+            T[:3, 3] = (x, y, 0.259)
+            return T
+
+        arm = station.arm
+        A, B = pose(0.438, 0.336, np.radians(90)), pose(0.446, 0.042, np.radians(-120))
+        assert arm.move_to(A, 0.8).reached
+        assert arm._dips(arm._joint_path(arm.kin.ik_anywhere(B, arm._q_cmd), 0.35), 0.259 - MAX_JOINT_MOVE_DIP)
+        with pytest.raises(UnreachablePoseError):
+            arm.move_linear(B, 0.25)
+        lowest = []
+
+        def watch() -> bool:
+            lowest.append(station.world.tcp_pose()[2, 3])
+            return False
+
+        result = arm.move_to(B, 0.35, watch)
+        assert result.reached
+        assert np.linalg.norm(station.world.tcp_pose()[:3, 3] - B[:3, 3]) < 0.003
+        assert min(lowest) > 0.259 - MAX_JOINT_MOVE_DIP
 
 
 class TestGraspAndTransport:
