@@ -42,8 +42,7 @@ def test_optimized_episode_in_physics_succeeds_end_to_end(printed, sim_config):
     """The whole loop in physics: plan, pick, carry, guarded descent, release, push, judge.
 
     Seed 2 is one the station completes end to end; `densepack bench sim` reports all five
-    (the 4-of-5 bar is not met yet: on the other seeds an L finds no stable, gripper-feasible
-    pose left at the end)."""
+    (4 of 5 end to end; on seed 4 the last L finds no gripper-feasible pose left)."""
     result = run_physics_episode(printed, list(SEQUENCES["optimized"]), sim_config, seed=2)
     s = result.summary
     assert s["end_to_end_success"], [(p.object_id, p.failure, p.detail) for p in result.placements]
