@@ -44,6 +44,7 @@ objective:
   stability_contact: 0.002          # hull points this close to the heightmap below them support the object
   stability_margin: 0.005           # the centroid must lie this far inside the support points' xy box
   stability_required: true          # a hard rule, like collision and bounds
+  stability_fallback: true          # nothing passes the rule: replan without it (paper objective); measured, such late L's settle level in pybullet
   frontier_gate: 0.70               # paper: frontier term active only while floor occupancy < 70 %
   cone_half_angle: 0.7853981633974483   # paper: 45 deg hard cone on the gripper approach axis
   feasibility_unit: 0.001           # penetration/overflow normaliser: 1 mm of summed depth scores 1.0
@@ -79,6 +80,7 @@ push:
   wall_touch: 0.003                 # object closer than this to the origin wall counts as touching it
   corridor_height: 0.010            # corridor cells higher than this behind the object count as occupied
   pusher_width: 0.02                # gripper footprint behind the object during a push
+  perceive_released: true          # push from the released object's perceived pose: plan + release drift let a push shove neighbours 11-15 mm
 
 execution:                          # the skills (robot/skills.py), shared by the simulated and the real station
   transport_speed: 0.30             # m/s, Cartesian-linear moves in free space

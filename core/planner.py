@@ -42,6 +42,7 @@ class PlanResult:
     generations: int
     evaluations: int
     history: list[float] = field(default_factory=list)  # best score after each generation
+    stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
 
     @classmethod
     def unplanned(cls, object_id: str, planner: str) -> PlanResult:

@@ -341,6 +341,9 @@ class PhysicsEpisode:
         if self.config.push.enabled and self.ablation != "A2":
             believed = a.plan.T_ws_obj.copy()
             believed[2, 3] += a.descent.contact_z - a.descent.planned_z
+            if self.config.push.perceive_released:  # release drift must not become a shove
+                T_ws_base = np.linalg.inv(self.world.T_base_ws)
+                believed = T_ws_base @ self.perception.locate(a.obj, self.world.T_base_ws @ believed)
             a.pushes = consolidation_push(self.station, self.bodies.get(a.obj, with_gripper=False), believed, a.state)
         return None
 

@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from core.catalog import Catalog
+from core.catalog import Catalog, CatalogObject
 from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.perception.calibration import camera_extrinsics, marker_frame
@@ -30,13 +30,17 @@ from core.perception.clouds import (
     voxel_down,
 )
 from core.perception.errors import CalibrationError, NoObjectFound
-from core.perception.identify import Identification, ModelCloud, identify, model_library
+from core.perception.identify import Identification, ModelCloud, identify, model_library, refine_pose
 from robot.base import Camera, CameraFault
 
 #: the table plane is fitted on a cloud thinned to this voxel (metres): plenty for a plane
 PLANE_VOXEL = 0.01
 #: at most this many cluster points go into identification
 MAX_MATCH_POINTS = 1500
+#: locating a released object: points this close to its model at the guess are its own (m), and a
+#: fit whose median residual is above LOCATE_RESIDUAL is not trusted
+LOCATE_DISTANCE = 0.008
+LOCATE_RESIDUAL = 0.002
 
 
 @dataclass
@@ -52,6 +56,10 @@ class Perception(Protocol):
 
     def perceive(self) -> Percept:
         """C_k and the staged object; raises NoObjectFound / UnrecognisedObject / CameraFault."""
+        ...
+
+    def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
+        """T_base_obj of a known object near a close guess (one just released)."""
         ...
 
 
@@ -110,6 +118,16 @@ class CameraPerception:
                 raise CameraFault(f"camera {cam.name!r} returned no depth ({coverage:.0%} of its pixels)")
             views.append((self.extrinsics[cam.name], depth_to_points(depth, frames[0].K)))
         return views
+
+    def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
+        """The released object's pose: ICP of its model onto a fresh view, from the guess. When too
+        little of it is seen or the fit is poor, the guess stands (nothing better is known)."""
+        p = self.config.perception
+        model = next(m for m in self.models if obj.id in m.ids)
+        T, residual = refine_pose(
+            merge_views(self._views()), model, T_base_guess, max_distance=LOCATE_DISTANCE, iterations=p.icp_iterations
+        )
+        return T if residual < LOCATE_RESIDUAL else T_base_guess
 
     def perceive(self) -> Percept:
         p = self.config.perception

@@ -179,6 +179,24 @@ def match_model(
     return best
 
 
+def refine_pose(
+    cloud: np.ndarray, model: ModelCloud, T_base_guess: np.ndarray, *, max_distance: float, iterations: int
+) -> tuple[np.ndarray, float]:
+    """(T_base_obj, mean distance of the matched points) of `model` registered onto `cloud` from a
+    close guess (a just-released object near its planned pose): the points within `max_distance`
+    of the model at the guess, then ICP at that distance and at a third of it."""
+    near = model.tree.query(transform_points(np.linalg.inv(T_base_guess), cloud), distance_upper_bound=max_distance)[0]
+    observed = cloud[np.isfinite(near)]
+    if len(observed) < 30:
+        return T_base_guess, float("inf")
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(observed))
+    T_obj_base = np.linalg.inv(T_base_guess)
+    for distance in (max_distance, max_distance / 3):
+        T_obj_base = _icp(source, model, T_obj_base, distance, iterations)
+    residual = model.tree.query(transform_points(T_obj_base, observed))[0]
+    return np.linalg.inv(T_obj_base), float(np.median(residual))
+
+
 def identify(
     cluster: np.ndarray,
     models: Sequence[ModelCloud],

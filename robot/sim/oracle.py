@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from core.catalog import CatalogObject
 from core.geometry import transform_points
 from core.perception.errors import NoObjectFound
 from core.perception.identify import Identification
@@ -49,6 +50,11 @@ class OraclePerception:
 
     def staged_pose(self, key: str) -> np.ndarray:
         """T_base_obj of the staged object as perception would estimate it (truth + noise)."""
+        return self.object_pose(key)
+
+    def object_pose(self, key: str) -> np.ndarray:
+        """T_base_obj of object `key` (staged or just released) as perception would estimate it:
+        the truth plus the configured position and yaw noise."""
         sim = self.world.config.sim
         T = self.world.object_pose(key)
         noise = np.eye(4)
@@ -69,3 +75,11 @@ class OraclePerception:
         object_id = self.world.objects[key].obj.id
         target = Identification(object_id, (object_id,), self.staged_pose(key), 0.0, {object_id: 0.0}, 0)
         return Percept(self.container_cloud(placed), target, time.perf_counter() - t0)
+
+    def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
+        """T_base_obj of the object of that kind nearest the guess (truth + noise)."""
+        candidates = [k for k, o in self.world.objects.items() if o.obj.id == obj.id]
+        if not candidates:
+            raise NoObjectFound(f"no {obj.id!r} in the world")
+        key = min(candidates, key=lambda k: np.linalg.norm(self.world.object_pose(k)[:3, 3] - T_base_guess[:3, 3]))
+        return self.object_pose(key)
