@@ -321,6 +321,10 @@ class PerceptionConfig(_Model):
     #: table plane: RANSAC inlier distance (m) and iterations; points this close above it go too
     plane_distance: Positive = 0.004
     plane_iterations: Annotated[int, Field(ge=10)] = 300
+    #: C_k's unseen sides are filled in down to the lower neighbouring column (or the floor), on
+    #: a grid of this cell (m): what the cameras cannot see is taken as occupied, as the heightmap does
+    fill_sides: bool = True
+    fill_cell: Positive = 0.004
     #: container crop: this far inside the walls and above the floor, metres
     container_inset: NonNegative = 0.003
     container_floor_clearance: NonNegative = 0.003

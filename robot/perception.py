@@ -25,6 +25,7 @@ from core.perception.clouds import (
     clusters,
     crop_box,
     depth_to_points,
+    extrude_to_floor,
     fit_plane,
     merge_views,
     voxel_down,
@@ -145,6 +146,8 @@ class CameraPerception:
         t2 = time.perf_counter()
         in_ws = transform_points(np.linalg.inv(self.T_base_ws), above)
         container = voxel_down(crop_box(in_ws, clo, chi), p.voxel)
+        if p.fill_sides:
+            container = extrude_to_floor(container, p.fill_cell)
         staged = voxel_down(crop_box(above, np.r_[slo, -np.inf], np.r_[shi, np.inf]), p.voxel)
         found = [c for c in clusters(staged, p.dbscan_eps, p.dbscan_min_points) if len(c) >= p.min_cluster_points]
         if not found:

@@ -80,3 +80,35 @@ def chamfer(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     if len(a) == 0 or len(b) == 0:
         return float("inf"), float("inf")
     return float(cKDTree(b).query(a)[0].mean()), float(cKDTree(a).query(b)[0].mean())
+
+
+def extrude_to_floor(points: np.ndarray, cell: float, floor: float = 0.0) -> np.ndarray:
+    """The cameras see tops and camera-facing sides; the rest of each side is filled in: per
+    `cell` column the highest point seen, and below it, down to the lowest neighbouring column
+    (or the floor), a wall of points every `cell`. So C_k holds every side the heightmap implies,
+    as the full surface would (the planner's collision test and the push reach need them)."""
+    if len(points) == 0:
+        return points
+    ij = np.floor(points[:, :2] / cell).astype(np.int64)
+    lo = ij.min(axis=0)
+    ij -= lo
+    shape = ij.max(axis=0) + 3
+    top = np.full(shape, floor)
+    np.maximum.at(top, (ij[:, 0] + 1, ij[:, 1] + 1), points[:, 2])
+    # the lowest of the 8 neighbours of every column (the pad around the grid is floor)
+    padded = np.pad(top, 1, constant_values=floor)
+    neighbours = np.stack(
+        [
+            padded[1 + di : 1 + di + shape[0], 1 + dj : 1 + dj + shape[1]]
+            for di in (-1, 0, 1)
+            for dj in (-1, 0, 1)
+            if di or dj
+        ]
+    )
+    bottom = np.maximum(neighbours.min(axis=0), floor)
+    walls = []
+    for i, j in zip(*np.nonzero(top - bottom > cell), strict=True):
+        zs = np.arange(top[i, j] - cell, bottom[i, j], -cell)
+        x, y = (np.array([i, j]) - 1 + lo + 0.5) * cell
+        walls.append(np.column_stack([np.full(len(zs), x), np.full(len(zs), y), zs]))
+    return np.concatenate([points, *walls]) if walls else points

@@ -177,3 +177,20 @@ def test_pose_error_forgives_a_symmetric_turn_but_not_a_real_one():
     assert c < 1e-9 and a < 1e-6 and add_s < 0.002
     c, a, _ = pose_error(truth @ pose([0, 0, np.radians(10)], [0.003, 0, 0]), truth, points, sym)
     assert np.degrees(a) == pytest.approx(10.0, abs=1e-6) and c > 0.002
+
+
+def test_unseen_sides_are_filled_down_to_the_lower_neighbour():
+    from core.perception.clouds import extrude_to_floor
+
+    g = np.arange(0.0, 0.04, 0.002)
+    x, y = np.meshgrid(g, g)
+    top = np.column_stack([x.ravel() + 0.05, y.ravel() + 0.05, np.full(x.size, 0.03)])  # a box's lid only
+    filled = extrude_to_floor(top, 0.004)
+    walls = filled[len(top) :]
+    assert len(walls) > 0 and walls[:, 2].min() > 0.0 and walls[:, 2].max() < 0.03
+    # the walls stand on the box's rim, none inside it (the lid's inner columns have the lid around them)
+    inner = np.all((walls[:, :2] > 0.055) & (walls[:, :2] < 0.085), axis=1)
+    assert not inner.any()
+    rim_x = np.isclose(walls[:, 0], 0.05 + 0.002, atol=0.0025) | np.isclose(walls[:, 0], 0.09 - 0.002, atol=0.0025)
+    rim_y = np.isclose(walls[:, 1], 0.05 + 0.002, atol=0.0025) | np.isclose(walls[:, 1], 0.09 - 0.002, atol=0.0025)
+    assert np.all(rim_x | rim_y)
