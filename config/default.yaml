@@ -119,8 +119,107 @@ sim:                                # the pybullet station (robot/sim)
   perception_yaw_noise: 0.005       # rad: ... and on its yaw
   cache_dir: null                   # convex decompositions and the fin-ray URDF; null = ~/.cache/densepack
   convex_ratio: 0.92                # objects below this fraction of their hull volume are decomposed (V-HACD)
+  cameras:                          # two RealSense-like cameras, far side of the table, left and right
+    - name: d415
+      model: D415
+      width: 848
+      height: 480
+      fx: 616.0
+      fy: 616.0
+      cx: 424.0
+      cy: 240.0
+      position: [0.95, -0.30, 0.65]   # base: where it truly stands (calibration must find it)
+      target: [0.47, 0.13, 0.0]       # the point it looks at
+      baseline: 0.055                 # m, stereo baseline
+      subpixel: 0.08                  # px, disparity noise: sigma_z = z^2 * subpixel / (fx * baseline)
+      min_depth: 0.3
+      max_depth: 3.0
+      edge_step: 0.01                 # m: pixels next to a depth step larger than this ...
+      edge_hole_rate: 0.5             # ... lose their return this often
+      dropout_rate: 0.003
+      color_noise: 2.0                # grey levels RMS
+    - name: d455
+      model: D455
+      width: 848
+      height: 480
+      fx: 426.0
+      fy: 426.0
+      cx: 424.0
+      cy: 240.0
+      position: [0.95, 0.60, 0.65]
+      target: [0.47, 0.13, 0.0]
+      baseline: 0.095
+      subpixel: 0.08
+      min_depth: 0.3
+      max_depth: 3.0
+      edge_step: 0.01
+      edge_hole_rate: 0.5
+      dropout_rate: 0.003
+      color_noise: 2.0
   layout:
     ws_origin: [0.40, -0.1524, 0.005]   # base-frame position of the container's inner floor corner
     staging_center: [0.45, 0.38]        # base x, y of the staging area
     staging_half_size: [0.03, 0.03]     # random staging positions within this
     wall_thickness: 0.006
+
+perception:                         # the camera pipeline (core/perception, robot/perception.py), sim and real alike
+  source: cameras                   # cameras | oracle (sim only: ground truth plus the sim.perception_* noise)
+  marker:                           # the ArUco marker lying on the table: every camera calibrates on it
+    dictionary: DICT_4X4_50
+    id: 7
+    length: 0.16                    # m, black square; at 10 cm the corner pixels left 4-8 mm of camera-pose error
+    position: [0.72, 0.13, 0.0005]  # base, marker centre (z: the printed sheet's surface)
+    yaw: 0.0
+  calibration_captures: 10          # colour frames per camera, their SE(3) mean
+  captures: 10                      # depth frames per camera averaged in each perceive step
+  min_valid_fraction: 0.5           # a pixel keeps its depth when half the captures returned one
+  min_depth_coverage: 0.2           # a camera with depth on fewer pixels than this is faulted
+  voxel: 0.002                      # m, merged-cloud voxel
+  plane_distance: 0.004             # m, RANSAC table inliers; points this close above the table go too
+  plane_iterations: 300
+  fill_sides: true                  # C_k's unseen sides filled down to the lower neighbouring column
+  fill_cell: 0.004                  # m, grid of that fill
+  container_inset: 0.003            # m, C_k crop inside the walls
+  container_floor_clearance: 0.003  # m, ... and above the container floor
+  staging_margin: 0.11              # m, the staging crop: the staging area grown by this (a banana is 19 cm long)
+  dbscan_eps: 0.008                 # m, DBSCAN neighbourhood
+  dbscan_min_points: 10
+  min_cluster_points: 150           # smaller clusters are noise
+  icp_yaws: 12                      # initial yaws per catalog shape
+  icp_max_distance: 0.015           # m, coarse ICP correspondence distance (the fine stage uses a third)
+  icp_iterations: 40
+  model_spacing: 0.002              # m, catalog surface samples for matching
+  unrecognised_chamfer: 0.004       # m: a best match worse than this is "unrecognised object"
+
+hardware:                           # the real station (robot/real); addresses live in config/panda.yaml
+  panda:
+    host: null                      # the robot's FCI address
+    realtime: false                 # true on the real station (PREEMPT_RT kernel)
+    dynamics_factor: 0.2
+    cartesian_speed_limit: 1.7      # m/s, the Panda's translation limit (speeds map to fractions of it)
+    max_speed: 0.5                  # m/s, commanded speeds above are refused
+    collision_force: 40.0           # N, the robot's reflex, above both guards
+    collision_torque: 30.0          # N m
+    workspace_lo: [0.15, -0.50, 0.0]
+    workspace_hi: [0.85, 0.60, 0.75]
+    home: [0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.7853981633974483]
+    guard_rate: 100.0               # Hz, guard polling during a motion
+    reaction_margin: 2.0            # the robot's own force reaction at 2x the guard's threshold
+    gripper_speed: 0.05             # m/s
+  ft:
+    host: null                      # the Net F/T box's address
+    port: 49152
+    counts_per_force: 1000000.0
+    counts_per_torque: 1000000.0
+    rate: 100.0
+    timeout: 1.0
+    bias_samples: 20
+  cameras: []                       # RealSense cameras by serial (or playback file)
+
+server:                             # densepack serve
+  host: 127.0.0.1
+  port: 8000
+  viewer_port: 8080
+  token: null                       # null: DENSEPACK_TOKEN, none if unset
+  db_url: null                      # null: DENSEPACK_DB_URL, else sqlite under var/
+  catalog: null                     # null: the printed-like set

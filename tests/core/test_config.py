@@ -39,3 +39,9 @@ def test_missing_file_and_bad_yaml(tmp_path):
     bad.write_text("cma: [1, 2\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(bad)
+
+
+def test_default_yaml_documents_exactly_the_schema_defaults():
+    from core.config import DensepackConfig
+
+    assert load_config() == DensepackConfig()
