@@ -3,8 +3,9 @@
 Per object set: calibrate both cameras on the marker (extrinsics error against the true camera
 poses), put a few objects in the container, then stage random objects one at a time at random
 positions and yaws and perceive: identification (the matched shape is the staged one), pose error
-(centroid mm, rotation deg up to the object's symmetries), C_k against the noise-free view of the
-container (symmetric Chamfer), and the wall seconds of one perceive step. Medians are checked
+(centroid mm, rotation deg up to the object's symmetries), the container as seen against the
+noise-free view of it from the true camera poses (symmetric Chamfer), and the wall seconds of one
+perceive step. Medians are checked
 against the bars of the perception issue.
 """
 
@@ -115,7 +116,10 @@ def run_perception_bench(
                     centroid, angle, add_s = pose_error(
                         got.T_base_obj, world.object_pose(key), dense[obj.id], syms[obj.id]
                     )
-                    fwd, bwd = chamfer(percept.container_cloud, truth_view)
+                    # what the cameras saw against what perfect cameras see (the filled-in sides
+                    # are the planner's completion, not a measurement)
+                    assert percept.observed is not None
+                    fwd, bwd = chamfer(percept.observed, truth_view)
                     row.update(
                         identified=got.object_id,
                         correct=obj.id in got.same_shape,

@@ -46,10 +46,11 @@ LOCATE_RESIDUAL = 0.002
 
 @dataclass
 class Percept:
-    container_cloud: np.ndarray  # (N, 3) C_k in ws
+    container_cloud: np.ndarray  # (N, 3) C_k in ws, what the planner gets
     target: Identification
     seconds: float
     timings: dict[str, float] = field(default_factory=dict)
+    observed: np.ndarray | None = None  # (M, 3) ws: the container as seen, before the sides are filled
 
 
 class Perception(Protocol):
@@ -145,9 +146,8 @@ class CameraPerception:
         above = above_plane(cloud, plane, p.plane_distance)
         t2 = time.perf_counter()
         in_ws = transform_points(np.linalg.inv(self.T_base_ws), above)
-        container = voxel_down(crop_box(in_ws, clo, chi), p.voxel)
-        if p.fill_sides:
-            container = extrude_to_floor(container, p.fill_cell)
+        observed = voxel_down(crop_box(in_ws, clo, chi), p.voxel)
+        container = extrude_to_floor(observed, p.fill_cell) if p.fill_sides else observed
         staged = voxel_down(crop_box(above, np.r_[slo, -np.inf], np.r_[shi, np.inf]), p.voxel)
         found = [c for c in clusters(staged, p.dbscan_eps, p.dbscan_min_points) if len(c) >= p.min_cluster_points]
         if not found:
@@ -170,4 +170,4 @@ class CameraPerception:
         )
         t4 = time.perf_counter()
         timings = {"capture": t1 - t0, "table": t2 - t1, "crop_cluster": t3 - t2, "identify": t4 - t3}
-        return Percept(container, target, t4 - t0, timings)
+        return Percept(container, target, t4 - t0, timings, observed)

@@ -41,9 +41,9 @@ def test_a_physics_blow_up_ends_the_episode_as_a_recorded_station_fault(printed,
 def test_optimized_episode_in_physics_succeeds_end_to_end(printed, oracle_config):
     """The whole loop in physics: plan, pick, carry, guarded descent, release, push, judge.
 
-    Seed 2 is one the station completes end to end; `densepack bench sim` reports all five
-    (4 of 5 end to end; on seed 4 the last L finds no gripper-feasible pose left)."""
-    result = run_physics_episode(printed, list(SEQUENCES["optimized"]), oracle_config, seed=2)
+    Seed 0 is one the station completes end to end with oracle perception; `densepack bench sim`
+    reports all five (with the cameras, and with --perception oracle)."""
+    result = run_physics_episode(printed, list(SEQUENCES["optimized"]), oracle_config, seed=0)
     s = result.summary
     assert s["end_to_end_success"], [(p.object_id, p.failure, p.detail) for p in result.placements]
     assert s["utilization"] == pytest.approx(1.0) and s["objects_packed"] == 7

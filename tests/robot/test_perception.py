@@ -78,8 +78,11 @@ def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, print
         assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 5.0
         # C_k: the duck's visible surface, in ws, close to where the duck truly is
         surface = transform_points(np.linalg.inv(world.T_base_ws) @ world.object_pose("c:duck"), duck.cloud)
-        near, _ = chamfer(percept.container_cloud, surface)
-        assert len(percept.container_cloud) > 300 and near < 0.003
+        near, _ = chamfer(percept.observed, surface)
+        assert len(percept.observed) > 300 and near < 0.003
+        # the sides nobody sees are filled in below what was seen, never above it
+        assert len(percept.container_cloud) > len(percept.observed)
+        assert percept.container_cloud[:, 2].max() <= percept.observed[:, 2].max() + 1e-9
         assert set(percept.timings) == {"capture", "table", "crop_cluster", "identify"}
     finally:
         world.remove_object("c:duck")

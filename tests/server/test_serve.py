@@ -26,13 +26,14 @@ def _free_port() -> int:
 
 def _start(config: Path, port: int, log: Path) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if k not in ("DENSEPACK_TOKEN", "DENSEPACK_DB_URL")}
-    server = subprocess.Popen(
-        [sys.executable, "-m", "cli.main", "--config", str(config), "serve", "--port", str(port)],
-        cwd=ROOT,
-        env=env,
-        stdout=log.open("ab"),
-        stderr=subprocess.STDOUT,
-    )
+    with log.open("ab") as out:  # the child keeps its own copy of the descriptor
+        server = subprocess.Popen(
+            [sys.executable, "-m", "cli.main", "--config", str(config), "serve", "--port", str(port)],
+            cwd=ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:
@@ -76,8 +77,9 @@ def test_an_acknowledged_order_survives_sigkill_and_resumes_by_re_perceiving(tmp
     # what the killed server had acknowledged and finished is in the database
     store = Store(f"sqlite:///{db}")
     order = store.order(order_id)
-    assert order is not None and order.status == "running" and order.items == ["support", "duck_1", "l_1"]
     kept = store.placements(order_id)
+    store.engine.dispose()
+    assert order is not None and order.status == "running" and order.items == ["support", "duck_1", "l_1"]
     assert kept[0] == first and 1 <= len(kept) < 3
     server = _start(config, port, log)
     try:
