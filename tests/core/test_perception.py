@@ -111,22 +111,30 @@ def _observe(model, T_base_obj, viewpoints, rng, noise=0.0007) -> np.ndarray:
     )
 
 
+#: where the two cameras stand, base
+VIEWPOINTS = np.array([[0.9, -0.3, 0.6], [0.9, 0.6, 0.6]])
+
+
+def _identify(cluster, library):
+    """The station's identification settings (config/default.yaml)."""
+    return identify(
+        cluster,
+        library,
+        table_z=0.0,
+        viewpoints=VIEWPOINTS,
+        yaws=12,
+        max_distance=0.015,
+        iterations=40,
+        unrecognised=0.004,
+    )
+
+
 def test_identification_finds_the_shape_and_its_pose_from_a_partial_noisy_view(library):
     rng = np.random.default_rng(4)
-    viewpoints = np.array([[0.9, -0.3, 0.6], [0.9, 0.6, 0.6]])
     assert [m.ids for m in library] == [("box", "twin"), ("cylinder",), ("flat",)]
     for model, yaw in [(library[0], 0.7), (library[2], -2.0)]:
         truth = pose([0, 0, yaw], [0.45, 0.38, 0.0])
-        got = identify(
-            _observe(model, truth, viewpoints, rng),
-            library,
-            table_z=0.0,
-            viewpoints=viewpoints,
-            yaws=12,
-            max_distance=0.015,
-            iterations=40,
-            unrecognised=0.004,
-        )
+        got = _identify(_observe(model, truth, VIEWPOINTS, rng), library)
         assert got.object_id == model.ids[0] and got.same_shape == model.ids
         assert got.chamfer < 0.0015 < min(v for k, v in got.scores.items() if k != got.object_id)
         centroid, angle, _ = pose_error(got.T_base_obj, truth, model.points, symmetries(model.points, 0.0003))
@@ -136,21 +144,11 @@ def test_identification_finds_the_shape_and_its_pose_from_a_partial_noisy_view(l
 def test_a_shape_unlike_every_model_is_unrecognised_with_its_score(library):
     rng = np.random.default_rng(5)
     sphere = model_library([("ball", trimesh.creation.icosphere(4, 0.05).apply_translation([0, 0, 0.05]))], 0.002)[0]
-    viewpoints = np.array([[0.9, -0.3, 0.6], [0.9, 0.6, 0.6]])
-    cluster = _observe(sphere, pose([0, 0, 0], [0.45, 0.38, 0.0]), viewpoints, rng)
+    cluster = _observe(sphere, pose([0, 0, 0], [0.45, 0.38, 0.0]), VIEWPOINTS, rng)
     with pytest.raises(
         UnrecognisedObject, match=r"best match '\w+' at Chamfer \d+\.\d mm \(threshold 4\.0 mm\)"
     ) as err:
-        identify(
-            cluster,
-            library,
-            table_z=0.0,
-            viewpoints=viewpoints,
-            yaws=12,
-            max_distance=0.015,
-            iterations=40,
-            unrecognised=0.004,
-        )
+        _identify(cluster, library)
     assert err.value.chamfer > 0.004
 
 
