@@ -255,7 +255,9 @@ class Objective:
 
         total = sum(self.weights[k] * terms[k] for k in TERMS)
         assert isinstance(total, torch.Tensor)
-        return Evaluation(total, terms, t[:, 2], pen.amax(dim=1), over.amax(dim=1), tilt, unsupported)
+        # the rule is hard only when required; with a weight alone it is a soft term like the others
+        hard = unsupported if self.config.objective.stability_required else None
+        return Evaluation(total, terms, t[:, 2], pen.amax(dim=1), over.amax(dim=1), tilt, hard)
 
     def _unsupported(self, hull: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
         """(B,) metres by which the centroid's xy falls short of lying inside the support region

@@ -121,6 +121,13 @@ class TestStability:
         assert on.z.item() == pytest.approx(0.028, abs=0.003) and on.unsupported.item() == 0.0
         assert off.unsupported.item() > 0.01
         assert not bool(o.is_feasible(off)[0])  # a hard rule, like collision and bounds
+        # not required: a soft term only (its weight still scores the overhang)
+        soft = config.model_copy(
+            update={"objective": config.objective.model_copy(update={"stability_required": False})}
+        )
+        o2 = Objective(body, state, soft, device=device)
+        off2 = o2.evaluate(x_of(0.100, 0.152))
+        assert off2.unsupported is None and off2.terms["stability"].item() > 10.0
 
 
 class TestOrientation:
