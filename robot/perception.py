@@ -20,6 +20,7 @@ from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.perception.calibration import camera_extrinsics, marker_frame
 from core.perception.clouds import (
+    CANONICAL,
     above_plane,
     average_depth,
     clusters,
@@ -42,6 +43,11 @@ MAX_MATCH_POINTS = 1500
 #: fit whose median residual is above LOCATE_RESIDUAL is not trusted
 LOCATE_DISTANCE = 0.008
 LOCATE_RESIDUAL = 0.002
+
+
+def reproducible(T: np.ndarray) -> np.ndarray:
+    """A pose rounded like the clouds (core.perception.clouds.canonical), so runs repeat."""
+    return np.round(np.asarray(T) / CANONICAL) * CANONICAL
 
 
 @dataclass
@@ -129,7 +135,7 @@ class CameraPerception:
         T, residual = refine_pose(
             merge_views(self._views()), model, T_base_guess, max_distance=LOCATE_DISTANCE, iterations=p.icp_iterations
         )
-        return T if residual < LOCATE_RESIDUAL else T_base_guess
+        return reproducible(T) if residual < LOCATE_RESIDUAL else T_base_guess
 
     def perceive(self) -> Percept:
         p = self.config.perception
@@ -170,4 +176,5 @@ class CameraPerception:
         )
         t4 = time.perf_counter()
         timings = {"capture": t1 - t0, "table": t2 - t1, "crop_cluster": t3 - t2, "identify": t4 - t3}
+        target.T_base_obj = reproducible(target.T_base_obj)
         return Percept(container, target, t4 - t0, timings, observed)

@@ -38,10 +38,21 @@ def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
 
 
+#: clouds leaving open3d are rounded to this (m) and sorted: its parallel loops change the last bits
+#: and the order of points from run to run, and planning amplifies that into another episode
+CANONICAL = 1e-7
+
+
+def canonical(points: np.ndarray) -> np.ndarray:
+    """The same cloud every run: rounded to CANONICAL and in lexicographic order."""
+    p = np.round(np.asarray(points, np.float64) / CANONICAL) * CANONICAL
+    return p[np.lexsort(p.T[::-1])] if len(p) else p
+
+
 def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
     if len(points) == 0:
         return np.zeros((0, 3))
-    return np.asarray(_cloud(points).voxel_down_sample(voxel).points)
+    return canonical(np.asarray(_cloud(points).voxel_down_sample(voxel).points))
 
 
 def fit_plane(points: np.ndarray, distance: float, iterations: int, seed: int = 0) -> np.ndarray:

@@ -23,6 +23,8 @@ from core.perception.errors import UnrecognisedObject
 
 #: model points this close above the table are hidden underneath the object
 HIDDEN_BOTTOM = 0.004
+#: Chamfer scores are compared at this many decimals (metres): 1 nm
+SCORE_DECIMALS = 9
 #: observed points kept for the coarse registration from every initial yaw
 COARSE_POINTS = 300
 #: every this-many model samples make the coarse model
@@ -156,7 +158,9 @@ def match_model(
         seen = visible_points(m, T_base_obj, viewpoints, table_z)
         forward = m.tree.query(transform_points(np.linalg.inv(T_base_obj), observed))[0].mean()
         backward = trees[len(observed)].query(seen)[0].mean() if len(seen) else np.inf
-        return float((forward + backward) / 2)
+        # rounded, so near-ties (a symmetric shape's equivalent poses) break by start order, not by
+        # the last bits of open3d's parallel sums, which differ from run to run
+        return round(float((forward + backward) / 2), SCORE_DECIMALS)
 
     rough = model.coarse or model
     coarse = []
@@ -169,7 +173,7 @@ def match_model(
             T_obj_base = _icp(sparse_source, rough, np.linalg.inv(T), max_distance, max(iterations // 3, 5))
             T_base_obj = np.linalg.inv(T_obj_base)
             coarse.append((score(rough, T_base_obj, sparse), T_base_obj))
-    coarse.sort(key=lambda c: c[0])
+    coarse.sort(key=lambda c: c[0])  # stable: ties keep the order of the starts
     best = (np.inf, np.eye(4))
     for _, T_base_obj in coarse[:2]:
         T_fine = np.linalg.inv(_icp(source, model, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
