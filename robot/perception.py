@@ -20,7 +20,6 @@ from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.perception.calibration import camera_extrinsics, marker_frame
 from core.perception.clouds import (
-    CANONICAL,
     above_plane,
     average_depth,
     clusters,
@@ -29,6 +28,7 @@ from core.perception.clouds import (
     extrude_to_floor,
     fit_plane,
     merge_views,
+    rounded,
     voxel_down,
 )
 from core.perception.errors import CalibrationError, NoObjectFound
@@ -43,11 +43,6 @@ MAX_MATCH_POINTS = 1500
 #: fit whose median residual is above LOCATE_RESIDUAL is not trusted
 LOCATE_DISTANCE = 0.008
 LOCATE_RESIDUAL = 0.002
-
-
-def reproducible(T: np.ndarray) -> np.ndarray:
-    """A pose rounded like the clouds (core.perception.clouds.canonical), so runs repeat."""
-    return np.round(np.asarray(T) / CANONICAL) * CANONICAL
 
 
 @dataclass
@@ -135,7 +130,7 @@ class CameraPerception:
         T, residual = refine_pose(
             merge_views(self._views()), model, T_base_guess, max_distance=LOCATE_DISTANCE, iterations=p.icp_iterations
         )
-        return reproducible(T) if residual < LOCATE_RESIDUAL else T_base_guess
+        return rounded(T) if residual < LOCATE_RESIDUAL else T_base_guess
 
     def perceive(self) -> Percept:
         p = self.config.perception
@@ -176,5 +171,5 @@ class CameraPerception:
         )
         t4 = time.perf_counter()
         timings = {"capture": t1 - t0, "table": t2 - t1, "crop_cluster": t3 - t2, "identify": t4 - t3}
-        target.T_base_obj = reproducible(target.T_base_obj)
+        target.T_base_obj = rounded(target.T_base_obj)
         return Percept(container, target, t4 - t0, timings, observed)

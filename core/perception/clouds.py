@@ -43,9 +43,14 @@ def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
 CANONICAL = 1e-7
 
 
+def rounded(a: np.ndarray) -> np.ndarray:
+    """Points or a pose rounded to CANONICAL: the bits open3d's parallel loops vary are gone."""
+    return np.round(np.asarray(a, np.float64) / CANONICAL) * CANONICAL
+
+
 def canonical(points: np.ndarray) -> np.ndarray:
-    """The same cloud every run: rounded to CANONICAL and in lexicographic order."""
-    p = np.round(np.asarray(points, np.float64) / CANONICAL) * CANONICAL
+    """The same cloud every run: rounded, and in lexicographic order."""
+    p = rounded(points)
     return p[np.lexsort(p.T[::-1])] if len(p) else p
 
 

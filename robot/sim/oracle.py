@@ -48,10 +48,6 @@ class OraclePerception:
         parts = [transform_points(T_ws_base @ self.world.object_pose(k), self.world.objects[k].obj.cloud) for k in keys]
         return np.concatenate(parts) if parts else np.zeros((0, 3))
 
-    def staged_pose(self, key: str) -> np.ndarray:
-        """T_base_obj of the staged object as perception would estimate it (truth + noise)."""
-        return self.object_pose(key)
-
     def object_pose(self, key: str) -> np.ndarray:
         """T_base_obj of object `key` (staged or just released) as perception would estimate it:
         the truth plus the configured position and yaw noise."""
@@ -73,7 +69,7 @@ class OraclePerception:
             raise NoObjectFound("no object found in the staging area")
         key = staged[0]
         object_id = self.world.objects[key].obj.id
-        target = Identification(object_id, (object_id,), self.staged_pose(key), 0.0, {object_id: 0.0}, 0)
+        target = Identification(object_id, (object_id,), self.object_pose(key), 0.0, {object_id: 0.0}, 0)
         return Percept(self.container_cloud(placed), target, time.perf_counter() - t0)
 
     def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
