@@ -1,7 +1,7 @@
 VENV ?= .venv
 STAMP := $(VENV)/.densepack-installed
 
-.PHONY: install demo test lint clean
+.PHONY: install browser demo test lint clean
 
 $(STAMP): pyproject.toml scripts/install.sh
 	VENV=$(VENV) bash scripts/install.sh
@@ -9,16 +9,21 @@ $(STAMP): pyproject.toml scripts/install.sh
 
 install: $(STAMP)
 
-# The main job on the embedded default: pack the Optimized sequence, print its table and picture path.
+# the browser test needs Debian's Chromium; installed once, whatever the stamp says
+browser:
+	WITH_BROWSER=1 SYSTEM_ONLY=1 bash scripts/install.sh
+
+# The console in sim mode: prints its URL, serves until Ctrl-C.
 demo: install
-	$(VENV)/bin/densepack pack --sequence optimized --json var/demo.json --png var/demo.png
+	$(VENV)/bin/densepack serve
 
 lint: install
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 
 test: install lint
+	@[ -x /usr/bin/chromium ] || $(MAKE) browser
 	$(VENV)/bin/python -m pytest -q
 
 clean:
-	rm -rf var reports .pytest_cache .mypy_cache .ruff_cache
+	rm -rf var .pytest_cache .mypy_cache .ruff_cache

@@ -156,14 +156,24 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from server.serve import database_url, serve
+    from server.serve import Console, database_url, serve
 
     config = load_config(args.config)
-    updates = {k: v for k, v in (("host", args.host), ("port", args.port), ("viewer_port", args.viewer_port)) if v}
+    given = (("host", args.host), ("port", args.port), ("viewer_port", args.viewer_port))
+    updates = {k: v for k, v in given if v is not None}
     config = config.model_copy(update={"server": config.server.model_copy(update=updates)})
     s = config.server
-    print(f"densepack console: http://{s.host}:{s.port}/docs   database {database_url(config)}", flush=True)
-    serve(config)
+    host = "127.0.0.1" if s.host in ("0.0.0.0", "::") else s.host
+
+    def ready(console: Console) -> None:
+        view = f"http://{host}:{console.view.port}" if console.view else "off"
+        print(
+            f"densepack console: http://{host}:{s.port}/   (3D view {view}, API docs http://{host}:{s.port}/docs, "
+            f"database {database_url(config)})",
+            flush=True,
+        )
+
+    serve(config, on_ready=ready)
     return 0
 
 
@@ -222,7 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     srv = sub.add_parser("serve", help="the station with its REST API (and the console), sim driver by default")
     srv.add_argument("--host", help="bind address (default 127.0.0.1)")
     srv.add_argument("--port", type=int, help="API port (default 8000)")
-    srv.add_argument("--viewer-port", type=int, help="3D view port (default 8080)")
+    srv.add_argument("--viewer-port", type=int, help="3D view port (default 8080; 0: any free port)")
+    srv.add_argument("--config", default=argparse.SUPPRESS, help="YAML config (also accepted before `serve`)")
     srv.set_defaults(func=cmd_serve)
 
     check = sub.add_parser(

@@ -218,8 +218,8 @@ hardware:                           # the real station (robot/real); addresses l
 
 server:                             # densepack serve
   host: 127.0.0.1
-  port: 8000
-  viewer_port: 8080
+  port: 8000                        # 0: any free port
+  viewer_port: 8080                 # the live 3D view (viser); null: none, 0: any free port
   token: null                       # null: DENSEPACK_TOKEN, none if unset
   db_url: null                      # null: DENSEPACK_DB_URL, else sqlite under var/
   catalog: null                     # null: the printed-like set

@@ -418,8 +418,10 @@ class ServerConfig(_Model):
     """`densepack serve`: the REST API and the 3D view, one process."""
 
     host: str = "127.0.0.1"
-    port: Annotated[int, Field(ge=1, le=65535)] = 8000
-    viewer_port: Annotated[int, Field(ge=1, le=65535)] = 8080
+    #: 0 takes any free port (tests)
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    #: the live 3D view (viser); null: no 3D view, 0: any free port
+    viewer_port: Annotated[int, Field(ge=0, le=65535)] | None = 8080
     #: bearer token for the API; null: from DENSEPACK_TOKEN, and none if that is unset
     token: str | None = None
     #: any SQLAlchemy URL; null: from DENSEPACK_DB_URL, else a SQLite file under var/

@@ -110,6 +110,7 @@ class Objective:
         device: str = "cpu",
     ) -> None:
         self.config = config
+        self.body = body
         self.device = device
         c = config.container
         self.W, self.D, self.H = c.inner

@@ -43,6 +43,8 @@ class PlanResult:
     evaluations: int
     history: list[float] = field(default_factory=list)  # best score after each generation
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
+    #: (R, 4, 4) T_ws_obj of each CMA-ES restart's best sample (what the 3D view shows)
+    candidates: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
 
     @classmethod
     def unplanned(cls, object_id: str, planner: str) -> PlanResult:
@@ -80,6 +82,7 @@ class _Round:
     generations: int = 0
     evaluations: int = 0
     history: list[float] = field(default_factory=list)
+    restart_x: list[np.ndarray] = field(default_factory=list)  # each restart's best sample
 
 
 def _run_round(
@@ -146,6 +149,7 @@ def _run_round(
             progress(generation0 + out.generations, out.history[-1], sig)
     k = int(np.argmin(best_f))
     out.best_f, out.best_x, out.best_ok = best_f[k], best_x[k], best_ok[k]
+    out.restart_x = [x for x in best_x if x is not None]
     return out
 
 
@@ -181,7 +185,10 @@ def plan_cma(
     if feasible and not best.best_ok:
         x = min(feasible, key=lambda r: r.feasible_f).feasible_x
         assert x is not None
-    return finish(objective, object_id, "cma", x, time.perf_counter() - t0, generations, evaluations, history)
+    result = finish(objective, object_id, "cma", x, time.perf_counter() - t0, generations, evaluations, history)
+    with torch.inference_mode():
+        result.candidates = objective.pose_matrices(torch.as_tensor(np.stack(best.restart_x), dtype=torch.float32))
+    return result
 
 
 def finish(

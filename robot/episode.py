@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -31,9 +31,9 @@ from core.geometry import matrix_to_xyz_rpy, transform_points
 from core.perception.errors import CalibrationError, NoObjectFound, UnrecognisedObject
 from core.planner import PlanResult
 from core.push import PushOutcome
-from core.scene import ContainerState, build_container_state
+from core.scene import ContainerState, PlanningBody, build_container_state
 from robot.base import CameraFault, DeviceError, UnreachablePoseError
-from robot.loop import PlanOutcome, StationFault
+from robot.loop import PlanOutcome, SceneView, StationFault
 from robot.perception import Percept, Perception
 from robot.sim.drivers import SimArm, SimForceTorqueSensor, SimGripper
 from robot.sim.rig import sim_perception
@@ -105,6 +105,7 @@ class _Attempt:
     percept: Percept | None = None
     state: ContainerState | None = None
     plan: PlanResult | None = None
+    body: PlanningBody | None = None  # the composite body the plan was made with
     perceived_id: str | None = None
     perception_seconds: float = 0.0
     scene_seconds: float = 0.0
@@ -135,6 +136,7 @@ def plan_summary(plan: PlanResult) -> dict[str, Any]:
         "seconds": plan.seconds,
         "generations": plan.generations,
         "evaluations": plan.evaluations,
+        "history": plan.history,  # best score after each generation: the convergence chart
     }
 
 
@@ -206,8 +208,9 @@ class PhysicsEpisode:
     def restore(self, finished: list[dict[str, Any]]) -> None:
         """Resume an interrupted order: the placements it already made are put back where they
         ended (their records' T_ws_obj), so perception finds the container as it was."""
+        known = {f.name for f in fields(Placement)}
         for record in finished:
-            placement = Placement(**record)
+            placement = Placement(**{k: v for k, v in record.items() if k in known})
             self.placements.append(placement)
             if placement.placed:
                 k = len(self.placements) - 1
@@ -251,11 +254,15 @@ class PhysicsEpisode:
         a = self._attempt
         assert a.state is not None, "perceive() first"
 
+        generations = 0  # counted across every run of this plan (retries, the stability fallback)
+
         def report(generation: int, best: float, sigma: float) -> None:
-            progress({"generation": generation, "best": best, "sigma": sigma})
+            nonlocal generations
+            generations += 1
+            progress({"generation": generations, "best": best, "sigma": sigma})
 
         t0 = time.perf_counter()
-        a.plan, _ = plan_one(
+        a.plan, objective = plan_one(
             a.obj,
             a.state,
             self.config,
@@ -266,6 +273,7 @@ class PhysicsEpisode:
             progress=report,
         )
         a.scene_seconds += time.perf_counter() - t0 - a.plan.seconds
+        a.body = objective.body
         if not a.plan.feasible:
             self._discard(a.key)
             a.detail = "no feasible pose found"
@@ -396,6 +404,29 @@ class PhysicsEpisode:
     def stop(self) -> None:
         """Abort: stop the arm where it is."""
         self.arm.stop()
+
+    def scene(self) -> SceneView:
+        T_ws_base = np.linalg.inv(self.world.T_base_ws)
+        view = SceneView(
+            container=self.config.container.inner,
+            cell=self.config.heightmap.cell,
+            placed=[
+                (self.world.objects[key].obj.id, T_ws_base @ self.world.object_pose(key))
+                for key in self.placed
+                if key in self.world.objects
+            ],
+        )
+        a: _Attempt | None = getattr(self, "_attempt", None)
+        if a is None:
+            return view
+        view.target = a.obj.id
+        if a.state is not None:
+            view.heightmap = a.state.heightmap
+        if a.plan is not None and a.plan.feasible and a.body is not None:
+            view.plan, view.candidates = a.plan.T_ws_obj, list(a.plan.candidates)
+            view.object_spheres = np.column_stack([a.body.obj_centers, a.body.obj_radii])
+            view.gripper_spheres = np.column_stack([a.body.grip_centers, a.body.grip_radii])
+        return view
 
     def result(self) -> EpisodeResult:
         """The episode so far: placements, summary (as `densepack pack --json`) and final poses."""

@@ -8,8 +8,10 @@ raises StationFault (a blind camera, a failed calibration, a physics blow-up, a 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
+
+import numpy as np
 
 #: execution phases, in order
 PHASES = ("pick", "descend", "release", "push")
@@ -23,6 +25,23 @@ class StationFault(Exception):
 class PlanOutcome:
     feasible: bool
     summary: dict[str, Any]  # what the console shows: pose, score, per-term breakdown
+
+
+@dataclass
+class SceneView:
+    """What the 3D view shows of the station now, in the workspace frame (metres): C_k as a
+    heightmap, the placed objects, and the object being planned as its composite sphere tree at
+    the chosen pose with the best candidate of each CMA-ES restart."""
+
+    container: tuple[float, float, float]
+    cell: float
+    heightmap: np.ndarray | None = None  # (nx, ny) heights of C_k
+    placed: list[tuple[str, np.ndarray]] = field(default_factory=list)  # (catalog id, T_ws_obj)
+    target: str | None = None  # catalog id of the object being placed
+    object_spheres: np.ndarray | None = None  # (N, 4) centre + radius in the object frame
+    gripper_spheres: np.ndarray | None = None  # (M, 4) likewise, the gripper at its grasp
+    plan: np.ndarray | None = None  # (4, 4) T_ws_obj of the chosen pose
+    candidates: list[np.ndarray] = field(default_factory=list)  # (4, 4) each
 
 
 class PlacementLoop(Protocol):
@@ -42,4 +61,8 @@ class PlacementLoop(Protocol):
 
     def stop(self) -> None:
         """Stop the robot at once (abort)."""
+        ...
+
+    def scene(self) -> SceneView:
+        """The station as the 3D view draws it (called from the loop's own thread)."""
         ...

@@ -5,17 +5,25 @@ cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 PYTHON=${PYTHON:-python3}
 
-# open3d links against libusb-1.0 at import time
-if ! ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so.0"; then
+# Debian packages, through apt-get when run as root or with sudo
+apt_install() {
     if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
-        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
     elif command -v sudo >/dev/null && command -v apt-get >/dev/null; then
-        sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null
+        sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
     else
-        echo "densepack needs the system library libusb-1.0 (Debian/Ubuntu: apt-get install libusb-1.0-0)" >&2
+        echo "densepack needs the Debian package(s) $* (apt-get install $*)" >&2
         exit 1
     fi
+}
+
+# open3d links against libusb-1.0 at import time
+ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so.0" || apt_install libusb-1.0-0
+# the console's browser test drives Debian's Chromium (make test sets WITH_BROWSER=1)
+if [ "${WITH_BROWSER:-0}" = "1" ] && [ ! -x /usr/bin/chromium ]; then
+    apt_install chromium
 fi
+[ "${SYSTEM_ONLY:-0}" = "1" ] && exit 0
 
 [ -x "$VENV/bin/python" ] || "$PYTHON" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip

@@ -9,13 +9,15 @@ but /api/health needs `Authorization: Bearer <token>` (the WebSocket: `?token=`)
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, WebSocket, WebSocketDisconnect, status
+from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field
 
 from core.catalog import Catalog
-from core.sequencing import largest_first
+from core.sequencing import SEQUENCES, largest_first
 from server.db import Order
 from server.runner import Runner
 from server.station import Action, ActionRefused
@@ -64,6 +66,11 @@ class ActionOut(BaseModel):
 class Health(BaseModel):
     status: Literal["ok"] = "ok"
     station: str
+    viewer_port: int | None = Field(default=None, description="port of the live 3D view (viser), if it runs")
+
+
+#: the browser console, served at /
+WEB = Path(__file__).resolve().parents[1] / "web"
 
 
 def _order_out(o: Order) -> OrderOut:
@@ -78,7 +85,9 @@ def _order_out(o: Order) -> OrderOut:
     )
 
 
-def create_app(runner: Runner, catalog: Catalog, token: str | None = None) -> FastAPI:
+def create_app(
+    runner: Runner, catalog: Catalog, token: str | None = None, *, viewer_port: int | None = None
+) -> FastAPI:
     store = runner.store
 
     def authorised(authorization: str | None = Header(default=None)) -> None:
@@ -130,6 +139,17 @@ def create_app(runner: Runner, catalog: Catalog, token: str | None = None) -> Fa
         get_order(order_id)
         return store.placements(order_id)
 
+    @api.get("/orders/{order_id}/events", response_model=list[dict[str, Any]])
+    def read_events(order_id: int) -> list[dict[str, Any]]:
+        """The order's timeline: state changes, plans, phases, placements (oldest first)."""
+        get_order(order_id)
+        return store.events(order_id)
+
+    @api.get("/sequences", response_model=dict[str, list[str]])
+    def list_sequences() -> dict[str, list[str]]:
+        """The paper's named sequences whose objects are all in this catalog."""
+        return {name: list(ids) for name, ids in SEQUENCES.items() if all(i in catalog.objects for i in ids)}
+
     @api.get("/catalog", response_model=list[CatalogItem])
     def list_catalog() -> list[CatalogItem]:
         return [_catalog_item(catalog, i) for i in catalog.ids]
@@ -174,7 +194,7 @@ def create_app(runner: Runner, catalog: Catalog, token: str | None = None) -> Fa
 
     @app.get("/api/health", response_model=Health)
     def health() -> Health:
-        return Health(station="running" if runner.order_id is not None else "idle")
+        return Health(station="running" if runner.order_id is not None else "idle", viewer_port=viewer_port)
 
     app.include_router(api)
 
@@ -199,6 +219,7 @@ def create_app(runner: Runner, catalog: Catalog, token: str | None = None) -> Fa
         finally:
             runner.listeners.remove(listener)
 
+    app.mount("/", StaticFiles(directory=WEB, html=True), name="console")
     return app
 
 

@@ -7,10 +7,12 @@ on and then handed to the listeners (the WebSocket)."""
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
+from robot.loop import SceneView
 from server.db import FINISHED, RUNNING, Order, Store
 from server.station import Mode, PlacementLoop, State, Station
 
@@ -22,6 +24,10 @@ class OrderLoop(PlacementLoop, Protocol):
 
     def close(self) -> None: ...
 
+
+log = logging.getLogger(__name__)
+#: per-generation CMA-ES progress is streamed, not stored (the plan keeps its convergence history)
+STREAMED_ONLY = {"progress"}
 
 LoopFactory = Callable[[Order, list[dict[str, Any]]], OrderLoop]
 
@@ -53,6 +59,11 @@ class Runner:
         """A new order is queued."""
         self._wake.set()
 
+    def scene(self) -> SceneView | None:
+        """The running order's station as the 3D view draws it (call from the station thread)."""
+        station = self.station
+        return station.loop.scene() if station is not None and self.order_id is not None else None
+
     def cancel(self, order_id: int) -> str:
         """Cancel a queued order, or abort the running one; the resulting status."""
         order = self.store.order(order_id)
@@ -66,10 +77,16 @@ class Runner:
         self.store.set_status(order_id, "cancelled")
         return "cancelled"
 
-    def _emit(self, order_id: int, event: dict[str, Any]) -> None:
-        self.store.record_event(order_id, event)  # durable before anything else happens
+    def _emit(self, order_id: int, loop: OrderLoop, event: dict[str, Any]) -> None:
+        if event["type"] == "placement":  # the results table shows utilisation after each one
+            event["placement"]["utilization"] = loop.summary()["utilization"]
+        if event["type"] not in STREAMED_ONLY:
+            self.store.record_event(order_id, event)  # durable before anything else happens
         for listener in list(self.listeners):
-            listener({"order_id": order_id, **event})
+            try:
+                listener({"order_id": order_id, **event})
+            except Exception:  # a viewer or client must never stop the station
+                log.exception("event listener failed on %s", event["type"])
 
     def _work(self) -> None:
         while not self._stop.is_set():
@@ -92,7 +109,7 @@ class Runner:
                 Mode(order.mode),
                 seed=self.seed + order.id,
                 start=len(finished),
-                on_event=lambda e: self._emit(order.id, e),
+                on_event=lambda e: self._emit(order.id, loop, e),
             )
             end = self.station.run()
             status = {State.DONE: "done", State.FAILED: "failed", State.ABORTED: "aborted"}[end]

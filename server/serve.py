@@ -4,17 +4,23 @@ station, the 3D view), on the simulated Panda unless the config names real hardw
 from __future__ import annotations
 
 import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import uvicorn
+from fastapi import FastAPI
 
 from core.catalog import Catalog, load_catalog
 from core.config import DensepackConfig
 from robot.episode import PhysicsEpisode
 from server.app import create_app
 from server.db import Order, Store
-from server.runner import Runner
+from server.runner import LoopFactory, Runner
+from server.viewer import StationView
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CATALOG = ROOT / "core" / "objects" / "printed" / "catalog.yaml"
@@ -40,7 +46,28 @@ def sim_loop_factory(catalog: Catalog, config: DensepackConfig, seed: int = 0):
     return make
 
 
-def build(config: DensepackConfig, catalog_path: str | Path | None = None):
+@dataclass
+class Console:
+    """The parts of a running console: the API app, the station runner, the 3D view."""
+
+    app: FastAPI
+    runner: Runner
+    view: StationView | None
+
+    def start(self) -> None:
+        self.runner.start()
+
+    def stop(self) -> None:
+        self.runner.stop()
+        if self.view is not None:
+            self.view.close()
+
+
+def build(
+    config: DensepackConfig, catalog_path: str | Path | None = None, *, loop_factory: LoopFactory | None = None
+) -> Console:
+    """The console on the simulated station (or `loop_factory`'s); the 3D view on
+    `server.viewer_port` unless that is null."""
     catalog = load_catalog(
         catalog_path or config.server.catalog or DEFAULT_CATALOG,
         config.container,
@@ -48,14 +75,55 @@ def build(config: DensepackConfig, catalog_path: str | Path | None = None):
         config.geometry.cloud_spacing,
     )
     store = Store(database_url(config))
-    runner = Runner(store, sim_loop_factory(catalog, config))
-    return create_app(runner, catalog, token=api_token(config)), runner
+    runner = Runner(store, loop_factory or sim_loop_factory(catalog, config))
+    view = None
+    if config.server.viewer_port is not None:
+        view = StationView(catalog, host=config.server.host, port=config.server.viewer_port)
+        runner.listeners.append(view.listener(runner.scene))
+    app = create_app(runner, catalog, token=api_token(config), viewer_port=view.port if view else None)
+    return Console(app, runner, view)
 
 
-def serve(config: DensepackConfig, *, host: str | None = None, port: int | None = None) -> None:
-    app, runner = build(config)
-    runner.start()
+def serve(config: DensepackConfig, *, on_ready: Callable[[Console], None] | None = None) -> None:
+    """Serve until interrupted: the API and console on server.host:port, the 3D view beside."""
+    console = build(config)
+    console.start()
+    if on_ready is not None:
+        on_ready(console)
     try:
-        uvicorn.run(app, host=host or config.server.host, port=port or config.server.port, log_level="warning")
+        uvicorn.run(console.app, host=config.server.host, port=config.server.port, log_level="warning")
     finally:
-        runner.stop()
+        console.stop()
+
+
+class Serving:
+    """A console served from a background thread on loopback (tests and the load benchmark):
+    `with Serving(config) as s: httpx.get(s.url + "/api/health")`."""
+
+    def __init__(self, config: DensepackConfig, *, loop_factory: LoopFactory | None = None) -> None:
+        self.console = build(config, loop_factory=loop_factory)
+        self.server = uvicorn.Server(
+            uvicorn.Config(self.console.app, host=config.server.host, port=config.server.port, log_level="warning")
+        )
+        self._thread = threading.Thread(target=self.server.run, name="densepack-uvicorn", daemon=True)
+
+    @property
+    def url(self) -> str:
+        host, port = self.server.servers[0].sockets[0].getsockname()[:2]
+        return f"http://{host}:{port}"
+
+    def __enter__(self) -> Serving:
+        self.console.start()
+        self._thread.start()
+        deadline = time.monotonic() + 20
+        while not self.server.started:
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                self.console.stop()
+                raise RuntimeError(f"the console did not start on {self.server.config.host}:{self.server.config.port}")
+            time.sleep(0.02)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.should_exit = True
+        self._thread.join(timeout=10)
+        self.console.stop()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 
-from robot.loop import PlanOutcome, StationFault
+from robot.loop import PlanOutcome, SceneView, StationFault
 
 
 class ScriptedLoop:
@@ -40,6 +40,9 @@ class ScriptedLoop:
 
     def stop(self):
         self.stopped += 1
+
+    def scene(self):
+        return SceneView(container=(0.1524, 0.3048, 0.1016), cell=0.005)
 
     def summary(self):
         placed = [c for c in self.calls if c[0] == "verify"]

@@ -54,7 +54,10 @@ def test_an_order_runs_to_done_with_its_placements_and_summary(served):
     assert [p["k"] for p in run] == [0, 1, 2] and all(p["failure"] is None for p in run)
     assert [o["id"] for o in client.get("/api/orders").json()] == [order["id"]]
     kinds = {e["type"] for e in store.events(order["id"])}
-    assert {"state", "progress", "plan", "phase", "placement"} <= kinds
+    # per-generation progress is streamed only; the plan row keeps its history
+    assert {"state", "plan", "phase", "placement"} <= kinds and "progress" not in kinds
+    assert client.get(f"/api/orders/{order['id']}/events").json() == store.events(order["id"])
+    assert [p["utilization"] for p in run] == [0.5, 0.5, 0.5]
 
 
 def test_bad_requests_are_answered_with_what_is_wrong(served):
@@ -74,9 +77,15 @@ def test_bad_requests_are_answered_with_what_is_wrong(served):
 def test_the_token_guards_everything_but_health(served):
     client, *_ = served
     bare = TestClient(client.app)
-    assert bare.get("/api/health").json() == {"status": "ok", "station": "idle"}
+    assert bare.get("/api/health").json() == {"status": "ok", "station": "idle", "viewer_port": None}
     assert bare.get("/api/orders").status_code == 401
     assert client.get("/api/catalog").json()[0]["id"] == "support"
+    # the console's static files are public; what they fetch is not
+    page = bare.get("/")
+    assert page.status_code == 200 and "<title>densepack console</title>" in page.text
+    assert "connectEvents" in bare.get("/console.js").text
+    assert client.get("/api/sequences").json()["optimized"][:2] == ["support", "duck_1"]
+    assert "ycb" not in client.get("/api/sequences").json()  # its objects are not in this catalog
 
 
 def test_a_supervised_order_waits_for_approval_and_refuses_other_actions(served):

@@ -28,7 +28,18 @@ def _start(config: Path, port: int, log: Path) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if k not in ("DENSEPACK_TOKEN", "DENSEPACK_DB_URL")}
     with log.open("ab") as out:  # the child keeps its own copy of the descriptor
         server = subprocess.Popen(
-            [sys.executable, "-m", "cli.main", "--config", str(config), "serve", "--port", str(port)],
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "--config",
+                str(config),
+                "serve",
+                "--port",
+                str(port),
+                "--viewer-port",
+                "0",
+            ],
             cwd=ROOT,
             env=env,
             stdout=out,

@@ -1,0 +1,98 @@
+"""The operator console in a real browser (Playwright driving Debian's Chromium) against the
+real server on loopback, packing the Optimized sequence on the simulated Panda."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from playwright.sync_api import Page, sync_playwright
+
+from core.objective import TERMS
+from core.sequencing import SEQUENCES
+from server.serve import Serving
+
+CHROMIUM = Path("/usr/bin/chromium")
+ROOT = Path(__file__).resolve().parents[2]
+SCREENSHOT = ROOT / "var" / "screenshots" / "console.png"
+TOKEN = "operator-s3cret"
+
+
+@pytest.fixture
+def console(tmp_path, sim_config):
+    server = sim_config.server.model_copy(
+        update={"port": 0, "viewer_port": 0, "token": TOKEN, "db_url": f"sqlite:///{tmp_path / 'console.db'}"}
+    )
+    with Serving(sim_config.model_copy(update={"server": server})) as serving:
+        yield serving
+
+
+@pytest.fixture
+def page():
+    if not CHROMIUM.exists():
+        pytest.fail(f"the browser test needs Debian's Chromium at {CHROMIUM}; `make test` installs it")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox"])
+        yield browser.new_page(viewport={"width": 1600, "height": 1000})
+        browser.close()
+
+
+def _decide(page: Page, action: str, timeout: float) -> str:
+    """Wait until the station holds for approval (then press `action`) or the order ends."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if page.locator("#summary").get_attribute("data-status") in ("done", "failed", "aborted"):
+            return "ended"
+        if page.is_enabled("#approve"):
+            page.click(f"#{action}")
+            page.wait_for_function("() => document.getElementById('approve').disabled")
+            return action
+        page.wait_for_timeout(100)
+    raise AssertionError(f"no plan to approve within {timeout} s; station {page.inner_text('#state')}")
+
+
+@pytest.mark.slow
+def test_a_supervised_optimized_order_completes_from_the_browser(console, page):
+    page.goto(console.url + "/")
+    page.wait_for_selector("#error:not([hidden])")  # no token yet: the API refuses, and says so
+    assert "needs a token" in page.inner_text("#error")
+    page.fill("#token", TOKEN)
+    page.click("#token-save")
+    page.wait_for_selector("#connection.on")  # the event stream is live
+    page.select_option("#preset", label="optimized (7 objects)")
+    page.select_option("#mode", "supervised")
+    page.click("#submit")
+
+    decisions = [_decide(page, "reject", 120)]  # the first plan is rejected: replanned with a new seed
+    while decisions[-1] != "ended":
+        decisions.append(_decide(page, "approve", 180))
+    page.wait_for_function("() => document.querySelectorAll('#results tbody tr').length === 7")
+
+    with httpx.Client(base_url=console.url, headers={"Authorization": f"Bearer {TOKEN}"}) as api:
+        order = api.get("/api/orders").json()[-1]
+        runs = api.get(f"/api/runs/{order['id']}").json()
+        events = api.get(f"/api/orders/{order['id']}/events").json()
+    assert decisions.count("reject") == 1 and decisions.count("approve") == 7
+    assert order["status"] in ("done", "failed") and order["items"] == list(SEQUENCES["optimized"])
+    assert len([e for e in events if e["type"] == "plan" and e["k"] == 0]) == 2  # the rejected plan and its replan
+    # the results table is the run, row by row, with the utilisation after each placement
+    rows = [[c.inner_text() for c in r.locator("td").all()] for r in page.locator("#results tbody tr").all()]
+    assert [r[1] for r in rows] == [p["object_id"] for p in runs] == list(SEQUENCES["optimized"])
+    assert [r[2] for r in rows] == [p["failure"] or "placed" for p in runs]
+    assert [r[6] for r in rows] == [f"{100 * p['utilization']:.1f} %" for p in runs]
+    assert f"utilisation {100 * order['summary']['utilization']:.1f} %" in page.inner_text("#summary")
+    assert order["summary"]["objects_packed"] >= 5
+    # the plan table and the convergence chart came from the live stream
+    assert page.locator("#terms tbody tr").count() == len(TERMS)  # the objective's terms, one row each
+    assert page.inner_text("#chart-caption").startswith("generation ")
+    assert page.locator("#timeline li").count() > 7 * len(("perceiving", "planning", "executing", "verifying"))
+    # the 3D view runs beside the API and shows what was packed
+    viewer_src = page.get_attribute("#viewer", "src")
+    assert viewer_src == f"http://127.0.0.1:{console.console.view.port}/"
+    assert httpx.get(viewer_src, timeout=5).status_code == 200
+    shown = console.console.view.shown
+    assert "/heightmap" in shown and "/placed/0" in shown and "/container" in shown
+    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SCREENSHOT), full_page=True)
