@@ -10,11 +10,21 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, WebSocket, WebSocketDisconnect, status
+from fastapi import (
+    APIRouter,
+    Depends,
+    FastAPI,
+    Header,
+    HTTPException,
+    WebSocket,
+    WebSocketDisconnect,
+    status,
+)
+from fastapi import Path as PathParam
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, JsonValue, field_validator
 
 from core.catalog import Catalog
 from core.sequencing import SEQUENCES, largest_first
@@ -27,6 +37,39 @@ class OrderIn(BaseModel):
     items: list[str] = Field(min_length=1, description="catalog ids, in order")
     sequencing: Literal["given", "largest-first"] = "given"
     mode: Literal["auto", "supervised", "step"] = "auto"
+
+
+def order_model(catalog: Catalog) -> type[OrderIn]:
+    """OrderIn whose schema lists this catalog's ids and whose validation names unknown ones
+    (a 422 in FastAPI's usual shape, like every other invalid body)."""
+    ids = list(catalog.ids)
+
+    class CatalogOrder(OrderIn):
+        items: list[str] = Field(
+            min_length=1,
+            description="catalog ids, in order",
+            json_schema_extra={"items": {"enum": list[JsonValue](ids)}},
+        )
+
+        @field_validator("items")
+        @classmethod
+        def _known(cls, items: list[str]) -> list[str]:
+            unknown = [i for i in items if i not in catalog.objects]
+            if unknown:
+                raise ValueError(f"unknown object id(s) {', '.join(unknown)}; known ids: {', '.join(ids)}")
+            return items
+
+    return CatalogOrder
+
+
+#: order ids are SQLite integers: anything else is a 422, not a database error
+OrderId = Annotated[int, PathParam(ge=1, le=2**63 - 1, description="the order's id")]
+
+
+class Problem(BaseModel):
+    """Every error but a 422 validation error: what is wrong, in words."""
+
+    detail: str
 
 
 class OrderOut(BaseModel):
@@ -94,22 +137,20 @@ def create_app(
         if token and authorization != f"Bearer {token}":
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing or wrong bearer token")
 
-    api = APIRouter(prefix="/api", dependencies=[Depends(authorised)])
+    no_token: dict[int | str, dict[str, Any]] = {401: {"model": Problem, "description": "no or a wrong bearer token"}}
+    api = APIRouter(prefix="/api", dependencies=[Depends(authorised)], responses=no_token)
+    missing: dict[int | str, dict[str, Any]] = {404: {"model": Problem, "description": "no such order or object"}}
+    refused: dict[int | str, dict[str, Any]] = {
+        409: {"model": Problem, "description": "not allowed in the current state"}
+    }
 
-    def get_order(order_id: int) -> Order:
+    def get_order(order_id: OrderId) -> Order:
         order = store.order(order_id)
         if order is None:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"no order {order_id}")
         return order
 
-    @api.post("/orders", status_code=status.HTTP_201_CREATED, response_model=OrderOut)
     def create_order(body: OrderIn) -> OrderOut:
-        unknown = [i for i in body.items if i not in catalog.objects]
-        if unknown:
-            raise HTTPException(
-                status.HTTP_422_UNPROCESSABLE_CONTENT,
-                f"unknown object id(s) {', '.join(unknown)}; known ids: {', '.join(catalog.ids)}",
-            )
         items = body.items
         if body.sequencing == "largest-first":
             items = [o.id for o in largest_first([catalog[i] for i in items])]
@@ -117,16 +158,19 @@ def create_app(
         runner.notify()
         return _order_out(order)
 
+    create_order.__annotations__["body"] = order_model(catalog)  # the catalog's ids in the schema
+    api.post("/orders", status_code=status.HTTP_201_CREATED, response_model=OrderOut)(create_order)
+
     @api.get("/orders", response_model=list[OrderOut])
     def list_orders() -> list[OrderOut]:
         return [_order_out(o) for o in store.orders()]
 
-    @api.get("/orders/{order_id}", response_model=OrderOut)
-    def read_order(order_id: int) -> OrderOut:
+    @api.get("/orders/{order_id}", response_model=OrderOut, responses=missing)
+    def read_order(order_id: OrderId) -> OrderOut:
         return _order_out(get_order(order_id))
 
-    @api.post("/orders/{order_id}/cancel", response_model=OrderOut)
-    def cancel_order(order_id: int) -> OrderOut:
+    @api.post("/orders/{order_id}/cancel", response_model=OrderOut, responses=missing | refused)
+    def cancel_order(order_id: OrderId) -> OrderOut:
         get_order(order_id)
         try:
             runner.cancel(order_id)
@@ -134,13 +178,13 @@ def create_app(
             raise HTTPException(status.HTTP_409_CONFLICT, str(err)) from None
         return _order_out(get_order(order_id))
 
-    @api.get("/runs/{order_id}", response_model=list[dict[str, Any]])
-    def read_run(order_id: int) -> list[dict[str, Any]]:
+    @api.get("/runs/{order_id}", response_model=list[dict[str, Any]], responses=missing)
+    def read_run(order_id: OrderId) -> list[dict[str, Any]]:
         get_order(order_id)
         return store.placements(order_id)
 
-    @api.get("/orders/{order_id}/events", response_model=list[dict[str, Any]])
-    def read_events(order_id: int) -> list[dict[str, Any]]:
+    @api.get("/orders/{order_id}/events", response_model=list[dict[str, Any]], responses=missing)
+    def read_events(order_id: OrderId) -> list[dict[str, Any]]:
         """The order's timeline: state changes, plans, phases, placements (oldest first)."""
         get_order(order_id)
         return store.events(order_id)
@@ -154,7 +198,7 @@ def create_app(
     def list_catalog() -> list[CatalogItem]:
         return [_catalog_item(catalog, i) for i in catalog.ids]
 
-    @api.get("/catalog/{object_id}", response_model=CatalogItem)
+    @api.get("/catalog/{object_id}", response_model=CatalogItem, responses=missing)
     def read_catalog_item(object_id: str) -> CatalogItem:
         if object_id not in catalog.objects:
             raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown object id {object_id!r}")
@@ -179,7 +223,7 @@ def create_app(
             last_plan=snap.last_plan,
         )
 
-    @api.post("/station/{action}", response_model=ActionOut)
+    @api.post("/station/{action}", response_model=ActionOut, responses=refused)
     def station_action(action: Action) -> ActionOut:
         station = runner.station
         if station is None or runner.order_id is None:

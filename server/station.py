@@ -237,7 +237,8 @@ class Station:
 
     def _approval(self) -> Action:
         with self._cond:
-            self._held, self._decision = True, None
+            self._held, self._decision = True, None  # held before anyone can see the state
+        self._go(State.AWAITING_APPROVAL)
         while True:
             self._wait(lambda: self._decision is not None)
             if self._decision is not None:
@@ -263,11 +264,9 @@ class Station:
             if not outcome.feasible:
                 failure = "optimizer-infeasible"
                 break
-            if self.mode is Mode.SUPERVISED:
-                self._go(State.AWAITING_APPROVAL)
-                if self._approval() is Action.REJECT:
-                    seed += 7919  # a new seed: another CMA-ES run, another plan
-                    continue
+            if self.mode is Mode.SUPERVISED and self._approval() is Action.REJECT:
+                seed += 7919  # a new seed: another CMA-ES run, another plan
+                continue
             break
         if failure is None:
             for phase in PHASES:

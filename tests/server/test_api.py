@@ -63,7 +63,9 @@ def test_an_order_runs_to_done_with_its_placements_and_summary(served):
 def test_bad_requests_are_answered_with_what_is_wrong(served):
     client, *_ = served
     r = client.post("/api/orders", json={"items": ["support", "teapot"]})
-    assert r.status_code == 422 and "unknown object id(s) teapot; known ids: support" in r.json()["detail"]
+    (error,) = r.json()["detail"]  # FastAPI's validation shape, naming the field and the ids
+    assert r.status_code == 422 and error["loc"] == ["body", "items"]
+    assert "unknown object id(s) teapot; known ids: support" in error["msg"]
     assert client.post("/api/orders", json={"items": []}).status_code == 422
     assert client.post("/api/orders", json={"items": ["l_1"], "mode": "fast"}).status_code == 422
     r = client.get("/api/orders/999")
