@@ -143,6 +143,19 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_console(args: argparse.Namespace) -> int:
+    from bench.console_bench import run_console_bench
+
+    result = run_console_bench(
+        api_clients=args.api_clients,
+        ws_clients=args.ws_clients,
+        interval=args.interval,
+        max_seconds=args.max_seconds,
+        json_path=args.json,
+    )
+    return 0 if result["error_count"] == 0 else 1
+
+
 def cmd_bench_perception(args: argparse.Namespace) -> int:
     from bench.perception_bench import run_perception_bench
 
@@ -265,6 +278,15 @@ def build_parser() -> argparse.ArgumentParser:
     perception.add_argument("--seed", type=int, default=0)
     perception.add_argument("--json", help="write the medians, calibrations and trials here")
     perception.set_defaults(func=cmd_bench_perception)
+    console = bench_sub.add_parser(
+        "console", help="the console under load while the station packs: API latency, WebSocket clients, errors"
+    )
+    console.add_argument("--api-clients", type=int, default=50)
+    console.add_argument("--ws-clients", type=int, default=20)
+    console.add_argument("--interval", type=float, default=0.5, help="seconds between one client's requests")
+    console.add_argument("--max-seconds", type=float, default=90.0, help="stop the load after this long")
+    console.add_argument("--json", help="write the figures here")
+    console.set_defaults(func=cmd_bench_console)
     return p
 
 

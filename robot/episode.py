@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from core.catalog import Catalog, CatalogObject
+from core.catalog import Catalog, CatalogObject, load_catalog
 from core.config import DensepackConfig
 from core.episode import (
     Ablation,
@@ -156,6 +156,18 @@ class PhysicsEpisode:
         self._perception: Perception | None = None
         self.judge = Judge(self.world, config)
         self.placed: list[str] = []  # world keys of objects released into the container
+
+    @classmethod
+    def for_order(
+        cls, catalog_path: str, config: DensepackConfig, seed: int, items: list[str], finished: list[dict[str, Any]]
+    ) -> PhysicsEpisode:
+        """A station ready for an order of the catalog at `catalog_path` (what a station process
+        builds), with the placements an interrupted run already made put back."""
+        catalog = load_catalog(catalog_path, config.container, config.gripper, config.geometry.cloud_spacing)
+        episode = cls(catalog, config, seed=seed)
+        episode.begin(items)
+        episode.restore(finished)
+        return episode
 
     @property
     def perception(self) -> Perception:

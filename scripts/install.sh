@@ -29,4 +29,7 @@ fi
 "$VENV/bin/python" -m pip install -q --upgrade pip
 # torch first and pinned, so no dependency can pull a newer (CUDA) build
 "$VENV/bin/python" -m pip install -q "torch==2.13.0"
-"$VENV/bin/python" -m pip install -q -e ".[dev]"
+# EXTRAS: the optional dependency groups (dev: tests and drivers' test doubles; the Docker image
+# sets it empty for the bare demo)
+EXTRAS=${EXTRAS-dev}
+"$VENV/bin/python" -m pip install -q -e ".${EXTRAS:+[$EXTRAS]}"

@@ -8,18 +8,20 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import uvicorn
 from fastapi import FastAPI
 
-from core.catalog import Catalog, load_catalog
+from core.catalog import load_catalog
 from core.config import DensepackConfig
 from robot.episode import PhysicsEpisode
 from server.app import create_app
 from server.db import Order, Store
-from server.runner import LoopFactory, Runner
+from server.loop_process import LoopProcess
+from server.runner import LoopFactory, OrderLoop, Runner
 from server.viewer import StationView
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,14 +36,16 @@ def api_token(config: DensepackConfig) -> str | None:
     return config.server.token or os.environ.get("DENSEPACK_TOKEN") or None
 
 
-def sim_loop_factory(catalog: Catalog, config: DensepackConfig, seed: int = 0):
-    """Each order gets a fresh simulated station; an interrupted one gets its placements back."""
+def sim_loop_factory(
+    catalog_path: str | Path, config: DensepackConfig, seed: int = 0, *, own_process: bool = True
+) -> LoopFactory:
+    """Each order gets a fresh simulated station (in its own process unless `own_process` is
+    off); an interrupted one gets its finished placements back before it re-perceives."""
 
-    def make(order: Order, finished: list[dict[str, Any]]) -> PhysicsEpisode:
-        episode = PhysicsEpisode(catalog, config, seed=seed + order.id)
-        episode.begin(list(order.items))
-        episode.restore(finished)
-        return episode
+    def make(order: Order, finished: list[dict[str, Any]]) -> OrderLoop:
+        items, seed_k = list(order.items), seed + order.id
+        build = partial(PhysicsEpisode.for_order, str(catalog_path), config, seed_k, items, finished)
+        return LoopProcess(build) if own_process else build()
 
     return make
 
@@ -68,14 +72,10 @@ def build(
 ) -> Console:
     """The console on the simulated station (or `loop_factory`'s); the 3D view on
     `server.viewer_port` unless that is null."""
-    catalog = load_catalog(
-        catalog_path or config.server.catalog or DEFAULT_CATALOG,
-        config.container,
-        config.gripper,
-        config.geometry.cloud_spacing,
-    )
+    path = catalog_path or config.server.catalog or DEFAULT_CATALOG
+    catalog = load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
     store = Store(database_url(config))
-    runner = Runner(store, loop_factory or sim_loop_factory(catalog, config))
+    runner = Runner(store, loop_factory or sim_loop_factory(path, config))
     view = None
     if config.server.viewer_port is not None:
         view = StationView(catalog, host=config.server.host, port=config.server.viewer_port)

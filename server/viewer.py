@@ -62,7 +62,8 @@ class StationView:
         self.server = viser.ViserServer(host=host, port=port, label="densepack station", verbose=False)
         self.port = self.server.get_port()
         self.server.scene.set_up_direction("+z")
-        self.server.gui.configure_theme(control_layout="collapsible", show_share_button=False)
+        self.server.gui.configure_theme(show_share_button=False)
+        self.server.gui.main_panel.minimize()  # the console has the controls; the view is the scene
         self.server.scene.add_grid("/table", width=1.0, height=1.0, cell_size=0.05, position=(0.076, 0.152, 0.0))
         self.shown: dict[str, Any] = {}  # scene node name -> handle
         self._container: tuple[float, float, float] | None = None

@@ -136,7 +136,10 @@ async function refreshStation() {
     abort: running && (ACTIVE.includes(s.state) || ["idle", "paused", "faulted"].includes(s.state)),
   };
   for (const [action, ok] of Object.entries(allowed)) $(action).disabled = !ok;
-  if (s.last_plan) showPlan(s.last_plan);
+  if (s.last_plan) {
+    showPlan(s.last_plan);
+    if (ui.progressKey === null) { ui.progressKey = `${s.order_id}:${s.k}`; chartFromHistory(s.last_plan); }  // page opened mid-order
+  }
   if (running && ui.shownOrder !== s.order_id) { ui.shownOrder = s.order_id; refreshResults(); }
 }
 
@@ -159,10 +162,15 @@ function showPlan(plan) {
   $("terms").tBodies[0].replaceChildren(...rows);
   $("score").textContent = plan.score === undefined ? "–" : Number(plan.score).toFixed(4);
   $("score").className = "num";
-  if (plan.history && plan.history.length && ui.progress.length === 0) {
-    ui.progress = plan.history.map((best, i) => ({ generation: i + 1, best, sigma: null }));
-    scheduleDraw();
-  }
+}
+
+function chartFromHistory(plan) {
+  // a finished plan carries its whole convergence history: the chart's authoritative series
+  if (!plan.history || !plan.history.length) return;
+  const last = ui.progress.length ? ui.progress[ui.progress.length - 1].sigma : null;
+  ui.progress = plan.history.map((best, i) => ({ generation: i + 1, best, sigma: null }));
+  ui.progress[ui.progress.length - 1].sigma = last;
+  scheduleDraw();
 }
 
 // --- convergence chart --------------------------------------------------------------------------
@@ -257,6 +265,7 @@ function onEvent(e) {
     case "plan":
       addTimeline(`object ${e.k + 1}: plan ${e.feasible ? "ready" : "infeasible"}, score ${Number(e.plan.score).toFixed(3)}`, !e.feasible);
       showPlan(e.plan);
+      chartFromHistory(e.plan);
       break;
     case "phase":
       addTimeline(`object ${e.k + 1}: ${e.phase} ${e.failure ? `failed: ${e.failure}` : "done"}`, Boolean(e.failure));
