@@ -156,11 +156,12 @@ sim:                                # the pybullet station (robot/sim)
       edge_hole_rate: 0.5
       dropout_rate: 0.003
       color_noise: 2.0
-  layout:
-    ws_origin: [0.40, -0.1524, 0.005]   # base-frame position of the container's inner floor corner
-    staging_center: [0.45, 0.38]        # base x, y of the staging area
-    staging_half_size: [0.03, 0.03]     # random staging positions within this
-    wall_thickness: 0.006
+
+layout:                             # where things stand on the table, sim and real alike
+  ws_origin: [0.40, -0.1524, 0.005]   # base-frame position of the container's inner floor corner
+  staging_center: [0.45, 0.38]        # base x, y of the staging area
+  staging_half_size: [0.03, 0.03]     # random staging positions within this
+  wall_thickness: 0.006
 
 perception:                         # the camera pipeline (core/perception, robot/perception.py), sim and real alike
   source: cameras                   # cameras | oracle (sim only: ground truth plus the sim.perception_* noise)
@@ -223,3 +224,4 @@ server:                             # densepack serve
   token: null                       # null: DENSEPACK_TOKEN, none if unset
   db_url: null                      # null: DENSEPACK_DB_URL, else sqlite under var/
   catalog: null                     # null: the printed-like set
+  station: sim                      # sim: the pybullet Panda; real: the devices under hardware

@@ -1,6 +1,14 @@
 # The real station: a Franka Panda with the fin-ray gripper, an ATI Net F/T on the wrist and two
 # RealSense cameras. Edit the addresses and serials for your cell; everything not set here comes
 # from config/default.yaml. Try it with:  densepack --config config/panda.yaml check-hardware
+server:
+  station: real                   # densepack serve --config config/panda.yaml drives these devices
+
+layout:                           # where the container and the staging area stand, base frame (m)
+  ws_origin: [0.40, -0.1524, 0.005]   # the container's inner floor corner: measure it on your cell
+  staging_center: [0.45, 0.38]        # where the operator puts the next object
+  staging_half_size: [0.03, 0.03]
+
 hardware:
   panda:
     host: 172.16.0.2              # the robot's FCI address (Desk: Settings > Network)

@@ -241,7 +241,6 @@ class SimConfig(_Model):
     cache_dir: str | None = None
     #: objects whose volume is below this fraction of their convex hull are decomposed (vhacd)
     convex_ratio: Annotated[float, Field(gt=0, le=1)] = 0.92
-    layout: StationLayout = StationLayout()
     #: two RGB-D cameras on opposite sides of the workspace
     cameras: tuple[SimCameraConfig, ...] = (D415, D455)
 
@@ -428,6 +427,8 @@ class ServerConfig(_Model):
     db_url: str | None = None
     #: the object set orders pick from
     catalog: str | None = None
+    #: which station serves orders: the pybullet Panda, or the real one (config.hardware)
+    station: Literal["sim", "real"] = "sim"
 
 
 class DensepackConfig(_Model):
@@ -441,6 +442,8 @@ class DensepackConfig(_Model):
     push: PushConfig = PushConfig()
     execution: ExecutionConfig = ExecutionConfig()
     sim: SimConfig = SimConfig()
+    #: the cell: where the container and the staging area stand (sim and real)
+    layout: StationLayout = StationLayout()
     perception: PerceptionConfig = PerceptionConfig()
     hardware: HardwareConfig = HardwareConfig()
     server: ServerConfig = ServerConfig()

@@ -11,12 +11,14 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 from cmaes import CMA
 
 from core.config import DensepackConfig
+from core.geometry import matrix_to_xyz_rpy
 from core.objective import Objective
 
 #: progress callback: (generation, best score so far, mean sigma over running restarts)
@@ -45,6 +47,23 @@ class PlanResult:
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
     #: (R, 4, 4) T_ws_obj of each CMA-ES restart's best sample (what the 3D view shows)
     candidates: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+
+    def summary(self) -> dict[str, Any]:
+        """What the console shows of a plan: pose, score, per-term breakdown, effort, convergence."""
+        xyz, rpy = matrix_to_xyz_rpy(self.T_ws_obj)
+        return {
+            "object_id": self.object_id,
+            "planner": self.planner,
+            "feasible": self.feasible,
+            "xyz": xyz,
+            "rpy": rpy,
+            "score": self.score,
+            "terms": self.terms,
+            "seconds": self.seconds,
+            "generations": self.generations,
+            "evaluations": self.evaluations,
+            "history": self.history,  # best score after each generation: the convergence chart
+        }
 
     @classmethod
     def unplanned(cls, object_id: str, planner: str) -> PlanResult:

@@ -27,7 +27,7 @@ from core.episode import (
     plan_one,
     summarise,
 )
-from core.geometry import matrix_to_xyz_rpy, transform_points
+from core.geometry import transform_points
 from core.perception.errors import CalibrationError, NoObjectFound, UnrecognisedObject
 from core.planner import PlanResult
 from core.push import PushOutcome
@@ -59,7 +59,7 @@ APPROACH_CONTACT_FORCE = 2.0
 def stage_object(world: SimWorld, key: str, obj: CatalogObject, rng: np.random.Generator) -> None:
     """Drop `obj` upright at a random yaw with its footprint centre at a random point of the staging
     area (mesh origins can lie anywhere), and let it settle into a stable pose."""
-    lay = world.config.sim.layout
+    lay = world.config.layout
     a = rng.uniform(-np.pi, np.pi)
     T = np.eye(4)
     T[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
@@ -120,24 +120,6 @@ class _Attempt:
     late_failure: str | None = None
     detail: str = ""
     notes: list[str] = field(default_factory=list)
-
-
-def plan_summary(plan: PlanResult) -> dict[str, Any]:
-    """What the console shows of a plan: pose, score, per-term breakdown, effort."""
-    xyz, rpy = matrix_to_xyz_rpy(plan.T_ws_obj)
-    return {
-        "object_id": plan.object_id,
-        "planner": plan.planner,
-        "feasible": plan.feasible,
-        "xyz": xyz,
-        "rpy": rpy,
-        "score": plan.score,
-        "terms": plan.terms,
-        "seconds": plan.seconds,
-        "generations": plan.generations,
-        "evaluations": plan.evaluations,
-        "history": plan.history,  # best score after each generation: the convergence chart
-    }
 
 
 class PhysicsEpisode:
@@ -289,7 +271,7 @@ class PhysicsEpisode:
         if not a.plan.feasible:
             self._discard(a.key)
             a.detail = "no feasible pose found"
-        return PlanOutcome(a.plan.feasible, plan_summary(a.plan))
+        return PlanOutcome(a.plan.feasible, a.plan.summary())
 
     def execute(self, k: int, phase: str) -> str | None:
         """One execution phase of the planned placement (pick, descend, release, push); a failure

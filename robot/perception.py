@@ -68,7 +68,7 @@ class Perception(Protocol):
 
 def staging_box(config: DensepackConfig) -> tuple[np.ndarray, np.ndarray]:
     """xy bounds (base) of where a staged object can lie: the staging area plus a margin."""
-    lay = config.sim.layout
+    lay = config.layout
     half = np.asarray(lay.staging_half_size) + config.perception.staging_margin
     return np.asarray(lay.staging_center) - half, np.asarray(lay.staging_center) + half
 

@@ -1,5 +1,6 @@
-"""`densepack serve`: the station in one process (uvicorn for the API, the worker thread for the
-station, the 3D view), on the simulated Panda unless the config names real hardware."""
+"""`densepack serve`: uvicorn for the API and the console, the state machine's worker thread and
+the 3D view in one process; each order's station (the simulated Panda, or the real one with
+`server.station: real`) in a child process of its own."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from fastapi import FastAPI
 from core.catalog import load_catalog
 from core.config import DensepackConfig
 from robot.episode import PhysicsEpisode
+from robot.real.station import RealStation
 from server.app import create_app
 from server.db import Order, Store
 from server.loop_process import LoopProcess
@@ -36,15 +38,17 @@ def api_token(config: DensepackConfig) -> str | None:
     return config.server.token or os.environ.get("DENSEPACK_TOKEN") or None
 
 
-def sim_loop_factory(
+def station_factory(
     catalog_path: str | Path, config: DensepackConfig, seed: int = 0, *, own_process: bool = True
 ) -> LoopFactory:
-    """Each order gets a fresh simulated station (in its own process unless `own_process` is
-    off); an interrupted one gets its finished placements back before it re-perceives."""
+    """Each order gets a fresh station, in its own process unless `own_process` is off: the
+    pybullet Panda, or with `server.station: real` the devices under `hardware`. An interrupted
+    order gets its finished placements back before it re-perceives."""
+    open_station = RealStation.for_order if config.server.station == "real" else PhysicsEpisode.for_order
 
     def make(order: Order, finished: list[dict[str, Any]]) -> OrderLoop:
         items, seed_k = list(order.items), seed + order.id
-        build = partial(PhysicsEpisode.for_order, str(catalog_path), config, seed_k, items, finished)
+        build = partial(open_station, str(catalog_path), config, seed_k, items, finished)
         return LoopProcess(build) if own_process else build()
 
     return make
@@ -70,12 +74,12 @@ class Console:
 def build(
     config: DensepackConfig, catalog_path: str | Path | None = None, *, loop_factory: LoopFactory | None = None
 ) -> Console:
-    """The console on the simulated station (or `loop_factory`'s); the 3D view on
+    """The console on the configured station (or `loop_factory`'s); the 3D view on
     `server.viewer_port` unless that is null."""
     path = catalog_path or config.server.catalog or DEFAULT_CATALOG
     catalog = load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
     store = Store(database_url(config))
-    runner = Runner(store, loop_factory or sim_loop_factory(path, config))
+    runner = Runner(store, loop_factory or station_factory(path, config))
     view = None
     if config.server.viewer_port is not None:
         view = StationView(catalog, host=config.server.host, port=config.server.viewer_port)

@@ -157,7 +157,7 @@ class SimWorld:
         self.ft_samples: deque[Wrench] = deque(maxlen=1000)
         self._velocity: dict[int, np.ndarray] = {}  # held body -> last sampled velocity (inertia term)
         self.T_base_ws = np.eye(4)
-        self.T_base_ws[:3, 3] = sim.layout.ws_origin
+        self.T_base_ws[:3, 3] = self.config.layout.ws_origin
         self.objects: dict[str, SimObject] = {}
         self.watch: ContactWatch | None = None
         self.static: dict[str, int] = {}
@@ -204,8 +204,8 @@ class SimWorld:
     def _build_table_and_container(self) -> None:
         self._box("table", (0.6, 0.8, 0.02), (0.35, 0.0, -0.02), [0.6, 0.5, 0.4, 1], TABLE_FRICTION)
         W, D, H = self.config.container.inner
-        t = self.config.sim.layout.wall_thickness
-        ox, oy, oz = self.config.sim.layout.ws_origin
+        t = self.config.layout.wall_thickness
+        ox, oy, oz = self.config.layout.ws_origin
         grey = [0.7, 0.7, 0.75, 1]
         self._box(
             "container_floor",

@@ -16,8 +16,8 @@ def test_unknown_object_fails_before_any_motion(printed, sim_config):
 
 
 def test_an_unreachable_staging_area_is_a_recorded_failure(printed, oracle_config):
-    far = oracle_config.sim.layout.model_copy(update={"staging_center": (1.4, 0.0)})
-    config = oracle_config.model_copy(update={"sim": oracle_config.sim.model_copy(update={"layout": far})})
+    far = oracle_config.layout.model_copy(update={"staging_center": (1.4, 0.0)})
+    config = oracle_config.model_copy(update={"layout": far})
     result = run_physics_episode(printed, ["l_1", "l_2"], config, seed=1)
     assert [p.failure for p in result.placements] == ["unreachable pose", "unreachable pose"]
     assert "no IK solution" in result.placements[0].detail

@@ -1,0 +1,375 @@
+"""The real station's placement loop: the Panda and its hand, the wrist F/T sensor and the RealSense
+cameras, driven through the same skills and the same state machine as the simulator.
+
+An operator (or a feeder) puts each object of the order in the staging area. Perception finds it
+and the container; the planner plans against C_k; the skills pick, carry, descend under the
+force guard, release and push; verify re-perceives the released object for its achieved pose.
+What needs a person becomes a StationFault (the console holds the order in `faulted`, names the
+problem and how to recover, and resume re-perceives): a device that does not connect or answer,
+a robot reflex or lost connection, a camera that cannot calibrate, an empty staging area. What
+only spoils one placement is recorded as its failure category, as in simulation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, fields
+from typing import Any
+
+import numpy as np
+
+from core.catalog import Catalog, load_catalog
+from core.config import DensepackConfig
+from core.episode import Ablation, BodyCache, Placement, Planner, check_choices, make_placement, plan_one, summarise
+from core.geometry import transform_points
+from core.perception.errors import CalibrationError, NoObjectFound, PerceptionError, UnrecognisedObject
+from core.planner import PlanResult
+from core.push import PushOutcome
+from core.scene import ContainerState, build_container_state
+from robot.base import Arm, Camera, CameraFault, Device, DeviceError, ForceTorqueSensor, Gripper, UnreachablePoseError
+from robot.loop import PlanOutcome, SceneView, StationFault
+from robot.perception import CameraPerception, Percept
+from robot.skills import (
+    DescentResult,
+    Station,
+    choose_flip,
+    consolidation_push,
+    guarded_descent,
+    move_above,
+    pick,
+    release,
+    retract,
+)
+
+#: what the operator reads after a device problem
+RECOVERY = "check it (densepack check-hardware), clear the cell if needed, then resume (re-perceives) or abort"
+
+
+def cell_frame(config: DensepackConfig) -> np.ndarray:
+    """T_base_ws: the container's inner floor corner in the robot's base (config.layout)."""
+    T = np.eye(4)
+    T[:3, 3] = config.layout.ws_origin
+    return T
+
+
+class RealStation:
+    """Implements the runner's OrderLoop on real devices (or any devices of the robot.base protocols)."""
+
+    def __init__(
+        self,
+        catalog: Catalog,
+        config: DensepackConfig,
+        arm: Arm,
+        gripper: Gripper,
+        ft: ForceTorqueSensor,
+        cameras: Sequence[Camera],
+        *,
+        seed: int = 0,
+    ) -> None:
+        self.catalog, self.config = catalog, config
+        self.arm, self.gripper, self.ft, self.cameras = arm, gripper, ft, list(cameras)
+        self.T_base_ws = cell_frame(config)
+        self.station = Station(arm, gripper, ft, self.T_base_ws, config)
+        self.perception = CameraPerception(self.cameras, catalog, config, self.T_base_ws, seed=seed)
+        self.bodies = BodyCache(config)
+        self.objects: list[Any] = []
+        self.planner: Planner = "cma"
+        self.ablation: Ablation = "A0"
+        self.placements: list[Placement] = []
+        self.final: list[tuple[str, np.ndarray]] = []  # (catalog id, T_ws_obj as perceived after release)
+        self._calibrated = False
+        self._needs_recovery = False
+        self._reset()
+
+    @classmethod
+    def for_order(
+        cls, catalog_path: str, config: DensepackConfig, seed: int, items: list[str], finished: list[dict[str, Any]]
+    ) -> RealStation:
+        """The station for an order, on the devices config.hardware names (connected on first use,
+        so a device that does not answer faults the order rather than failing it)."""
+        from robot.real.netft import NetFTSensor
+        from robot.real.panda import FrankyArm, FrankyGripper
+        from robot.real.realsense import RealSenseCamera
+
+        hw = config.hardware
+        catalog = load_catalog(catalog_path, config.container, config.gripper, config.geometry.cloud_spacing)
+        station = cls(
+            catalog,
+            config,
+            FrankyArm(hw.panda, config.gripper),
+            FrankyGripper(hw.panda, config.gripper),
+            NetFTSensor(hw.ft),
+            [RealSenseCamera(c) for c in hw.cameras],
+            seed=seed,
+        )
+        station.begin(items)
+        station.restore(finished)
+        return station
+
+    # --- devices ----------------------------------------------------------------------------------
+    @property
+    def devices(self) -> list[Any]:
+        return [self.arm, self.gripper, self.ft, *self.cameras]
+
+    def _ready(self) -> None:
+        """Connect whatever is not connected, clear a reflex, calibrate once; StationFault if not."""
+        if not self.cameras:
+            raise StationFault(f"no cameras configured (hardware.cameras): {RECOVERY}")
+        for device in self.devices:
+            if isinstance(device, Device) and not device.is_connected:
+                try:
+                    device.connect()
+                except DeviceError as err:
+                    raise StationFault(f"{err}; {RECOVERY}") from None
+        try:
+            if self._needs_recovery:
+                recover = getattr(self.arm, "recover", None)
+                if recover is not None:
+                    recover()
+                self.gripper.open(self.config.gripper.max_opening)
+                self.arm.home(self.config.execution.joint_speed)
+                self._needs_recovery = False
+            if not self._calibrated:
+                self.perception.calibrate()
+                self._calibrated = True
+        except (DeviceError, CalibrationError) as err:
+            raise StationFault(f"{err}; {RECOVERY}") from None
+
+    def _guarded(self, step: Callable[[], str | None]) -> str | None:
+        """Run an execution step: an unreachable pose is this placement's failure; a reflex or a
+        lost connection is a station fault (the robot must be looked at before it moves again)."""
+        try:
+            return step()
+        except UnreachablePoseError as err:
+            self._detail = str(err)
+            self._back_off()
+            return "unreachable pose"
+        except DeviceError as err:
+            self._needs_recovery = True
+            raise StationFault(f"{err}; {RECOVERY}") from None
+
+    def _back_off(self) -> None:
+        """After a failed placement: let go, go up and home."""
+        try:
+            self.gripper.open(self.config.gripper.max_opening)
+            retract(self.station)
+            self.arm.home(self.config.execution.joint_speed)
+        except DeviceError:
+            self._needs_recovery = True
+
+    # --- the placement loop -----------------------------------------------------------------------
+    def begin(self, order: list[str], *, planner: Planner = "cma", ablation: Ablation = "A0") -> int:
+        check_choices(planner, ablation)
+        self.objects = self.catalog.resolve(order)
+        self.planner, self.ablation = planner, ablation
+        return len(self.objects)
+
+    def restore(self, finished: list[dict[str, Any]]) -> None:
+        """Resume an interrupted order: earlier placements are kept as records; the container is
+        simply perceived as it now is."""
+        known = {f.name for f in fields(Placement)}
+        for record in finished:
+            placement = Placement(**{k: v for k, v in record.items() if k in known})
+            self.placements.append(placement)
+            if placement.placed:
+                self.final.append((placement.object_id, np.asarray(placement.T_ws_obj)))
+
+    def _reset(self) -> None:
+        self._percept: Percept | None = None
+        self._state: ContainerState | None = None
+        self._plan: PlanResult | None = None
+        self._body: Any = None
+        self._grasp: np.ndarray | None = None
+        self._goal: np.ndarray | None = None
+        self._hang = 0.0
+        self._descent: DescentResult | None = None
+        self._pushes: list[PushOutcome] = []
+        self._detail = ""
+        self._t0 = 0.0
+        self._perceive_s = 0.0
+
+    def perceive(self, k: int) -> str | None:
+        self._ready()
+        self._reset()
+        obj = self.objects[k]
+        t0 = time.perf_counter()
+        try:
+            self._percept = self.perception.perceive()
+        except CameraFault as err:
+            raise StationFault(f"{err}; {RECOVERY}") from None
+        except NoObjectFound:
+            raise StationFault(f"nothing in the staging area: put {obj.id!r} there, then resume") from None
+        except UnrecognisedObject as err:
+            self._detail = str(err)
+            return "unrecognised object"
+        self._perceive_s = time.perf_counter() - t0
+        seen = self._percept.target
+        if obj.id not in seen.same_shape:
+            self._detail = f"the order wants {obj.id!r}, the staging area holds {seen.object_id!r}"
+            return "misidentified"
+        self._state = build_container_state(self._percept.container_cloud, self.config, device=self.config.cma.device)
+        return None
+
+    def plan(self, k: int, seed: int, progress: Callable[[dict[str, Any]], None]) -> PlanOutcome:
+        assert self._state is not None, "perceive() first"
+        generations = 0
+
+        def report(generation: int, best: float, sigma: float) -> None:
+            nonlocal generations
+            generations += 1
+            progress({"generation": generations, "best": best, "sigma": sigma})
+
+        self._plan, objective = plan_one(
+            self.objects[k],
+            self._state,
+            self.config,
+            self.bodies,
+            planner=self.planner,
+            ablation=self.ablation,
+            seed=seed,
+            progress=report,
+        )
+        self._body = objective.body
+        return PlanOutcome(self._plan.feasible, self._plan.summary())
+
+    def execute(self, k: int, phase: str) -> str | None:
+        step = {"pick": self._pick, "descend": self._descend, "release": self._release, "push": self._push}[phase]
+        return self._guarded(lambda: step(k))
+
+    def _pick(self, k: int) -> str | None:
+        assert self._plan is not None and self._percept is not None
+        obj, ex = self.objects[k], self.config.execution
+        self._t0 = time.perf_counter()
+        self.arm.home(ex.joint_speed)
+        T_seen = self._percept.target.T_base_obj
+        T_base_plan = self.T_base_ws @ self._plan.T_ws_obj
+        lifted = [T.copy() for T in (T_seen, T_base_plan)]
+        lifted[0][2, 3] += ex.lift_height
+        lifted[1][2, 3] = self.station.transport_z + ex.approach_offset
+        grasp = choose_flip(obj.grasp.T_obj_tcp, [T_seen, T_base_plan, *lifted], ex.neutral_yaw, self.arm.reachable)
+        picked = pick(self.station, T_seen @ grasp, obj.grasp.width)
+        if not picked.holding:
+            self._detail = "the hand closed on nothing"
+            self._back_off()
+            return "grasp failure"
+        self._grasp = grasp
+        self._goal = T_base_plan @ grasp
+        self._hang = float(np.linalg.norm(transform_points(np.linalg.inv(grasp), obj.cloud), axis=1).max())
+        return None
+
+    def _descend(self, k: int) -> str | None:
+        assert self._goal is not None
+        carried = move_above(self.station, self._goal, self._hang)
+        if carried.stopped_by_guard:
+            self._detail = "the wrist force guard stopped the carry"
+            self._back_off()
+            return "approach collision"
+        self._descent = guarded_descent(self.station, self._goal)
+        return None
+
+    def _release(self, k: int) -> str | None:
+        release(self.station, self.objects[k].grasp.width)
+        retract(self.station)
+        return None
+
+    def _believed(self) -> np.ndarray:
+        """Where the object should be now (T_ws_obj): the plan, at the height where the descent
+        made contact, moved by the pushes so far."""
+        assert self._plan is not None
+        T = self._plan.T_ws_obj.copy()
+        if self._descent is not None:
+            T[2, 3] += self._descent.contact_z - self._descent.planned_z
+        for push in self._pushes:
+            T["xy".index(push.axis), 3] -= push.distance  # pushes go towards the origin walls
+        return T
+
+    def _push(self, k: int) -> str | None:
+        assert self._state is not None
+        if self.config.push.enabled and self.ablation != "A2":
+            body = self.bodies.get(self.objects[k], with_gripper=False)
+            self._pushes = consolidation_push(self.station, body, self._located(k), self._state)
+        return None
+
+    def _located(self, k: int) -> np.ndarray:
+        """The object's T_ws_obj as the cameras now see it (the belief if they cannot tell)."""
+        believed = self._believed()
+        try:
+            T_base = self.perception.locate(self.objects[k], self.T_base_ws @ believed)
+        except PerceptionError as err:
+            self._detail = f"could not re-locate the released object ({err}); its expected pose is kept"
+            return believed
+        return np.linalg.inv(self.T_base_ws) @ T_base
+
+    def verify(self, k: int, failure: str | None) -> dict[str, Any]:
+        obj = self.objects[k]
+        plan = self._plan or PlanResult.unplanned(obj.id, self.planner)
+        extra: dict[str, Any] = {}
+        T_final = plan.T_ws_obj
+        if failure is None and self._descent is not None:
+            if self._descent.above_plan > self.config.execution.insertion_abort_margin:
+                failure = "insertion abort"
+                self._detail = f"descent stopped {self._descent.above_plan * 1000:.0f} mm above the plan"
+            T_final = self._located(k)
+            self.final.append((obj.id, T_final))
+            ws_z = self.T_base_ws[2, 3]
+            extra = {
+                "contact_height": self._descent.contact_z - ws_z,
+                "planned_tcp_height": self._descent.planned_z - ws_z,
+            }
+        placement = make_placement(
+            obj,
+            plan,
+            self.planner,
+            T_final,
+            failure,
+            self._perceive_s,
+            self._pushes,
+            detail=self._detail,
+            execution_seconds=time.perf_counter() - self._t0 if self._t0 else 0.0,
+            perceived_id=self._percept.target.object_id if self._percept else None,
+            perception_seconds=self._perceive_s,
+            **extra,
+        )
+        self.placements.append(placement)
+        return asdict(placement)
+
+    def stop(self) -> None:
+        """Abort: stop the arm now (a stop on a robot that is not connected is nothing to do)."""
+        if not isinstance(self.arm, Device) or self.arm.is_connected:
+            try:
+                self.arm.stop()
+            except DeviceError:
+                self._needs_recovery = True
+
+    def scene(self) -> SceneView:
+        view = SceneView(
+            container=self.config.container.inner, cell=self.config.heightmap.cell, placed=list(self.final)
+        )
+        if self._state is not None:
+            view.heightmap = self._state.heightmap
+        if self.objects:
+            view.target = self.objects[min(len(self.placements), len(self.objects) - 1)].id
+        if self._plan is not None and self._plan.feasible and self._body is not None:
+            view.plan, view.candidates = self._plan.T_ws_obj, list(self._plan.candidates)
+            view.object_spheres = np.column_stack([self._body.obj_centers, self._body.obj_radii])
+            view.gripper_spheres = np.column_stack([self._body.grip_centers, self._body.grip_radii])
+        return view
+
+    def summary(self) -> dict[str, Any]:
+        placed = [(self.catalog[i], T) for i, T in self.final]
+        s = summarise(self.objects, placed, self.placements, self.config)
+        s.update(
+            mode="real",
+            end_to_end_success=bool(
+                len(self.placements) == len(self.objects)
+                and all(p.failure is None for p in self.placements)
+                and s["objects_packed"] == len(self.objects)
+            ),
+        )
+        return s
+
+    def close(self) -> None:
+        for device in self.devices:
+            if isinstance(device, Device) and device.is_connected:
+                device.disconnect()

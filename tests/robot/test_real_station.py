@@ -1,0 +1,86 @@
+"""The real station's placement loop, run on the simulated devices (the same protocols): it packs
+what an operator puts in the staging area, and turns what needs a person into station faults."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robot.base import DeviceError
+from robot.episode import stage_object
+from robot.loop import PHASES, StationFault
+from robot.real.station import RealStation
+from robot.sim.drivers import SimArm, SimForceTorqueSensor, SimGripper
+from robot.sim.rig import sim_cameras
+from robot.sim.world import SimWorld
+
+
+@pytest.fixture
+def cell(sim_config, printed):
+    world = SimWorld(sim_config, seed=3)
+    station = RealStation(
+        printed,
+        sim_config,
+        SimArm(world),
+        SimGripper(world),
+        SimForceTorqueSensor(world),
+        sim_cameras(world, sim_config, seed=3),
+        seed=3,
+    )
+    yield world, station
+    station.close()
+    world.close()
+
+
+@pytest.mark.slow
+def test_the_real_loop_packs_what_the_operator_stages(cell, printed):
+    world, station = cell
+    assert station.begin(["support", "duck_1"]) == 2
+    with pytest.raises(StationFault, match="nothing in the staging area: put 'support' there, then resume"):
+        station.perceive(0)
+    assert all(d.is_connected for d in station.devices)  # connected and calibrated on first use
+
+    stage_object(world, "support", printed["support"], np.random.default_rng(0))  # the operator's part
+    assert station.perceive(0) is None
+    progress: list[dict] = []
+    outcome = station.plan(0, 0, progress.append)
+    assert outcome.feasible and progress[-1]["generation"] == len(progress) == outcome.summary["generations"]
+    for phase in PHASES:
+        assert station.execute(0, phase) is None, station._detail
+    record = station.verify(0, None)
+    assert record["failure"] is None and record["placed"]
+    # the achieved pose is what the cameras saw after the release: close to the physics' truth
+    T_true = np.linalg.inv(world.T_base_ws) @ world.object_pose("support")
+    assert np.linalg.norm(np.asarray(record["T_ws_obj"])[:3, 3] - T_true[:3, 3]) < 0.005
+    view = station.scene()
+    assert [i for i, _ in view.placed] == ["support"] and view.heightmap is not None
+
+    # the wrong object in the staging area: recorded, nothing moves
+    stage_object(world, "l_1", printed["l_1"], np.random.default_rng(1))
+    tcp = station.arm.tcp_pose()
+    assert station.perceive(1) == "misidentified"
+    assert "the order wants 'duck_1', the staging area holds 'l_1'" in station._detail
+    assert np.allclose(station.arm.tcp_pose(), tcp, atol=1e-4)
+    summary = station.summary()
+    assert summary["mode"] == "real" and summary["objects_packed"] == 1 and not summary["end_to_end_success"]
+
+
+@pytest.mark.slow
+def test_a_reflex_faults_the_station_and_resume_recovers_the_arm(cell, printed, monkeypatch):
+    world, station = cell
+    station.begin(["support"])
+    stage_object(world, "support", printed["support"], np.random.default_rng(0))
+    assert station.perceive(0) is None and station.plan(0, 0, lambda p: None).feasible
+    home = station.arm.tcp_pose()
+
+    def reflex(*args, **kwargs):
+        raise DeviceError("Panda at 127.0.0.1: cartesian_reflex (call recover() before the next motion)")
+
+    monkeypatch.setattr(station.arm, "move_linear", reflex)
+    with pytest.raises(StationFault, match=r"cartesian_reflex .*; check it \(densepack check-hardware\)"):
+        station.execute(0, "pick")
+    monkeypatch.undo()
+    # the operator resumes: the arm is sent home with the hand open, and the object re-perceived
+    assert station.perceive(0) is None
+    assert np.allclose(station.arm.tcp_pose()[:3, 3], home[:3, 3], atol=0.003)
+    assert station.gripper.width() > 0.07
