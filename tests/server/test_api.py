@@ -114,6 +114,13 @@ def test_the_websocket_streams_state_changes_and_placements(served):
             seen.append(ws.receive_json())
     states = [e["to"] for e in seen if e["type"] == "state"]
     assert states[:2] == ["perceiving", "planning"] and "executing" in states
+    # CMA-ES progress per generation arrives between planning and the plan, with best and sigma
+    kinds = [e["type"] for e in seen]
+    progress = [e for e in seen if e["type"] == "progress"]
+    assert progress == [{"order_id": 1, "type": "progress", "k": 0, "generation": 1, "best": 0.5, "sigma": 0.9}]
+    assert kinds.index("progress") < kinds.index("plan") < kinds.index("phase") < kinds.index("placement")
+    phases = [e["phase"] for e in seen if e["type"] == "phase"]
+    assert phases == ["pick", "descend", "release", "push"]
 
 
 def test_a_cancelled_queued_order_never_runs(served):
