@@ -27,6 +27,10 @@ class CameraFault(DeviceError):
     """A camera that gives no usable image (no depth, no frames)."""
 
 
+class MotionStopped(DeviceError):
+    """A motion refused or cut short because the arm was stopped (an operator's abort)."""
+
+
 class UnreachablePoseError(DeviceError):
     """A commanded pose that the arm cannot reach (IK failure, joint limits, workspace bounds)."""
 
@@ -138,7 +142,14 @@ class Arm(Protocol):
         """Whether the arm can put its tcp at T_base_tcp (inverse kinematics within joint limits)."""
         ...
 
-    def stop(self) -> None: ...
+    def stop(self) -> None:
+        """Abort: stop the motion in progress at once (callable from any thread) and refuse every
+        further motion with MotionStopped until `clear_stop()`."""
+        ...
+
+    def clear_stop(self) -> None:
+        """Allow motions again after a stop (the operator has looked)."""
+        ...
 
 
 @runtime_checkable

@@ -95,6 +95,7 @@ class LoopProcess:
             try:
                 kind, value = self._conn.recv()
             except (EOFError, OSError):
+                self._process.join(timeout=5)  # for its exit code
                 code = self._process.exitcode
                 raise StationFault(f"the station process died (exit code {code})") from None
             if kind == "progress":

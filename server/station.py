@@ -292,7 +292,13 @@ class Station:
                 try:
                     self._place(k, after_fault=after_fault)
                     k, after_fault = k + 1, False
-                except StationFault as err:
+                except Aborted:
+                    raise
+                except Exception as err:
+                    if self._abort_requested:  # the abort cut the loop's motion short: not a fault
+                        raise Aborted from None
+                    if not isinstance(err, StationFault):
+                        raise
                     self.fault = str(err)
                     self._go(State.FAULTED, fault=self.fault)
                     if not self.wait_on_fault:

@@ -10,6 +10,7 @@ connection raises DeviceError with the robot's message; `recover()` clears it.
 
 from __future__ import annotations
 
+import threading
 import time
 from typing import Any
 
@@ -17,7 +18,15 @@ import numpy as np
 
 from core.config import GripperConfig, PandaConfig
 from core.gripper import FinRayGripper
-from robot.base import Device, DeviceError, Guard, MotionResult, UnreachablePoseError, requires_connection
+from robot.base import (
+    Device,
+    DeviceError,
+    Guard,
+    MotionResult,
+    MotionStopped,
+    UnreachablePoseError,
+    requires_connection,
+)
 
 
 def _franky() -> Any:  # imported on use: the simulator does not need libfranka
@@ -37,6 +46,7 @@ class FrankyArm(Device):
         self.name = f"Panda at {config.host}"
         self.T_flange_tcp = FinRayGripper(gripper).T_flange_tcp()
         self.robot: Any = None
+        self._stopped = threading.Event()  # set by stop() from any thread; the motion loop obeys
 
     # --- lifecycle -------------------------------------------------------------------------------
     def connect(self) -> None:
@@ -77,13 +87,16 @@ class FrankyArm(Device):
     # --- motion ---------------------------------------------------------------------------------
     def _run(self, motion: Any, guard: Guard | None, goal: np.ndarray | None) -> MotionResult:
         franky = _franky()
+        if self._stopped.is_set():
+            raise MotionStopped(f"{self.name}: stopped; motions are refused until clear_stop()")
         t0 = time.monotonic()
-        stopped = False
+        stopped = aborted = False
         try:
             self.robot.move(motion, asynchronous=True)
-            # join with a timeout of one sensor period: the guard is checked between the waits
+            # join with a timeout of one sensor period: the guard and the stop are checked between
             while not self.robot.join_motion(1.0 / self.config.guard_rate):
-                if guard is not None and guard():
+                aborted = self._stopped.is_set()
+                if aborted or (guard is not None and guard()):
                     # a stop motion takes over from the running one (franky queues it seamlessly)
                     stop = franky.JointStopMotion() if isinstance(motion, franky.JointMotion) else None
                     self.robot.move(stop or franky.CartesianStopMotion())
@@ -91,6 +104,8 @@ class FrankyArm(Device):
                     break
         except franky.Exception as err:
             raise DeviceError(f"{self.name}: {err} (call recover() before the next motion)") from None
+        if aborted:
+            raise MotionStopped(f"{self.name}: stopped by an abort")
         T = self.tcp_pose()
         reached = not stopped and (goal is None or float(np.linalg.norm(T[:3, 3] - goal[:3, 3])) < 0.002)
         return MotionResult(reached, stopped, T, time.monotonic() - t0)
@@ -138,9 +153,13 @@ class FrankyArm(Device):
         motion = franky.JointMotion(np.asarray(self.config.home), relative_dynamics_factor=min(speed, 1.0))
         return self._run(motion, None, None)
 
-    @requires_connection
     def stop(self) -> None:
-        self.robot.stop()
+        """Abort from any thread: the motion in progress hands over to a stop motion within one
+        guard period, and later motions are refused until clear_stop()."""
+        self._stopped.set()
+
+    def clear_stop(self) -> None:
+        self._stopped.clear()
 
     @requires_connection
     def recover(self) -> None:

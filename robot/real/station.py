@@ -27,7 +27,17 @@ from core.perception.errors import CalibrationError, NoObjectFound, PerceptionEr
 from core.planner import PlanResult
 from core.push import PushOutcome
 from core.scene import ContainerState, build_container_state
-from robot.base import Arm, Camera, CameraFault, Device, DeviceError, ForceTorqueSensor, Gripper, UnreachablePoseError
+from robot.base import (
+    Arm,
+    Camera,
+    CameraFault,
+    Device,
+    DeviceError,
+    ForceTorqueSensor,
+    Gripper,
+    MotionStopped,
+    UnreachablePoseError,
+)
 from robot.loop import PlanOutcome, SceneView, StationFault
 from robot.perception import CameraPerception, Percept
 from robot.skills import (
@@ -145,6 +155,8 @@ class RealStation:
             self._detail = str(err)
             self._back_off()
             return "unreachable pose"
+        except MotionStopped:
+            raise  # the operator's abort: the state machine ends the order
         except DeviceError as err:
             self._needs_recovery = True
             raise StationFault(f"{err}; {RECOVERY}") from None
@@ -335,12 +347,8 @@ class RealStation:
         return asdict(placement)
 
     def stop(self) -> None:
-        """Abort: stop the arm now (a stop on a robot that is not connected is nothing to do)."""
-        if not isinstance(self.arm, Device) or self.arm.is_connected:
-            try:
-                self.arm.stop()
-            except DeviceError:
-                self._needs_recovery = True
+        """Abort, from any thread: the arm stops within one guard period and moves no more."""
+        self.arm.stop()
 
     def scene(self) -> SceneView:
         view = SceneView(

@@ -7,10 +7,12 @@ known before anything moves), then tracked by velocity-limited joint position co
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from robot.base import Device, Guard, MotionResult, UnreachablePoseError, Wrench, requires_connection
+from robot.base import Device, Guard, MotionResult, MotionStopped, UnreachablePoseError, Wrench, requires_connection
 from robot.sim.world import HOME_Q, SimWorld, connect, matrix_to_pose, pose_to_matrix, rotation_angle
 
 #: IK acceptance: position (m) and rotation (rad) residuals
@@ -110,6 +112,7 @@ class SimArm(Device):
         self.world = world
         self.kin: PandaKinematics | None = None
         self._q_cmd = world.arm_q()
+        self._stopped = threading.Event()  # set by stop() from any thread; the motion loop obeys
 
     def connect(self) -> None:
         self.kin = PandaKinematics(self.world)
@@ -223,14 +226,19 @@ class SimArm(Device):
     def _track(
         self, path: list[np.ndarray], T_base_tcp: np.ndarray, guard: Guard | None, start_time: float
     ) -> MotionResult:
-        """Follow joint targets one sensor tick each, polling the guard; then settle on the goal."""
+        """Follow joint targets one sensor tick each, polling the guard and the stop; then settle
+        on the goal."""
         world = self.world
+        self._refuse_if_stopped()
         for q in path:
             self._q_cmd = q
             world.hold_arm(q)
             world.step(world.steps_per_sample)
+            if self._stopped.is_set():
+                self._hold()
+                raise MotionStopped(f"{self.name}: stopped by an abort")
             if guard is not None and guard():
-                self.stop()
+                self._hold()
                 return MotionResult(False, True, world.tcp_pose(), world.time - start_time)
         for _ in range(int(SETTLE_SECONDS / (world.steps_per_sample * world.dt))):
             T = world.tcp_pose()
@@ -238,7 +246,7 @@ class SimArm(Device):
                 break
             world.step(world.steps_per_sample)
             if guard is not None and guard():
-                self.stop()
+                self._hold()
                 return MotionResult(False, True, world.tcp_pose(), world.time - start_time)
         T = world.tcp_pose()
         reached = bool(np.linalg.norm(T[:3, 3] - T_base_tcp[:3, 3]) < 2e-3)
@@ -264,11 +272,23 @@ class SimArm(Device):
         return self.kin.ik_anywhere(T_base_tcp, self._q_cmd) is not None
 
     @requires_connection
-    def stop(self) -> None:
+    def _hold(self) -> None:
         """Hold the measured configuration (the joint targets jump to where the arm is)."""
         self._q_cmd = self.world.arm_q()
         self.world.hold_arm(self._q_cmd)
         self.world.step(self.world.steps_per_sample)
+
+    def _refuse_if_stopped(self) -> None:
+        if self._stopped.is_set():
+            raise MotionStopped(f"{self.name}: stopped; motions are refused until clear_stop()")
+
+    def stop(self) -> None:
+        """Abort from any thread: a motion in progress holds where it is within one sensor tick
+        (the simulator is only stepped by the thread that moves the arm)."""
+        self._stopped.set()
+
+    def clear_stop(self) -> None:
+        self._stopped.clear()
 
 
 class SimGripper(Device):

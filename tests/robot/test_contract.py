@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 
 from core.config import DensepackConfig, PandaConfig
-from robot.base import Arm, Gripper, NotConnectedError, UnreachablePoseError, Wrench
+from robot.base import Arm, Gripper, MotionResult, MotionStopped, NotConnectedError, UnreachablePoseError, Wrench
 from robot.episode import PhysicsEpisode
 from robot.skills import force_guard
 
@@ -116,6 +117,36 @@ def test_the_guard_stops_a_descent_at_contact(drivers):
     assert start[2, 3] - 0.03 < z < start[2, 3] - 0.02  # stopped within a centimetre past the floor
     back = start.copy()
     assert arm.move_linear(back, 0.05).reached
+
+
+def test_a_stop_from_another_thread_ends_the_motion_at_once_and_refuses_the_next(drivers):
+    arm, _ = drivers
+    start = arm.tcp_pose()
+    goal = start.copy()
+    goal[:3, 3] += [0.0, 0.12, 0.0]  # 12 s at 1 cm/s: longer than 0.3 s wall even for a fast simulator
+    outcome: list[BaseException | MotionResult] = []
+    mover = threading.Thread(target=lambda: outcome.append(_attempt(arm.move_linear, goal, 0.01)))
+    mover.start()
+    time.sleep(0.3)
+    t_stop = time.monotonic()
+    arm.stop()  # the operator's abort, from the API's thread
+    mover.join(5)
+    assert not mover.is_alive() and time.monotonic() - t_stop < 1.0
+    assert isinstance(outcome[0], MotionStopped) and "stopped by an abort" in str(outcome[0])
+    halted = arm.tcp_pose()
+    assert np.linalg.norm(halted[:3, 3] - goal[:3, 3]) > 0.03  # well short of the goal
+    with pytest.raises(MotionStopped, match="refused until clear_stop"):
+        arm.move_linear(start, 0.05)
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - halted[:3, 3]) < 0.003  # nothing moved
+    arm.clear_stop()
+    assert arm.move_linear(start, 0.05).reached
+
+
+def _attempt(move, *args):
+    try:
+        return move(*args)
+    except BaseException as err:
+        return err
 
 
 def test_an_unreachable_pose_is_refused_before_moving(drivers):

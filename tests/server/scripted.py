@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 
 from robot.loop import PlanOutcome, SceneView, StationFault
@@ -50,3 +51,41 @@ class ScriptedLoop:
 
     def close(self):
         self.closed = True
+
+
+class SlowLoop:
+    """A loop for the station process: `execute` blocks until stop() (or 10 s); perceive(7)
+    kills its process, perceive(9) faults; plan reports three generations."""
+
+    def __init__(self) -> None:
+        self.stopped = threading.Event()
+
+    def perceive(self, k):
+        if k == 7:
+            os._exit(3)
+        if k == 9:
+            raise StationFault("camera 'd415' returned no depth")
+        return None
+
+    def plan(self, k, seed, progress):
+        for g in range(1, 4):
+            progress({"generation": g, "best": 1.0 / g, "sigma": 0.5})
+        return PlanOutcome(True, {"k": k, "seed": seed})
+
+    def execute(self, k, phase):
+        return "stopped" if self.stopped.wait(10) else None
+
+    def verify(self, k, failure):
+        return {"k": k, "failure": failure, "pid": os.getpid()}
+
+    def stop(self):
+        self.stopped.set()
+
+    def scene(self):
+        return SceneView(container=(0.1524, 0.3048, 0.1016), cell=0.005)
+
+    def summary(self):
+        return {"objects_packed": 0}
+
+    def close(self):
+        pass

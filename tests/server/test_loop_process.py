@@ -1,0 +1,53 @@
+"""The station in its own process: calls, progress, faults, a dead child and an abort in flight."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import pytest
+
+from robot.loop import StationFault
+from server.loop_process import LoopProcess
+from tests.server.scripted import SlowLoop
+
+
+@pytest.fixture
+def loop():
+    process = LoopProcess(SlowLoop)
+    yield process
+    process.close()
+
+
+def test_calls_run_in_the_child_and_progress_comes_back_while_planning(loop):
+    assert loop.perceive(0) is None
+    progress: list[dict] = []
+    outcome = loop.plan(0, 42, progress.append)
+    assert outcome.feasible and outcome.summary == {"k": 0, "seed": 42}
+    assert [p["generation"] for p in progress] == [1, 2, 3]
+    record = loop.verify(0, None)
+    assert record["k"] == 0 and record["pid"] != os.getpid()
+    assert loop.scene().container == (0.1524, 0.3048, 0.1016)
+
+
+def test_a_fault_in_the_child_is_raised_in_the_server(loop):
+    with pytest.raises(StationFault, match="camera 'd415' returned no depth"):
+        loop.perceive(9)
+    assert loop.perceive(0) is None  # and the station process goes on
+
+
+def test_an_abort_reaches_the_child_while_a_call_is_in_flight(loop):
+    result: list = []
+    call = threading.Thread(target=lambda: result.append(loop.execute(0, "descend")))
+    call.start()
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    loop.stop()
+    call.join(5)
+    assert result == ["stopped"] and time.monotonic() - t0 < 1.0
+
+
+def test_a_station_process_that_dies_is_a_station_fault(loop):
+    with pytest.raises(StationFault, match=r"the station process died \(exit code 3\)"):
+        loop.perceive(7)
