@@ -9,6 +9,7 @@ but /api/health needs `Authorization: Bearer <token>` (the WebSocket: `?token=`)
 from __future__ import annotations
 
 import asyncio
+import json
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -128,6 +129,34 @@ def _order_out(o: Order) -> OrderOut:
     )
 
 
+class EventHub:
+    """Fans the station's events out to the WebSocket clients: each event is serialised once and
+    handed to the event loop once, however many clients listen (CMA-ES progress comes at the
+    rate of the planner's generations)."""
+
+    def __init__(self) -> None:
+        self.queues: set[asyncio.Queue[str]] = set()
+        self.loop: asyncio.AbstractEventLoop | None = None
+
+    def subscribe(self, loop: asyncio.AbstractEventLoop) -> asyncio.Queue[str]:
+        self.loop = loop
+        queue: asyncio.Queue[str] = asyncio.Queue()
+        self.queues.add(queue)
+        return queue
+
+    def unsubscribe(self, queue: asyncio.Queue[str]) -> None:
+        self.queues.discard(queue)
+
+    def publish(self, event: dict[str, Any]) -> None:
+        """Called from the station's thread."""
+        if self.queues and self.loop is not None and not self.loop.is_closed():
+            self.loop.call_soon_threadsafe(self._fan_out, json.dumps(event))
+
+    def _fan_out(self, text: str) -> None:
+        for queue in self.queues:
+            queue.put_nowait(text)
+
+
 def create_app(
     runner: Runner, catalog: Catalog, token: str | None = None, *, viewer_port: int | None = None
 ) -> FastAPI:
@@ -242,26 +271,23 @@ def create_app(
 
     app.include_router(api)
 
+    hub = EventHub()
+    runner.listeners.append(hub.publish)
+
     @app.websocket("/api/events")
     async def events(ws: WebSocket) -> None:
         if token and ws.query_params.get("token") != token:
             await ws.close(code=4401)
             return
         await ws.accept()
-        queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
-        loop = asyncio.get_running_loop()
-
-        def listener(event: dict[str, Any]) -> None:
-            loop.call_soon_threadsafe(queue.put_nowait, event)
-
-        runner.listeners.append(listener)
+        queue = hub.subscribe(asyncio.get_running_loop())
         try:
             while True:
-                await ws.send_json(await queue.get())
+                await ws.send_text(await queue.get())
         except WebSocketDisconnect:
             pass
         finally:
-            runner.listeners.remove(listener)
+            hub.unsubscribe(queue)
 
     app.mount("/", StaticFiles(directory=WEB, html=True), name="console")
     return app

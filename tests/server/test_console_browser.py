@@ -49,12 +49,16 @@ def _decide(page: Page, action: str, timeout: float) -> str:
             page.click(f"#{action}")
             page.wait_for_function("() => document.getElementById('approve').disabled")
             return action
-        page.wait_for_timeout(100)
+        page.wait_for_timeout(250)
     raise AssertionError(f"no plan to approve within {timeout} s; station {page.inner_text('#state')}")
 
 
 @pytest.mark.slow
 def test_a_supervised_optimized_order_completes_from_the_browser(console, page):
+    # the embedded 3D view renders continuously, in software here (no GPU): kept out of the page
+    # while the order runs, so the browser does not starve the station; shown for the screenshot
+    viewer = f"http://127.0.0.1:{console.console.view.port}/"
+    page.route(f"{viewer}**", lambda route: route.abort())
     page.goto(console.url + "/")
     page.wait_for_selector("#error:not([hidden])")  # no token yet: the API refuses, and says so
     assert "needs a token" in page.inner_text("#error")
@@ -89,10 +93,13 @@ def test_a_supervised_optimized_order_completes_from_the_browser(console, page):
     assert page.inner_text("#chart-caption").startswith("generation ")
     assert page.locator("#timeline li").count() > 7 * len(("perceiving", "planning", "executing", "verifying"))
     # the 3D view runs beside the API and shows what was packed
-    viewer_src = page.get_attribute("#viewer", "src")
-    assert viewer_src == f"http://127.0.0.1:{console.console.view.port}/"
-    assert httpx.get(viewer_src, timeout=5).status_code == 200
+    assert page.get_attribute("#viewer", "src") == viewer
+    assert httpx.get(viewer, timeout=5).status_code == 200
     shown = console.console.view.shown
     assert "/heightmap" in shown and "/placed/0" in shown and "/container" in shown
+    page.unroute(f"{viewer}**")
+    page.evaluate("() => { const v = document.getElementById('viewer'); v.src = v.src; }")
+    page.frame_locator("#viewer").locator("canvas").first.wait_for(timeout=30000)
+    page.wait_for_timeout(3000)  # a few frames of the scene
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SCREENSHOT), full_page=True)
