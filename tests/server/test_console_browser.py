@@ -18,6 +18,16 @@ CHROMIUM = Path("/usr/bin/chromium")
 ROOT = Path(__file__).resolve().parents[2]
 SCREENSHOT = ROOT / "var" / "screenshots" / "console.png"
 TOKEN = "operator-s3cret"
+#: no GPU here: no GPU process, one renderer, no background services (each costs CPU the station needs)
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--renderer-process-limit=1",
+    "--disable-extensions",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-default-apps",
+]
 
 
 @pytest.fixture
@@ -34,7 +44,7 @@ def page():
     if not CHROMIUM.exists():
         pytest.fail(f"the browser test needs Debian's Chromium at {CHROMIUM}; `make test` installs it")
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox"])
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         yield browser.new_page(viewport={"width": 1600, "height": 1000})
         browser.close()
 
