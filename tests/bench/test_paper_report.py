@@ -1,0 +1,124 @@
+"""The paper report's figures and bar verdicts, from given trial records."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from bench.paper_report import all_stats, bar_checks, config_stats, markdown_tables
+
+
+def record(name: str, seed: int, util: float, packed: int, *, failures: tuple[str | None, ...] = (), secs=(3.0, 4.0)):
+    placements = [{"failure": f} for f in failures] or [{"failure": None}] * 7
+    return {
+        "configuration": name,
+        "seed": seed,
+        "catalog_path": "core/objects/printed/catalog.yaml",
+        "wall_seconds": 60.0 + seed,
+        "final_poses": {},
+        "placements": placements,
+        "summary": {
+            "utilization": util,
+            "fill_density": util / 4,
+            "objects_packed": packed,
+            "objects_total": 7,
+            "end_to_end_success": all(p["failure"] is None for p in placements) and packed == 7,
+            "planner_seconds": list(secs),
+        },
+    }
+
+
+class TestConfigStats:
+    def test_means_and_sample_std(self):
+        rs = [record("Optimized", s, u, p) for s, (u, p) in enumerate([(1.0, 7), (0.9, 6), (0.8, 6)])]
+        s = config_stats("Optimized", rs)
+        assert s.utilization.mean == pytest.approx(90.0)
+        assert s.utilization.std == pytest.approx(10.0)  # sample std of 100, 90, 80
+        assert s.fill_density.mean == pytest.approx(22.5)
+        assert s.objects_packed.mean == pytest.approx(19 / 3)
+        assert s.end_to_end == 1 and s.trials == 3 and s.seeds == [0, 1, 2]
+        assert s.placements_ok == 21 and s.placements_total == 21
+        assert s.planner_seconds.mean == pytest.approx(3.5) and s.planner_seconds.std == 0.0
+        assert s.planner_seconds_max == 4.0
+        assert s.episode_seconds == pytest.approx(61.0)
+
+    def test_failures_and_collisions_are_counted_per_placement_and_trial(self):
+        rs = [
+            record("A3 no gripper", 0, 0.2, 1, failures=("approach collision", None, "insertion abort")),
+            record("A3 no gripper", 1, 0.3, 2, failures=("approach collision", "approach collision", None)),
+            record("A3 no gripper", 2, 1.0, 7),
+        ]
+        s = config_stats("A3 no gripper", rs)
+        assert s.failures == {"approach collision": 3, "insertion abort": 1}
+        assert s.placements_ok == 9 and s.placements_total == 13
+        assert s.collided_trials == 2 and s.failed_or_collided == 2 and s.end_to_end == 1
+
+    def test_one_trial_has_zero_std(self):
+        s = config_stats("HM_High", [record("HM_High", 0, 0.8, 6)])
+        assert s.utilization.std == 0.0 and s.utilization.mean == pytest.approx(80.0)
+
+
+def full_set(a0=0.95, a1=0.8, a2=0.85, hm_hi=0.82, hm_lo=0.78, r1=0.8, r2=0.75):
+    utils = {
+        "Optimized": a0,
+        "Random 1": r1,
+        "Random 2": r2,
+        "A1 prism": a1,
+        "A2 no push": a2,
+        "HM_High": hm_hi,
+        "HM_Low": hm_lo,
+    }
+    rs = [record(n, s, u + 0.01 * s, 7) for n, u in utils.items() for s in range(2)]
+    rs += [record("A3 no gripper", s, 0.2, 1, failures=("approach collision",) + (None,) * 6) for s in range(2)]
+    return rs
+
+
+class TestBars:
+    def test_all_met(self):
+        lines = [b.line() for b in bar_checks(all_stats(full_set()))]
+        assert lines == [
+            "bar A0 > A1 on utilisation: met (A0 95.5 % vs A1 prism 80.5 %)",
+            "bar A0 > A2 on utilisation: met (A0 95.5 % vs A2 no push 85.5 %)",
+            "bar A3 fails end to end or collides on most trials: met (2/2 trials fail or collide: 2 not end to end, "
+            "approach collisions in 2; utilisation 20.0 %)",
+            "bar A0 > HM_High >= HM_Low on utilisation: met (A0 95.5 %, HM_High 82.5 %, HM_Low 78.5 %)",
+            "bar Optimized > Random 1 and Random 2 on utilisation: met (Optimized 95.5 %, Random 1 80.5 %, "
+            "Random 2 75.5 %)",
+        ]
+
+    def test_missed_when_the_order_breaks(self):
+        bars = {b.claim: b for b in bar_checks(all_stats(full_set(a2=0.97, hm_lo=0.9)))}
+        assert bars["A0 > A2 on utilisation"].met is False
+        assert bars["A0 > A1 on utilisation"].met is True
+        assert bars["A0 > HM_High >= HM_Low on utilisation"].met is False
+        hm = bars["A0 > HM_High >= HM_Low on utilisation"].line()
+        assert "MISSED (A0 95.5 %, HM_High 82.5 %, HM_Low 90.5 %)" in hm
+
+    def test_a3_bar_missed_when_most_trials_succeed(self):
+        rs = [record("A3 no gripper", s, 0.9, 7) for s in range(3)]
+        rs.append(record("A3 no gripper", 3, 0.2, 1, failures=("approach collision",)))
+        (a3,) = [b for b in bar_checks(all_stats(rs)) if b.claim.startswith("A3")]
+        assert a3.met is False and "1/4 trials fail or collide" in a3.numbers
+
+    def test_a_bar_without_its_configurations_is_not_run(self):
+        bars = bar_checks(all_stats([record("Optimized", 0, 0.9, 7)]))
+        assert all(b.met is None for b in bars)
+        assert bars[0].line() == "bar A0 > A1 on utilisation: not run"
+
+
+class TestTables:
+    def test_overall_pools_the_three_sequences(self):
+        stats = all_stats(full_set())
+        overall = stats["Overall"]
+        assert overall.trials == 6
+        assert overall.utilization.mean == pytest.approx(100 * ((0.95 + 0.8 + 0.75) / 3 + 0.005))
+
+    def test_markdown_puts_the_papers_numbers_beside_ours(self):
+        text = markdown_tables(all_stats(full_set()))
+        assert "| Metric | Optimized | Random 1 | Random 2 | Overall |" in text
+        assert "| Space utilisation (%) | 95.50 ± 0.71 (paper 95.59 ± 6.06) |" in text
+        assert "(paper 14/15)" in text and "(paper 0.42 ± 0.03)" in text  # Overall e2e, HM_Low seconds
+        assert "approach collision 2" in text  # A3's failure categories
+        assert "### Table ycb: the YCB-like set\n\nnot run" in text
+        assert not any(math.isnan(s.utilization.mean) for s in all_stats(full_set()).values())
