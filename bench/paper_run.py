@@ -1,0 +1,229 @@
+"""Running the paper's trials: in this process, in local worker processes, or on a Ray cluster.
+
+Each trial is one physics episode (server.headless.run_physics_episode, the station loop the
+console uses) and comes back as a plain, JSON-able record; the calling process stores it
+(bench.paper_store) as soon as it arrives, so an interrupted run loses only the trials in flight.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from bench.paper_plan import Trial, catalog_file
+from bench.paper_store import TrialStore
+from core.catalog import Catalog, load_catalog
+from core.config import DensepackConfig
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def single_threaded() -> None:
+    """One BLAS/OpenMP/torch thread per worker: on a small machine parallel trials would
+    otherwise fight over the cores and every episode gets many times slower."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+
+
+_CATALOGS: dict[tuple[str, str], Catalog] = {}
+
+
+def _catalog(path: str, config: DensepackConfig) -> Catalog:
+    """Each worker loads a catalog once (its clouds, grasps) and keeps it for the next trials."""
+    key = (path, config.model_dump_json())
+    if key not in _CATALOGS:
+        _CATALOGS[key] = load_catalog(
+            catalog_file(path), config.container, config.gripper, config.geometry.cloud_spacing
+        )
+    return _CATALOGS[key]
+
+
+def run_trial(trial: Trial, config: DensepackConfig) -> dict[str, Any]:
+    """One physics episode of `trial`; its record: the trial's fields, key, the summary, every
+    placement, the final poses (object id -> T_ws_obj, 4 x 4) and the wall seconds."""
+    from server.headless import run_physics_episode
+
+    t0 = time.perf_counter()
+    catalog = _catalog(trial.catalog_path, config)
+    result = run_physics_episode(
+        catalog,
+        list(trial.order),
+        config,
+        planner=trial.planner,  # type: ignore[arg-type]
+        ablation=trial.ablation,  # type: ignore[arg-type]
+        seed=trial.seed,
+    )
+    doc = result.to_json()
+    return {
+        "key": trial.key,
+        "run_id": uuid.uuid4().hex,
+        **asdict(trial),
+        "summary": doc["summary"],
+        "placements": doc["placements"],
+        "final_poses": {oid: T.tolist() for oid, T in result.final_poses.items()},
+        "wall_seconds": time.perf_counter() - t0,
+        "finished_at": time.time(),
+    }
+
+
+def run_trial_safely(trial: Trial, config: DensepackConfig) -> dict[str, Any]:
+    """`run_trial`, with a crash reported as {"key", "error"} instead of ending the whole run."""
+    single_threaded()
+    try:
+        return run_trial(trial, config)
+    except Exception:
+        return {
+            "key": trial.key,
+            "configuration": trial.configuration,
+            "seed": trial.seed,
+            "error": traceback.format_exc(),
+        }
+
+
+def _in_process(trials: list[Trial], config: DensepackConfig) -> Iterator[dict[str, Any]]:
+    for t in trials:
+        yield run_trial_safely(t, config)
+
+
+def _local_pool(trials: list[Trial], config: DensepackConfig, workers: int) -> Iterator[dict[str, Any]]:
+    # spawn, not fork: the parent may already hold torch and open3d thread pools
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=single_threaded) as ex:
+        pending: set[Future[dict[str, Any]]] = {ex.submit(run_trial_safely, t, config) for t in trials}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                yield f.result()
+
+
+def _ray(trials: list[Trial], config: DensepackConfig, address: str, workers: int) -> Iterator[dict[str, Any]]:
+    """Trials as Ray tasks of one CPU each. `address` is an existing cluster ("auto", "ray://host:10001",
+    "host:6379"), or "local" for a fresh single-machine instance with `workers` CPUs; the cluster's
+    nodes need densepack installed (`pip install densepack[cluster]`)."""
+    import ray
+
+    env = {"env_vars": {"OMP_NUM_THREADS": "1"}}
+    if address == "local":
+        env["env_vars"]["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
+        ray.init(address="local", num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
+    else:
+        ray.init(address=address, runtime_env=env, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1)(run_trial_safely)
+        pending = [task.remote(t, config) for t in trials]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield ray.get(ref)
+    finally:
+        ray.shutdown()
+
+
+@dataclass
+class RunReport:
+    """What one invocation did."""
+
+    planned: int  # trials asked for
+    skipped: int  # already finished in the output folder
+    ran: int  # finished now
+    failed: list[str]  # "configuration seed: last line of the error" for trials that crashed
+    wall_seconds: float
+
+
+class ProgressBar:
+    """tqdm's bar with its ETA when tqdm is installed, else one line per finished trial."""
+
+    def __init__(self, total: int, log: Callable[[str], object]) -> None:
+        self.total, self.done, self.log, self.t0 = total, 0, log, time.perf_counter()
+        try:
+            from tqdm import tqdm
+
+            self.bar: Any = tqdm(total=total, unit="trial", file=sys.stderr, dynamic_ncols=True, smoothing=0.1)
+        except ImportError:
+            self.bar = None
+
+    def step(self, line: str) -> None:
+        self.done += 1
+        if self.bar is not None:
+            self.bar.write(line, file=sys.stderr)
+            self.bar.update(1)
+            return
+        elapsed = time.perf_counter() - self.t0
+        eta = elapsed / self.done * (self.total - self.done)
+        self.log(f"[{self.done}/{self.total}] {_clock(elapsed)} elapsed, ETA {_clock(eta)}  {line}")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _clock(seconds: float) -> str:
+    m, s = divmod(int(seconds), 60)
+    return f"{m}m{s:02d}s"
+
+
+def trial_line(record: dict[str, Any]) -> str:
+    """One finished trial in a line: configuration, seed, utilisation, packed, end to end, failures."""
+    if "error" in record:
+        return (
+            f"{record['configuration']:<14} seed {record['seed']}: CRASHED: {record['error'].strip().splitlines()[-1]}"
+        )
+    s = record["summary"]
+    failures = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "-"
+    return (
+        f"{record['configuration']:<14} seed {record['seed']}: utilization {100 * s['utilization']:5.1f} %  "
+        f"packed {s['objects_packed']}/{s['objects_total']}  e2e {'yes' if s['end_to_end_success'] else 'no ':<3}  "
+        f"{record['wall_seconds']:4.0f} s  failures: {failures}"
+    )
+
+
+def run_trials(
+    trials: Iterable[Trial],
+    config: DensepackConfig,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    ray_address: str | None = None,
+    log: Callable[[str], object] = print,
+) -> RunReport:
+    """Run the trials not yet finished under `out`, storing each as it arrives."""
+    t0 = time.perf_counter()
+    store = TrialStore(out)
+    trials = list(trials)
+    finished = store.finished_keys()
+    todo = [t for t in trials if t.key not in finished]
+    log(
+        f"{len(trials)} trials, {len(trials) - len(todo)} already in {out}, {len(todo)} to run "
+        + (f"on Ray at {ray_address}" if ray_address else f"on {workers} worker process(es)")
+    )
+    failed: list[str] = []
+    if todo:
+        os.environ["OMP_NUM_THREADS"] = "1"  # inherited by spawned workers before they import torch
+        if ray_address:
+            records = _ray(todo, config, ray_address, workers)
+        elif workers <= 1:
+            records = _in_process(todo, config)
+        else:
+            records = _local_pool(todo, config, min(workers, len(todo)))
+        bar = ProgressBar(len(todo), log)
+        try:
+            for record in records:
+                if "error" in record:
+                    failed.append(trial_line(record))
+                else:
+                    store.append(record)
+                bar.step(trial_line(record))
+        finally:
+            bar.close()
+    ran = len(todo) - len(failed)
+    return RunReport(len(trials), len(trials) - len(todo), ran, failed, time.perf_counter() - t0)
