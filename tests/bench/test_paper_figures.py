@@ -1,0 +1,63 @@
+"""The report's PNGs: bars per configuration, and a grid of final packings (a column per
+configuration, a row per seed)."""
+
+from __future__ import annotations
+
+import matplotlib.image as mpimg
+import numpy as np
+
+from bench.paper_figures import config_bars, packings_grid
+from bench.paper_report import all_stats
+
+
+def _trial(name: str, seed: int, poses: dict[str, np.ndarray]) -> dict:
+    return {
+        "configuration": name,
+        "seed": seed,
+        "catalog_path": "core/objects/printed/catalog.yaml",
+        "wall_seconds": 50.0,
+        "final_poses": {k: T.tolist() for k, T in poses.items()},
+        "placements": [{"failure": None}] * 2,
+        "summary": {
+            "utilization": 0.4 + 0.1 * seed,
+            "fill_density": 0.1,
+            "objects_packed": 2,
+            "objects_total": 7,
+            "end_to_end_success": False,
+            "planner_seconds": [1.0, 2.0],
+        },
+    }
+
+
+def _at(x: float, y: float, z: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def test_grid_has_a_column_per_configuration_and_a_row_per_seed(tmp_path, config, printed):
+    catalogs = {"core/objects/printed/catalog.yaml": printed}
+    lo = [printed[i].cloud.min(axis=0) for i in ("support", "duck_1")]
+    inside = {"support": _at(*(-lo[0][:2] + 0.002), -lo[0][2]), "duck_1": _at(*(-lo[1][:2] + 0.05), -lo[1][2])}
+    records = [_trial(n, s, inside) for n in ("Optimized", "HM_High") for s in (0, 1)]
+    small = mpimg.imread(packings_grid(records[:1], catalogs, config, tmp_path / "one.png"))
+    big = mpimg.imread(packings_grid(records, catalogs, config, tmp_path / "four.png"))
+    assert big.shape[0] > 1.7 * small.shape[0] and big.shape[1] > 1.5 * small.shape[1]
+    # an object dropped outside the container is drawn grey: fewer coloured pixels than inside
+    W = config.container.inner[0]
+    overhang = _at(W - 0.03 - lo[1][0], 0.2 - lo[1][1], -lo[1][2])  # over the rim: in view, not counted
+    outside = [_trial("Optimized", 0, {**inside, "duck_1": overhang})]
+    grey = mpimg.imread(packings_grid(outside, catalogs, config, tmp_path / "out.png"))
+
+    def coloured(img: np.ndarray) -> int:
+        rgb = img[..., :3]
+        return int(((rgb.max(axis=-1) - rgb.min(axis=-1)) > 0.25).sum())
+
+    assert coloured(grey) < 0.8 * coloured(small)
+
+
+def test_bars_have_a_pair_per_configuration(tmp_path):
+    records = [_trial(n, s, {}) for n in ("Optimized", "A1 prism", "HM_Low") for s in (0, 1, 2)]
+    path = config_bars(all_stats(records), tmp_path / "bars.png")
+    img = mpimg.imread(path)
+    assert img.ndim == 3 and img.shape[1] > img.shape[0] > 300
