@@ -40,6 +40,13 @@ class TestPlan:
         assert {t.key for t in base}.isdisjoint({t.key for t in changed})
         assert [t.key for t in base] == [t.key for t in paper_trials(config, {"printed": printed}, quick=True)]
 
+    def test_a_users_catalog_takes_the_printed_sets_place(self, config, ycb):
+        trials = paper_trials(config, {"printed": ycb}, trials=2)
+        assert len(trials) == 16 and "YCB" not in {t.configuration for t in trials}
+        optimized = next(t for t in trials if t.configuration == "Optimized")
+        assert optimized.order == user_order(ycb, "optimized")
+        assert optimized.catalog_path == "core/objects/ycb/catalog.yaml"
+
     def test_a_users_catalog_packs_largest_first(self, ycb):
         order = user_order(ycb, "optimized")
         scores = [sequencing_score(ycb[i]) for i in order]
