@@ -155,6 +155,33 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_paper(args: argparse.Namespace) -> int:
+    import os
+    import shlex
+
+    from bench.paper import build_report, paper_trials, run_paper
+
+    config = _with_perception(load_config(args.config), args.perception)
+    if not args.report_only:
+        # the user's set takes the printed-like set's place; the YCB table is left out
+        paths = {"printed": Path(args.catalog)} if args.catalog else {"printed": PRINTED, "ycb": YCB}
+        catalogs = {
+            k: load_catalog(p, config.container, config.gripper, config.geometry.cloud_spacing)
+            for k, p in paths.items()
+        }
+        trials = paper_trials(config, catalogs, trials=args.trials, quick=args.quick)
+        workers = args.workers or os.cpu_count() or 1
+        command = "densepack " + shlex.join(sys.argv[1:] if args.argv is None else args.argv)
+        report = run_paper(
+            trials, config, args.out, workers=workers, ray_address=args.ray, command=command, quick=args.quick
+        )
+        if report.failed:
+            build_report(args.out, config)
+            return 1
+    build_report(args.out, config)
+    return 0
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     from server.serve import database_url, serve
 
@@ -247,6 +274,23 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", help="write the runs and the summary here")
     sim.add_argument("--perception", choices=["cameras", "oracle"], help="override perception.source")
     sim.set_defaults(func=cmd_bench_sim)
+    paper = bench_sub.add_parser(
+        "paper",
+        help="the paper's experiments in physics: sequences, YCB, ablations A0-A3, HM baselines -> tables, figures",
+    )
+    paper.add_argument("--trials", type=int, default=5, help="trials (seeds 0..N-1) per configuration")
+    paper.add_argument(
+        "--catalog", help="your catalog.yaml in place of the printed-like set (its largest-first order; no YCB table)"
+    )
+    paper.add_argument("--out", default="reports/paper", help="JSON lines, REPORT.md and figures go here")
+    paper.add_argument("--workers", type=int, help="local worker processes (default: one per CPU)")
+    paper.add_argument("--ray", metavar="ADDRESS", help="run the trials on this Ray cluster ('local': start one here)")
+    paper.add_argument("--quick", action="store_true", help="one trial each of Optimized A0, A3 and HM_High")
+    paper.add_argument(
+        "--report-only", action="store_true", help="rebuild the report from the JSON lines under --out; run nothing"
+    )
+    paper.add_argument("--perception", choices=["cameras", "oracle"], help="override perception.source")
+    paper.set_defaults(func=cmd_bench_paper)
     perception = bench_sub.add_parser(
         "perception", help="the camera pipeline against ground truth: calibration, identification, pose, C_k, seconds"
     )
@@ -259,6 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         return int(args.func(args))
     except (ConfigError, CatalogError) as err:

@@ -1,0 +1,136 @@
+"""`densepack bench paper`: the paper's experiments in physics, with perception in the loop.
+
+Plans the trials (bench.paper_plan), runs those not yet finished under `--out` (bench.paper_run),
+then rebuilds the report from the stored JSON lines alone (bench.paper_report, bench.paper_figures):
+REPORT.md with the paper's tables and the bar verdicts, report.json, config_bars.png and
+packings.png.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from bench.paper_figures import config_bars, packings_grid
+from bench.paper_plan import CONFIGURATIONS, QUICK, Trial, catalog_file, plan_trials
+from bench.paper_report import all_stats, bar_checks, markdown_tables
+from bench.paper_run import RunReport, run_trials
+from bench.paper_store import TrialStore
+from core.catalog import Catalog, load_catalog
+from core.config import DensepackConfig
+
+#: wall-time bars of the issue: the full run and --quick, on the 2-core machine
+FULL_RUN_BAR_S = 3600.0
+QUICK_BAR_S = 300.0
+
+
+def paper_trials(
+    config: DensepackConfig, catalogs: dict[str, Catalog], *, trials: int = 5, quick: bool = False
+) -> list[Trial]:
+    """The trials of a full run (every configuration, `trials` seeds) or of --quick (one seed of
+    Optimized A0, A3 and HM_High)."""
+    if quick:
+        return plan_trials(config, catalogs, names=QUICK, trials=1)
+    return plan_trials(config, catalogs, names=tuple(c.name for c in CONFIGURATIONS), trials=trials)
+
+
+def run_paper(
+    trials: list[Trial],
+    config: DensepackConfig,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    ray_address: str | None = None,
+    command: str = "",
+    quick: bool = False,
+    log: Callable[[str], object] = print,
+) -> RunReport:
+    """Run what is missing under `out`, record the invocation, and print its wall-time verdict."""
+    started = time.time()
+    report = run_trials(trials, config, out, workers=workers, ray_address=ray_address, log=log)
+    TrialStore(out).append_invocation(
+        {
+            "command": command,
+            "started": started,
+            "quick": quick,
+            "workers": workers,
+            "ray": ray_address,
+            **asdict(report),
+        }
+    )
+    for line in report.failed:
+        log(f"crashed (will run again next time): {line}")
+    log(timing_line(report, quick))
+    return report
+
+
+def timing_line(report: RunReport, quick: bool) -> str:
+    """The wall-time bar, judged only on an invocation that ran every trial itself."""
+    limit, what = (QUICK_BAR_S, "--quick") if quick else (FULL_RUN_BAR_S, "full run")
+    if report.skipped or report.failed or not report.ran:
+        return (
+            f"wall time {report.wall_seconds:.0f} s for {report.ran} trials ({report.skipped} skipped, "
+            f"{len(report.failed)} crashed): not a measure of the {what} bar"
+        )
+    verdict = "met" if report.wall_seconds <= limit else "MISSED"
+    return f"bar {what} in <= {limit / 60:.0f} min: {verdict} ({report.wall_seconds:.0f} s for {report.ran} trials)"
+
+
+def build_report(out: str | Path, config: DensepackConfig, *, log: Callable[[str], object] = print) -> dict[str, Any]:
+    """REPORT.md, report.json and the two PNGs under `out`, from its JSON lines only."""
+    out = Path(out)
+    store = TrialStore(out)
+    records = store.load()
+    if not records:
+        log(f"no finished trials under {out}")
+        return {"stats": {}, "bars": []}
+    stats = all_stats(records)
+    bars = bar_checks(stats)
+    catalogs = {
+        path: load_catalog(catalog_file(path), config.container, config.gripper, config.geometry.cloud_spacing)
+        for path in {r["catalog_path"] for r in records}
+    }
+    bars_png = config_bars({k: v for k, v in stats.items() if k != "Overall"}, out / "config_bars.png")
+    grid_png = packings_grid(records, catalogs, config, out / "packings.png")
+    runs = [i for i in store.invocations() if i["ran"] and not i["skipped"] and not i["failed"]]
+    latest = runs[-1] if runs else None
+    header = ["# The paper's experiments in simulation", ""]
+    if latest:
+        header.append(
+            f"Made by `{latest['command']}`: {latest['ran']} trials in {latest['wall_seconds']:.0f} s wall "
+            f"({latest['wall_seconds'] / 60:.1f} min) on {latest['ray'] or str(latest['workers']) + ' worker(s)'}."
+        )
+    header += [
+        "",
+        f"{len(records)} trials; ours first, the paper's real-robot number in brackets; mean ± sample std over "
+        "trials; planner seconds are each trial's mean CMA-ES (or HM) wall time per object, then mean ± std over "
+        "trials.",
+        "",
+    ]
+    text = "\n".join(
+        [
+            *header,
+            "## Bars",
+            "",
+            *(f"- {b.line()}" for b in bars),
+            "",
+            markdown_tables(stats),
+            "## Figures",
+            "",
+            f"![utilisation and objects packed]({bars_png.name})",
+            "",
+            f"![final packings]({grid_png.name})",
+            "",
+        ]
+    )
+    (out / "REPORT.md").write_text(text)
+    doc = {"stats": {k: asdict(v) for k, v in stats.items()}, "bars": [asdict(b) for b in bars]}
+    (out / "report.json").write_text(json.dumps(doc, indent=2))
+    for b in bars:
+        log(b.line())
+    log(f"report: {out / 'REPORT.md'}, figures: {bars_png}, {grid_png}")
+    return doc
