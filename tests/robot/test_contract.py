@@ -123,18 +123,30 @@ def test_a_stop_from_another_thread_ends_the_motion_at_once_and_refuses_the_next
     arm, _ = drivers
     start = arm.tcp_pose()
     goal = start.copy()
-    goal[:3, 3] += [0.0, 0.12, 0.0]  # 12 s at 1 cm/s: longer than 0.3 s wall even for a fast simulator
+    goal[:3, 3] += [0.0, 0.12, 0.0]  # 12 s at 1 cm/s
+    moving, stopped = threading.Event(), threading.Event()
+    polls = 0
+
+    def under_way() -> bool:  # a guard that never trips: it tells the test the arm is moving
+        nonlocal polls
+        polls += 1
+        if polls == 20:
+            moving.set()
+            stopped.wait(5)  # the simulator waits for the stop; the real robot moves on meanwhile
+        return False
+
     outcome: list[BaseException | MotionResult] = []
-    mover = threading.Thread(target=lambda: outcome.append(_attempt(arm.move_linear, goal, 0.01)))
+    mover = threading.Thread(target=lambda: outcome.append(_attempt(arm.move_linear, goal, 0.01, under_way)))
     mover.start()
-    time.sleep(0.3)
+    assert moving.wait(10)
     t_stop = time.monotonic()
     arm.stop()  # the operator's abort, from the API's thread
+    stopped.set()
     mover.join(5)
     assert not mover.is_alive() and time.monotonic() - t_stop < 1.0
     assert isinstance(outcome[0], MotionStopped) and "stopped by an abort" in str(outcome[0])
     halted = arm.tcp_pose()
-    assert np.linalg.norm(halted[:3, 3] - goal[:3, 3]) > 0.03  # well short of the goal
+    assert np.linalg.norm(halted[:3, 3] - goal[:3, 3]) > 0.08  # it stopped near where it was told to
     with pytest.raises(MotionStopped, match="refused until clear_stop"):
         arm.move_linear(start, 0.05)
     assert np.linalg.norm(arm.tcp_pose()[:3, 3] - halted[:3, 3]) < 0.003  # nothing moved
