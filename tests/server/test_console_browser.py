@@ -68,7 +68,10 @@ def test_a_supervised_optimized_order_completes_from_the_browser(console, page):
     # the embedded 3D view renders continuously, in software here (no GPU): kept out of the page
     # while the order runs, so the browser does not starve the station; shown for the screenshot
     viewer = f"http://127.0.0.1:{console.console.view.port}/"
-    page.route(f"{viewer}**", lambda route: route.abort())
+    # (a stand-in page, not an aborted load: Chromium keeps retrying a failed frame's load)
+    page.route(
+        f"{viewer}**", lambda route: route.fulfill(body="<p>the 3D view is held back</p>", content_type="text/html")
+    )
     page.goto(console.url + "/")
     page.wait_for_selector("#error:not([hidden])")  # no token yet: the API refuses, and says so
     assert "needs a token" in page.inner_text("#error")
