@@ -416,10 +416,7 @@ class PhysicsEpisode:
         view.target = a.obj.id
         if a.state is not None:
             view.heightmap = a.state.heightmap
-        if a.plan is not None and a.plan.feasible and a.body is not None:
-            view.plan, view.candidates = a.plan.T_ws_obj, list(a.plan.candidates)
-            view.object_spheres = np.column_stack([a.body.obj_centers, a.body.obj_radii])
-            view.gripper_spheres = np.column_stack([a.body.grip_centers, a.body.grip_radii])
+        view.show_plan(a.plan, a.body)
         return view
 
     def result(self) -> EpisodeResult:

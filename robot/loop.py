@@ -9,9 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from core.planner import PlanResult
+    from core.scene import PlanningBody
 
 #: execution phases, in order
 PHASES = ("pick", "descend", "release", "push")
@@ -42,6 +46,15 @@ class SceneView:
     gripper_spheres: np.ndarray | None = None  # (M, 4) likewise, the gripper at its grasp
     plan: np.ndarray | None = None  # (4, 4) T_ws_obj of the chosen pose
     candidates: list[np.ndarray] = field(default_factory=list)  # (4, 4) each
+
+    def show_plan(self, plan: PlanResult | None, body: PlanningBody | None) -> None:
+        """Show a feasible plan with the composite body it was made with; nothing for a missing
+        or infeasible one."""
+        if plan is None or body is None or not plan.feasible:
+            return
+        self.plan, self.candidates = plan.T_ws_obj, list(plan.candidates)
+        self.object_spheres = np.column_stack([body.obj_centers, body.obj_radii])
+        self.gripper_spheres = np.column_stack([body.grip_centers, body.grip_radii])
 
 
 class PlacementLoop(Protocol):

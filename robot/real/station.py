@@ -358,10 +358,7 @@ class RealStation:
             view.heightmap = self._state.heightmap
         if self.objects:
             view.target = self.objects[min(len(self.placements), len(self.objects) - 1)].id
-        if self._plan is not None and self._plan.feasible and self._body is not None:
-            view.plan, view.candidates = self._plan.T_ws_obj, list(self._plan.candidates)
-            view.object_spheres = np.column_stack([self._body.obj_centers, self._body.obj_radii])
-            view.gripper_spheres = np.column_stack([self._body.grip_centers, self._body.grip_radii])
+        view.show_plan(self._plan, self._body)
         return view
 
     def summary(self) -> dict[str, Any]:
