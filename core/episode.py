@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
@@ -62,6 +62,12 @@ class Placement:
     perceived_id: str | None = None  # what perception identified in the staging area
     perception_seconds: float = 0.0  # wall seconds of the perceive step (part of scene_seconds)
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> Placement:
+        """A placement back from its stored record (what the console adds, e.g. utilisation, is dropped)."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in record.items() if k in known})
 
 
 def make_placement(

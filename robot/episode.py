@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -202,9 +202,8 @@ class PhysicsEpisode:
     def restore(self, finished: list[dict[str, Any]]) -> None:
         """Resume an interrupted order: the placements it already made are put back where they
         ended (their records' T_ws_obj), so perception finds the container as it was."""
-        known = {f.name for f in fields(Placement)}
         for record in finished:
-            placement = Placement(**{k: v for k, v in record.items() if k in known})
+            placement = Placement.from_record(record)
             self.placements.append(placement)
             if placement.placed:
                 k = len(self.placements) - 1

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -180,9 +180,8 @@ class RealStation:
     def restore(self, finished: list[dict[str, Any]]) -> None:
         """Resume an interrupted order: earlier placements are kept as records; the container is
         simply perceived as it now is."""
-        known = {f.name for f in fields(Placement)}
         for record in finished:
-            placement = Placement(**{k: v for k, v in record.items() if k in known})
+            placement = Placement.from_record(record)
             self.placements.append(placement)
             if placement.placed:
                 self.final.append((placement.object_id, np.asarray(placement.T_ws_obj)))
