@@ -9,7 +9,7 @@ $(STAMP): pyproject.toml scripts/install.sh
 
 install: $(STAMP)
 
-# the browser test needs Debian's Chromium; installed once, whatever the stamp says
+# the browser test needs Debian's headless Chromium; installed once, whatever the stamp says
 browser:
 	WITH_BROWSER=1 SYSTEM_ONLY=1 bash scripts/install.sh
 
@@ -22,7 +22,7 @@ lint: install
 	$(VENV)/bin/mypy
 
 test: install lint
-	@[ -x /usr/bin/chromium ] || $(MAKE) browser
+	@[ -x /usr/lib/chromium/chromium-headless-shell ] || $(MAKE) browser
 	$(VENV)/bin/python -m pytest -q
 
 clean:

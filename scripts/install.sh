@@ -19,9 +19,10 @@ apt_install() {
 
 # open3d links against libusb-1.0 at import time
 ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so.0" || apt_install libusb-1.0-0
-# the console's browser test drives Debian's Chromium (make test sets WITH_BROWSER=1)
-if [ "${WITH_BROWSER:-0}" = "1" ] && [ ! -x /usr/bin/chromium ]; then
-    apt_install chromium
+# the console's browser test drives Debian's headless Chromium (make test sets WITH_BROWSER=1):
+# the headless shell, not the full browser, whose own UI renderer spins a core with no display
+if [ "${WITH_BROWSER:-0}" = "1" ] && [ ! -x /usr/lib/chromium/chromium-headless-shell ]; then
+    apt_install chromium-headless-shell
 fi
 [ "${SYSTEM_ONLY:-0}" = "1" ] && exit 0
 

@@ -1,4 +1,4 @@
-"""The operator console in a real browser (Playwright driving Debian's Chromium) against the
+"""The operator console in a real browser (Playwright driving Debian's headless Chromium) against the
 real server on loopback, packing the Optimized sequence on the simulated Panda."""
 
 from __future__ import annotations
@@ -14,7 +14,9 @@ from core.objective import TERMS
 from core.sequencing import SEQUENCES
 from server.serve import Serving
 
-CHROMIUM = Path("/usr/bin/chromium")
+#: the headless shell (Debian's chromium-headless-shell): the full browser run headless keeps its
+#: own UI's renderer spinning a core, which starves the station on a small machine
+CHROMIUM = Path("/usr/lib/chromium/chromium-headless-shell")
 ROOT = Path(__file__).resolve().parents[2]
 SCREENSHOT = ROOT / "var" / "screenshots" / "console.png"
 TOKEN = "operator-s3cret"
@@ -42,7 +44,7 @@ def console(tmp_path, sim_config):
 @pytest.fixture
 def page():
     if not CHROMIUM.exists():
-        pytest.fail(f"the browser test needs Debian's Chromium at {CHROMIUM}; `make test` installs it")
+        pytest.fail(f"the browser test needs Debian's headless Chromium at {CHROMIUM}; `make test` installs it")
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         yield browser.new_page(viewport={"width": 1600, "height": 1000})
