@@ -28,6 +28,8 @@ LINEAR_FALLBACK_SPEED = 0.25
 VIA_RISE = 0.15
 #: random IK seeds tried after the structured ones fail
 RANDOM_SEEDS = 12
+#: how much a turn of the last joint (the wrist) counts against an IK solution, against the arm's joints
+WRIST_WEIGHT = 0.1
 #: largest joint change (rad) between two IK points of a linear move
 MAX_JOINT_STEP = 0.2
 #: IK is solved every this many sensor ticks; joint targets are interpolated in between
@@ -80,12 +82,34 @@ class PandaKinematics:
                 return q
         return None
 
+    def wrist_turns(self, T: np.ndarray, q: np.ndarray) -> list[np.ndarray]:
+        """`q` with the last joint turned by the tcp's change of yaw to T, each way round that
+        stays within its limits, the shorter turn first: the same arm branch, only the wrist
+        moves (the hand points down, so joint 7 turns the yaw the other way)."""
+        F = self.fk(q)
+        d = float(np.angle(np.exp(1j * (np.arctan2(F[1, 0], F[0, 0]) - np.arctan2(T[1, 0], T[0, 0])))))
+        out = []
+        for turn in sorted((d, d - 2 * np.pi, d + 2 * np.pi), key=abs):
+            seed = q.copy()
+            seed[6] += turn
+            if self.lower[6] <= seed[6] <= self.upper[6]:
+                out.append(seed)
+        return out
+
     def ik_anywhere(self, T: np.ndarray, current: np.ndarray) -> np.ndarray | None:
-        """A solution from several seeds (current; home turned toward the target, wrist turned),
-        the one nearest to `current`."""
+        """A solution from several seeds (current, and current with the wrist turned toward T's
+        yaw; home turned toward the target, wrist turned), the one nearest to `current`: nearest
+        in the arm's joints first, since the wrist turns without moving the hand elsewhere, while
+        a change of arm branch can swing the hand low."""
+
+        def distance(q: np.ndarray) -> float:
+            d = np.abs(q - current)
+            return float(d[:6].max() + WRIST_WEIGHT * d[6])
+
         home = HOME_Q.copy()
         home[0] = np.arctan2(T[1, 3], T[0, 3])
-        seeds = [current, *(home + np.r_[np.zeros(6), d] for d in (0, -np.pi / 2, np.pi / 2, -np.pi / 4, np.pi / 4))]
+        seeds = [current, *self.wrist_turns(T, current)]
+        seeds += [home + np.r_[np.zeros(6), d] for d in (0, -np.pi / 2, np.pi / 2, -np.pi / 4, np.pi / 4)]
         # then random configurations: other elbow and wrist branches reach yaws the home branch cannot
         rng = np.random.default_rng(0)
         seeds += list(rng.uniform(self.lower, self.upper, (RANDOM_SEEDS, len(self.lower))))
@@ -94,9 +118,9 @@ class PandaKinematics:
             q = self.ik(T, np.clip(seed, self.lower, self.upper))
             if q is None:
                 continue
-            if np.abs(q - current).max() < np.pi / 2:
+            if distance(q) < np.pi / 2:
                 return q  # near the current configuration: no need to look further
-            if best is None or np.abs(q - current).max() < np.abs(best - current).max():
+            if best is None or distance(q) < distance(best):
                 best = q
         return best
 

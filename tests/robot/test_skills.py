@@ -11,7 +11,16 @@ from core.scene import build_container_state
 from robot.base import Arm, ForceTorqueSensor, Gripper, NotConnectedError, UnreachablePoseError
 from robot.episode import PhysicsEpisode
 from robot.sim.drivers import SimArm
-from robot.skills import baseline, choose_flip, consolidation_push, guarded_descent, move_above, pick, shifted
+from robot.skills import (
+    baseline,
+    choose_flip,
+    consolidation_push,
+    guarded_descent,
+    move_above,
+    pick,
+    retract,
+    shifted,
+)
 from tests.robot.conftest import place_in_container
 
 
@@ -57,21 +66,30 @@ class TestDrivers:
         assert np.linalg.norm(result.T_base_tcp[:3, 3] - goal[:3, 3]) < 0.002
         assert max(off_line) < 0.003  # metres off the straight line at any sensor tick
 
+    def test_a_far_wrist_turn_in_transport_keeps_the_arms_branch(self, station):
+        """Staging area to above the container with the tcp's yaw turning 150 degrees: the IK
+        goal is the same arm branch with the wrist turned (before the wrist-turned seed it was
+        another branch, whose joint move swung the hand more than 2 cm low)."""
+        from robot.sim.drivers import MAX_JOINT_MOVE_DIP
+
+        arm = station.arm
+        A, B = _travel_pose(0.438, 0.336, 90), _travel_pose(0.446, 0.042, -120)
+        assert arm.move_to(A, 0.8).reached
+        q0 = arm._q_cmd.copy()
+        goal = arm.kin.ik_anywhere(B, q0)
+        assert np.abs(goal - q0)[:6].max() < 1.0 < abs(goal[6] - q0[6])  # rad: the wrist does the turning
+        assert not arm._dips(arm._joint_path(goal, 0.35), 0.259 - MAX_JOINT_MOVE_DIP)
+        assert arm.move_to(B, 0.35).reached
+
     def test_a_free_move_that_would_swing_low_and_has_no_line_goes_through_a_waypoint(self, station):
         """Staging area to above the container with the wrist turning far: the direct joint move
         dips more than allowed and the straight line leaves the joint limits (both measured for
-        this pair), so the arm goes through a waypoint and still arrives, never dipping."""
+        this pair, found by a search over such pairs), so the arm goes through a waypoint and
+        still arrives, never dipping."""
         from robot.sim.drivers import MAX_JOINT_MOVE_DIP
 
-        def pose(x: float, y: float, yaw: float) -> np.ndarray:
-            T = np.eye(4)
-            c, s = np.cos(yaw), np.sin(yaw)
-            T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.diag([1.0, -1.0, -1.0])
-            T[:3, 3] = (x, y, 0.259)
-            return T
-
         arm = station.arm
-        A, B = pose(0.438, 0.336, np.radians(90)), pose(0.446, 0.042, np.radians(-120))
+        A, B = _travel_pose(0.43, 0.405, -30), _travel_pose(0.514, -0.056, -135)
         assert arm.move_to(A, 0.8).reached
         assert arm._dips(arm._joint_path(arm.kin.ik_anywhere(B, arm._q_cmd), 0.35), 0.259 - MAX_JOINT_MOVE_DIP)
         with pytest.raises(UnreachablePoseError):
@@ -86,6 +104,38 @@ class TestDrivers:
         assert result.reached
         assert np.linalg.norm(station.world.tcp_pose()[:3, 3] - B[:3, 3]) < 0.003
         assert min(lowest) > 0.259 - MAX_JOINT_MOVE_DIP
+
+    def test_retract_goes_on_by_a_joint_move_where_the_line_up_leaves_the_joint_range(self, station, monkeypatch):
+        """Seen in an episode near the robot's base: the straight line up had no IK past some
+        height. The line is cut short here (injected), and the retract still reaches travel height."""
+        arm = station.arm
+        low = _travel_pose(0.46, 0.0, 45)
+        low[2, 3] = 0.10
+        assert arm.move_to(low, 0.8).reached
+        line = arm.move_linear
+        calls = []
+
+        def line_out_of_range(T: np.ndarray, speed: float, guard=None):
+            calls.append(T[2, 3])
+            if T[2, 3] > 0.16:
+                raise UnreachablePoseError("no IK on the line up (injected)")
+            return line(T, speed, guard)
+
+        monkeypatch.setattr(arm, "move_linear", line_out_of_range)
+        retract(station.station)
+        assert calls == pytest.approx([0.14, station.station.transport_z], abs=1e-3)  # off the object, then refused
+        T = station.world.tcp_pose()
+        assert T[2, 3] == pytest.approx(station.station.transport_z, abs=2e-3)
+        assert np.linalg.norm(T[:2, 3] - low[:2, 3]) < 2e-3  # straight above where it was
+
+
+def _travel_pose(x: float, y: float, yaw_deg: float) -> np.ndarray:
+    """A tcp pose at travel height (0.259 m), hand pointing down, at the given yaw."""
+    T = np.eye(4)
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = (x, y, 0.259)
+    return T
 
 
 class TestGraspAndTransport:
