@@ -24,7 +24,7 @@ geometry:
   cloud_spacing: 0.004              # mean spacing of sampled surface clouds (the palm at twice this)
   leaf_size: 10                     # paper: sphere-tree leaves hold at most 10 points
   contact_skin: 0.003               # object leaf spheres shrink by this, so touching surfaces do not count as collision
-  gripper_clearance: 0.0            # gripper leaves grow by this: the gripper must not touch placed objects
+  gripper_clearance: 0.002          # gripper leaves grow by this: the gripper must not touch placed objects (a touching finger drags a neighbour up as it leaves)
   field_cell: 0.0025                # resolution of the precomputed distance fields
 
 objective:
@@ -97,7 +97,7 @@ execution:                          # the skills (robot/skills.py), shared by th
   descent_force_threshold: 3.0      # N: the descent stops when Fz changes by more
   descent_overshoot: 0.015          # m: the descent runs at most this far below the planned height
   insertion_abort_margin: 0.015     # m: stopping more than this above the plan is an insertion abort
-  release_opening: 0.012            # m: the jaws open this much wider than the grasp to release
+  release_opening: 0.004            # m: the jaws open this much wider than the grasp to release (the planner keeps the room)
   push_force_threshold: 3.0         # N: a push stops when the horizontal force changes by more
   push_overshoot: 0.003             # m: a push goes at most this far past where C_k says the object touches
   push_standoff: 0.006              # m: gap between finger and object before a push

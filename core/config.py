@@ -44,7 +44,7 @@ class GeometryConfig(_Model):
     #: object leaf radii shrink by this (metres) so touching surfaces do not collide
     contact_skin: NonNegative = 0.003
     #: gripper leaf radii grow by this (metres): clearance the gripper keeps
-    gripper_clearance: NonNegative = 0.0
+    gripper_clearance: NonNegative = 0.002
     #: distance-field grid spacing, metres
     field_cell: Positive = 0.0025
 
@@ -274,7 +274,7 @@ class ExecutionConfig(_Model):
     #: a descent that stops more than this above the planned height is an insertion abort, metres
     insertion_abort_margin: Positive = 0.015
     #: extra jaw opening at release, metres
-    release_opening: NonNegative = 0.012
+    release_opening: NonNegative = 0.004
     #: stop a push when the horizontal force changes by more than this, newtons
     push_force_threshold: Positive = 3.0
     #: a push goes at most this far past where C_k says the object touches something, metres

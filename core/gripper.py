@@ -60,6 +60,12 @@ class FinRayGripper:
                 f"0-{self.config.max_opening * 1000:.1f} mm"
             )
 
+    def release_width(self, width: float, opening: float) -> float:
+        """Jaw width (metres) at release: `opening` wider than the grasp, within the stroke. The
+        planner keeps the fingers' room at this width, so letting go never presses a finger into
+        a neighbour."""
+        return min(width + opening, self.config.max_opening)
+
     def palm_mesh(self) -> trimesh.Trimesh:
         px, py, pz = self.config.palm
         T = np.eye(4)

@@ -114,10 +114,12 @@ def build_body(
     if with_gripper:
         hand = gripper or FinRayGripper(config.gripper)
         T = obj.grasp.T_obj_tcp
-        gcloud = hand.cloud(obj.grasp.width, 1.5 * g.cloud_spacing, palm_spacing=1.5 * g.cloud_spacing)
+        # the fingers as they stand at release, the widest they open beside the placed object
+        width = hand.release_width(obj.grasp.width, config.execution.release_opening)
+        gcloud = hand.cloud(width, 1.5 * g.cloud_spacing, palm_spacing=1.5 * g.cloud_spacing)
         gtree = build_sphere_tree(gcloud @ T[:3, :3].T + T[:3, 3], g.leaf_size)
         gc, gr = gtree.leaf_centers, gtree.leaf_radii + g.gripper_clearance
-        gv, ge = hand.corners_and_edges(obj.grasp.width)
+        gv, ge = hand.corners_and_edges(width)
         gv = gv @ T[:3, :3].T + T[:3, 3]
     else:
         gc, gr, gv, ge = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)

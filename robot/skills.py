@@ -14,6 +14,7 @@ import numpy as np
 
 from core.config import DensepackConfig
 from core.geometry import transform_points
+from core.gripper import FinRayGripper
 from core.push import PushOutcome, corridor_region, skip_reason, slide_distance
 from core.scene import ContainerState, PlanningBody
 from robot.base import Arm, ForceTorqueSensor, Gripper, Guard, MotionResult, UnreachablePoseError, Wrench
@@ -175,17 +176,27 @@ def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray) -> DescentRes
 
 
 def release(station: Station, width: float) -> None:
-    """Open just enough to let go: a wide opening would sweep the fingers into neighbours."""
-    station.gripper.open(min(width + station.config.execution.release_opening, station.config.gripper.max_opening))
+    """Open just enough to let go: a wide opening would sweep the fingers into neighbours (the
+    planner kept room for exactly this width)."""
+    hand = FinRayGripper(station.config.gripper)
+    station.gripper.open(hand.release_width(width, station.config.execution.release_opening))
 
 
 def retract(station: Station, height: float | None = None) -> None:
-    """Straight up, first slowly off the object, then to the travel height."""
+    """Straight up, first slowly off the object, then to the travel height. Where the straight
+    line runs out of joint range (near the base the elbow folds to its limit), the rest of the
+    way up is a joint move: clear of the object by then, and a joint move that would swing the
+    hand low is refused by the driver."""
     ex = station.config.execution
-    here = station.arm.tcp_pose()
-    station.arm.move_linear(shifted(here, dz=ex.approach_offset), ex.approach_speed)
-    top = max(station.transport_z if height is None else height, here[2, 3] + ex.approach_offset)
-    station.arm.move_linear(at_height(station.arm.tcp_pose(), top), ex.transport_speed)
+    arm = station.arm
+    here = arm.tcp_pose()
+    arm.move_linear(shifted(here, dz=ex.approach_offset), ex.approach_speed)
+    z = max(station.transport_z if height is None else height, here[2, 3] + ex.approach_offset)
+    top = at_height(arm.tcp_pose(), z)
+    try:
+        arm.move_linear(top, ex.transport_speed)
+    except UnreachablePoseError:
+        arm.move_to(top, ex.joint_speed)
 
 
 def consolidation_push(

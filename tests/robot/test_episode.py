@@ -45,7 +45,7 @@ def test_optimized_episode_in_physics_succeeds_end_to_end(printed, oracle_config
     reports all five (with the cameras, and with --perception oracle)."""
     result = run_physics_episode(printed, list(SEQUENCES["optimized"]), oracle_config, seed=0)
     s = result.summary
-    assert s["end_to_end_success"], [(p.object_id, p.failure, p.detail) for p in result.placements]
+    assert s["end_to_end_success"], [(p.object_id, p.failure, p.detail) for p in result.placements if p.failure]
     assert s["utilization"] == pytest.approx(1.0) and s["objects_packed"] == 7
     assert s["real_time_factor"] > 3.0
     for p in result.placements:  # each descent stopped at contact, close to the planned height

@@ -32,6 +32,7 @@ def test_the_api_answers_every_generated_request_as_documented(api_schema):
     assert len(operations) >= 12  # orders, runs, events, catalog, sequences, station, health
     failures: dict[str, str] = {}
     calls: dict[str, int] = {}
+
     def fuzz_one(operation) -> None:
         label = operation.label
 
