@@ -26,6 +26,8 @@ MAX_JOINT_MOVE_DIP = 0.02
 LINEAR_FALLBACK_SPEED = 0.25
 #: metres a via waypoint lies above the start or the goal of a joint move that would dip
 VIA_RISE = 0.15
+#: joint speed (fraction of the limits) of a change of IK branch before a straight line
+REBRANCH_SPEED = 0.3
 #: random IK seeds tried after the structured ones fail
 RANDOM_SEEDS = 12
 #: how much a turn of the last joint (the wrist) counts against an IK solution, against the arm's joints
@@ -96,6 +98,18 @@ class PandaKinematics:
                 out.append(seed)
         return out
 
+    def seeds(self, T: np.ndarray, current: np.ndarray) -> list[np.ndarray]:
+        """IK seeds for T, most promising first: current, current with the wrist turned toward
+        T's yaw, home turned toward the target (wrist turned), then random configurations (other
+        elbow and wrist branches reach yaws the home branch cannot)."""
+        home = HOME_Q.copy()
+        home[0] = np.arctan2(T[1, 3], T[0, 3])
+        seeds = [current, *self.wrist_turns(T, current)]
+        seeds += [home + np.r_[np.zeros(6), d] for d in (0, -np.pi / 2, np.pi / 2, -np.pi / 4, np.pi / 4)]
+        rng = np.random.default_rng(0)
+        seeds += list(rng.uniform(self.lower, self.upper, (RANDOM_SEEDS, len(self.lower))))
+        return [np.clip(q, self.lower, self.upper) for q in seeds]
+
     def ik_anywhere(self, T: np.ndarray, current: np.ndarray) -> np.ndarray | None:
         """A solution from several seeds (current, and current with the wrist turned toward T's
         yaw; home turned toward the target, wrist turned), the one nearest to `current`: nearest
@@ -106,16 +120,9 @@ class PandaKinematics:
             d = np.abs(q - current)
             return float(d[:6].max() + WRIST_WEIGHT * d[6])
 
-        home = HOME_Q.copy()
-        home[0] = np.arctan2(T[1, 3], T[0, 3])
-        seeds = [current, *self.wrist_turns(T, current)]
-        seeds += [home + np.r_[np.zeros(6), d] for d in (0, -np.pi / 2, np.pi / 2, -np.pi / 4, np.pi / 4)]
-        # then random configurations: other elbow and wrist branches reach yaws the home branch cannot
-        rng = np.random.default_rng(0)
-        seeds += list(rng.uniform(self.lower, self.upper, (RANDOM_SEEDS, len(self.lower))))
         best: np.ndarray | None = None
-        for seed in seeds:
-            q = self.ik(T, np.clip(seed, self.lower, self.upper))
+        for seed in self.seeds(T, current):
+            q = self.ik(T, seed)
             if q is None:
                 continue
             if distance(q) < np.pi / 2:
@@ -137,6 +144,7 @@ class SimArm(Device):
         self.kin: PandaKinematics | None = None
         self._q_cmd = world.arm_q()
         self._stopped = threading.Event()  # set by stop() from any thread; the motion loop obeys
+        self._free_pose: np.ndarray | None = None  # where the last free-space move arrived
 
     def connect(self) -> None:
         self.kin = PandaKinematics(self.world)
@@ -176,8 +184,23 @@ class SimArm(Device):
             raise ValueError(f"speed must be positive, got {speed}")
         world = self.world
         start_time = world.time
-        q = self._q_cmd
-        line = self._line(world.tcp_pose(), T_base_tcp, speed)
+        here = world.tcp_pose()
+        line = self._line(here, T_base_tcp, speed)
+        # standing where a free-space move put it, the arm may still change branch here first
+        free = self._free_pose is not None and np.linalg.norm(here[:3, 3] - self._free_pose[:3, 3]) < 2e-3
+        try:
+            path = self._line_path(line, self._q_cmd, T_base_tcp)
+        except UnreachablePoseError:
+            rebranched = self._rebranched_line(line, T_base_tcp) if free else None
+            if rebranched is None:
+                raise
+            path = rebranched
+        return self._track(path, T_base_tcp, guard, start_time)
+
+    def _line_path(self, line: list[np.ndarray], q: np.ndarray, T_goal: np.ndarray) -> list[np.ndarray]:
+        """Joint targets, one per tick, along `line` from configuration q, IK'd every IK_STRIDE
+        ticks; UnreachablePoseError where the line leaves the joint limits or would need a jump."""
+        assert self.kin is not None
         path: list[np.ndarray] = []
         for i in range(IK_STRIDE - 1, len(line) + IK_STRIDE - 1, IK_STRIDE):
             T = line[min(i, len(line) - 1)]
@@ -188,12 +211,37 @@ class SimArm(Device):
             if sol is None:
                 raise UnreachablePoseError(
                     f"{self.name}: tcp position {np.round(T[:3, 3], 3).tolist()} on the line to "
-                    f"{np.round(T_base_tcp[:3, 3], 3).tolist()} has no IK solution within the joint limits"
+                    f"{np.round(T_goal[:3, 3], 3).tolist()} has no IK solution within the joint limits"
                 )
             steps = min(i, len(line) - 1) + 1 - len(path)
             path.extend(q + (sol - q) * (k + 1) / steps for k in range(steps))
             q = sol
-        return self._track(path, T_base_tcp, guard, start_time)
+        return path
+
+    def _rebranched_line(self, line: list[np.ndarray], T_goal: np.ndarray) -> list[np.ndarray] | None:
+        """The line from another IK branch: walked back from each solution at its end to the start,
+        then joined by a joint move at the start (where the last free-space move arrived, so
+        still in free space) that keeps the hand from dipping; None where no branch serves."""
+        assert self.kin is not None
+        here = self.world.tcp_pose()
+        back = [line[i] for i in range(len(line) - 1, -1, -IK_STRIDE)] + [here]
+        for seed in self.kin.seeds(T_goal, self._q_cmd):
+            q = self.kin.ik(T_goal, seed)
+            for T in back[1:]:
+                if q is None:
+                    break
+                prev, q = q, self.kin.ik(T, q)
+                q = q if q is not None and np.abs(q - prev).max() < MAX_JOINT_STEP else None
+            if q is None:
+                continue
+            turn = self._joint_path(q, REBRANCH_SPEED)
+            if self._dips(turn, here[2, 3] - MAX_JOINT_MOVE_DIP):
+                continue
+            try:
+                return turn + self._line_path(line, q, T_goal)
+            except UnreachablePoseError:
+                continue
+        return None
 
     @requires_connection
     def move_to(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
@@ -212,15 +260,19 @@ class SimArm(Device):
         # a joint move between distant branches can swing the hand low: then go in a straight line,
         # and where the line has no IK (the wrist turning far), through the home configuration
         low = min(world.tcp_pose()[2, 3], T_base_tcp[2, 3]) - MAX_JOINT_MOVE_DIP
+        result: MotionResult | None = None
         if self._dips(path, low):
             try:
-                return self.move_linear(T_base_tcp, LINEAR_FALLBACK_SPEED, guard)
+                result = self.move_linear(T_base_tcp, LINEAR_FALLBACK_SPEED, guard)
             except UnreachablePoseError:
                 via = self._via_home(T_base_tcp, speed, low)
                 if via is None:
                     raise
                 path = via
-        return self._track(path, T_base_tcp, guard, start_time)
+        if result is None:
+            result = self._track(path, T_base_tcp, guard, start_time)
+        self._free_pose = T_base_tcp if result.reached else None
+        return result
 
     def _dips(self, path: list[np.ndarray], low: float) -> bool:
         assert self.kin is not None
@@ -254,6 +306,7 @@ class SimArm(Device):
         on the goal."""
         world = self.world
         self._refuse_if_stopped()
+        self._free_pose = None  # the arm moves: only move_to says it arrived in free space
         for q in path:
             self._q_cmd = q
             world.hold_arm(q)

@@ -18,6 +18,7 @@ from robot.skills import (
     guarded_descent,
     move_above,
     pick,
+    release,
     retract,
     shifted,
 )
@@ -105,6 +106,51 @@ class TestDrivers:
         assert np.linalg.norm(station.world.tcp_pose()[:3, 3] - B[:3, 3]) < 0.003
         assert min(lowest) > 0.259 - MAX_JOINT_MOVE_DIP
 
+    def test_a_line_down_from_where_a_free_move_arrived_changes_branch_first_where_it_must(self, station):
+        """Found by a sweep of yaws over the staging area: after this free-space move, the arm's
+        branch has no continuous IK down the line to the pre-grasp height. Standing where the
+        free move arrived, the arm changes branch in place (never dipping) and goes straight down."""
+        from robot.sim.drivers import MAX_JOINT_MOVE_DIP
+
+        arm = station.arm
+        above = _travel_pose(0.434, 0.366, -80)
+        above[2, 3] = 0.198
+        down = above.copy()
+        down[2, 3] = 0.083
+        assert arm.move_to(_travel_pose(0.45, 0.0, 0), 0.8).reached
+        assert arm.move_to(above, 0.8).reached
+        with pytest.raises(UnreachablePoseError):  # the line from the branch the free move arrived in
+            arm._line_path(arm._line(station.world.tcp_pose(), down, 0.05), arm._q_cmd, down)
+        track = []
+
+        def watch() -> bool:
+            track.append(station.world.tcp_pose()[:3, 3].copy())
+            return False
+
+        assert arm.move_linear(down, 0.05, watch).reached
+        track = np.array(track)
+        assert track[:, 2].min() > down[2, 3] - 0.002
+        turning = track[track[:, 2] > above[2, 3] - 0.003]  # before the descent began
+        assert turning[:, 2].min() > above[2, 3] - MAX_JOINT_MOVE_DIP
+        descending = track[track[:, 2] < above[2, 3] - 0.01]
+        assert np.linalg.norm(descending[:, :2] - down[:2, 3], axis=1).max() < 0.003  # straight down
+
+    def test_a_line_from_anywhere_else_does_not_change_branch(self, station):
+        """The change of branch is only for a line starting where a free-space move arrived: a
+        line that begins after any other motion (here a short linear one) is refused as before."""
+        arm = station.arm
+        above = _travel_pose(0.434, 0.366, -80)
+        above[2, 3] = 0.198
+        nudged = above.copy()
+        nudged[2, 3] = 0.197
+        down = above.copy()
+        down[2, 3] = 0.083
+        assert arm.move_to(_travel_pose(0.45, 0.0, 0), 0.8).reached
+        assert arm.move_to(above, 0.8).reached
+        assert arm.move_linear(nudged, 0.05).reached
+        with pytest.raises(UnreachablePoseError, match="no IK solution"):
+            arm.move_linear(down, 0.05)
+
     def test_retract_goes_on_by_a_joint_move_where_the_line_up_leaves_the_joint_range(self, station, monkeypatch):
         """Seen in an episode near the robot's base: the straight line up had no IK past some
         height. The line is cut short here (injected), and the retract still reaches travel height."""
@@ -151,6 +197,21 @@ class TestGraspAndTransport:
         after = _in_hand(station)
         assert station.gripper.is_holding()
         assert np.linalg.norm(after[:3, 3] - before[:3, 3]) < 0.004  # no slip in the hand (m)
+
+    def test_a_mug_picked_by_its_rim_is_let_go_where_it_is_set_down(self, station, ycb):
+        """The wall is thicker in the simulator than the grasp's width (its convex parts span
+        chords of the curve): the release opens from where the jaws stand, so the hand leaves
+        the mug behind instead of lifting it out again."""
+        _, rose = _pick(station, ycb, "mug")
+        assert rose > 0.9 * station.config.execution.lift_height
+        assert station.gripper.width() > ycb["mug"].grasp.width + 0.002  # the jaws stand wider than the grasp
+        down = station.world.tcp_pose()
+        down[2, 3] -= station.config.execution.lift_height - 0.004
+        station.arm.move_linear(down, 0.05)
+        release(station.station, ycb["mug"].grasp.width)
+        retract(station.station)
+        assert station.world.held_bodies() == set()
+        assert station.world.object_pose("held")[2, 3] < 0.005  # still on the table, metres
 
     def test_ft_baseline_cancels_the_held_objects_weight(self, station, printed):
         _pick(station, printed, "l_1")
