@@ -177,9 +177,11 @@ def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray) -> DescentRes
 
 def release(station: Station, width: float) -> None:
     """Open just enough to let go: a wide opening would sweep the fingers into neighbours (the
-    planner kept room for exactly this width)."""
+    planner kept room for this much over the grasp width). The opening counts from where the
+    jaws stand if that is wider than the grasp's width (a part thicker than its model)."""
     hand = FinRayGripper(station.config.gripper)
-    station.gripper.open(hand.release_width(width, station.config.execution.release_opening))
+    held = max(width, station.gripper.width())
+    station.gripper.open(hand.release_width(held, station.config.execution.release_opening))
 
 
 def retract(station: Station, height: float | None = None) -> None:

@@ -15,6 +15,8 @@ import numpy as np
 import trimesh
 import yaml
 
+from core.geometry import matrix_to_xyz_rpy
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -101,6 +103,16 @@ def mug() -> trimesh.Trimesh:
     return _to_trimesh((outer - inner) + handle)
 
 
+def mug_rim_grasp() -> tuple[np.ndarray, float]:
+    """T_obj_tcp (mug frame, before `_scan_like`) and jaw width of a grasp on the rim opposite
+    the handle: one finger inside, one outside the 4 mm wall. Across the body the mug is 78 mm,
+    too close to the 80 mm stroke to let go again."""
+    G = np.eye(4)
+    G[:3, :3] = np.column_stack([(0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0)])  # jaw axis radial
+    G[:3, 3] = (-0.037, 0.0, 0.069)  # the wall's middle, tcp 12 mm below the rim
+    return G, 0.006
+
+
 def cylinder_can(diameter: float, height: float) -> trimesh.Trimesh:
     c = trimesh.creation.cylinder(radius=diameter / 2, height=height, sections=48)
     return c.apply_translation((0, 0, height / 2))
@@ -157,11 +169,15 @@ def orange() -> trimesh.Trimesh:
     return trimesh.creation.icosphere(subdivisions=3, radius=0.036).apply_translation((0, 0, 0.036))
 
 
-def _scan_like(mesh: trimesh.Trimesh, offset: tuple[float, float, float], yaw: float) -> trimesh.Trimesh:
-    """Move a mesh's frame like a scanner would: off-centre and yawed, z still up."""
+def _scan_transform(offset: tuple[float, float, float], yaw: float) -> np.ndarray:
     T = trimesh.transformations.rotation_matrix(yaw, (0, 0, 1))
     T[:3, 3] = offset
-    return mesh.copy().apply_transform(T)
+    return T
+
+
+def _scan_like(mesh: trimesh.Trimesh, offset: tuple[float, float, float], yaw: float) -> trimesh.Trimesh:
+    """Move a mesh's frame like a scanner would: off-centre and yawed, z still up."""
+    return mesh.copy().apply_transform(_scan_transform(offset, yaw))
 
 
 PRINTED = [
@@ -218,15 +234,26 @@ def main() -> None:
         "# Grasps are generated (top-down, antipodal, through the centroid); add a `grasp:` to override.\n",
     )
     meshes, entries = {}, []
+    grasps = {"mug": mug_rim_grasp()}
     for oid, build, mass, friction, offset, yaw in YCB:
         meshes[oid] = _scan_like(build(), offset, yaw)
         entries.append({"id": oid, "mesh": f"meshes/{oid}.stl", "mass": mass, "friction": friction})
+        if oid in grasps:
+            G, width = grasps[oid]
+            xyz, rpy = matrix_to_xyz_rpy(_scan_transform(offset, yaw) @ G)
+            entries[-1]["grasp"] = {
+                "xyz": [round(float(v), 5) for v in xyz],
+                "rpy": [round(float(v), 5) for v in rpy],
+                "width": width,
+            }
     _write(
         HERE / "ycb",
         entries,
         meshes,
         "# YCB-like proxies with the published sizes and masses of the paper's YCB subset.\n"
-        "# Mesh frames are off-centre and yawed, like scanned meshes.\n",
+        "# Mesh frames are off-centre and yawed, like scanned meshes.\n"
+        "# The mug's grasp is given (on the rim: 78 mm across leaves the 80 mm hand no room to let go);\n"
+        "# the others are generated.\n",
     )
 
 

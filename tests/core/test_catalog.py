@@ -38,6 +38,19 @@ class TestShippedSets:
         # vases stand above the 101.6 mm rim
         assert printed["vase_1"].extents[2] > config.container.inner[2]
 
+    def test_every_shipped_grasp_leaves_the_hand_room_to_let_go(self, printed, ycb, config):
+        """The jaws must open release_opening past the grasp within the stroke; the mug (78 mm
+        across, 80 mm stroke) is therefore grasped on its rim, a given grasp on the 4 mm wall."""
+        for catalog in (printed, ycb):
+            for obj in catalog.objects.values():
+                assert obj.grasp.width + config.execution.release_opening <= config.gripper.max_opening, obj.id
+        mug = ycb["mug"]
+        assert not mug.grasp.generated and mug.grasp.width < 0.01
+        tcp = mug.grasp.T_obj_tcp[:3, 3]
+        rim = mug.cloud[mug.cloud[:, 2] > mug.cloud[:, 2].max() - 0.001]  # the top ring: no handle there
+        centre = (rim[:, :2].min(axis=0) + rim[:, :2].max(axis=0)) / 2
+        assert np.linalg.norm(tcp[:2] - centre) == pytest.approx(0.037, abs=0.0015)  # the wall's middle radius
+
     def test_ycb_extents_match_published_sizes(self, ycb):
         def size(oid):
             m = ycb[oid].mesh

@@ -1,10 +1,22 @@
 # YCB-like proxies with the published sizes and masses of the paper's YCB subset.
 # Mesh frames are off-centre and yawed, like scanned meshes.
+# The mug's grasp is given (on the rim: 78 mm across leaves the 80 mm hand no room to let go);
+# the others are generated.
 objects:
 - id: mug
   mesh: meshes/mug.stl
   mass: 0.118
   friction: 0.6
+  grasp:
+    xyz:
+    - -0.02208
+    - -0.03441
+    - 0.072
+    rpy:
+    - 3.14159
+    - 0.0
+    - 1.9708
+    width: 0.006
 - id: tomato_soup_can
   mesh: meshes/tomato_soup_can.stl
   mass: 0.349
