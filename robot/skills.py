@@ -187,8 +187,8 @@ def release(station: Station, width: float) -> None:
 def retract(station: Station, height: float | None = None) -> None:
     """Straight up, first slowly off the object, then to the travel height. Where the straight
     line runs out of joint range (near the base the elbow folds to its limit), the rest of the
-    way up is a joint move: clear of the object by then, and a joint move that would swing the
-    hand low is refused by the driver."""
+    way up is a joint move: clear of the object by then, and the drivers keep a joint move from
+    swinging the hand low."""
     ex = station.config.execution
     arm = station.arm
     here = arm.tcp_pose()
