@@ -113,12 +113,7 @@ class TestDrivers:
         from robot.sim.drivers import MAX_JOINT_MOVE_DIP
 
         arm = station.arm
-        above = _travel_pose(0.434, 0.366, -80)
-        above[2, 3] = 0.198
-        down = above.copy()
-        down[2, 3] = 0.083
-        assert arm.move_to(_travel_pose(0.45, 0.0, 0), 0.8).reached
-        assert arm.move_to(above, 0.8).reached
+        above, down = _arrive_above_the_staging_branch_case(station)
         with pytest.raises(UnreachablePoseError):  # the line from the branch the free move arrived in
             arm._line_path(arm._line(station.world.tcp_pose(), down, 0.05), arm._q_cmd, down)
         track = []
@@ -139,14 +134,9 @@ class TestDrivers:
         """The change of branch is only for a line starting where a free-space move arrived: a
         line that begins after any other motion (here a short linear one) is refused as before."""
         arm = station.arm
-        above = _travel_pose(0.434, 0.366, -80)
-        above[2, 3] = 0.198
+        above, down = _arrive_above_the_staging_branch_case(station)
         nudged = above.copy()
-        nudged[2, 3] = 0.197
-        down = above.copy()
-        down[2, 3] = 0.083
-        assert arm.move_to(_travel_pose(0.45, 0.0, 0), 0.8).reached
-        assert arm.move_to(above, 0.8).reached
+        nudged[2, 3] -= 0.001
         assert arm.move_linear(nudged, 0.05).reached
         with pytest.raises(UnreachablePoseError, match="no IK solution"):
             arm.move_linear(down, 0.05)
@@ -155,8 +145,7 @@ class TestDrivers:
         """Seen in an episode near the robot's base: the straight line up had no IK past some
         height. The line is cut short here (injected), and the retract still reaches travel height."""
         arm = station.arm
-        low = _travel_pose(0.46, 0.0, 45)
-        low[2, 3] = 0.10
+        low = _travel_pose(0.46, 0.0, 45, z=0.10)
         assert arm.move_to(low, 0.8).reached
         line = arm.move_linear
         calls = []
@@ -175,13 +164,23 @@ class TestDrivers:
         assert np.linalg.norm(T[:2, 3] - low[:2, 3]) < 2e-3  # straight above where it was
 
 
-def _travel_pose(x: float, y: float, yaw_deg: float) -> np.ndarray:
-    """A tcp pose at travel height (0.259 m), hand pointing down, at the given yaw."""
+def _travel_pose(x: float, y: float, yaw_deg: float, z: float = 0.259) -> np.ndarray:
+    """A tcp pose, hand pointing down, at the given yaw (default height: travel height)."""
     T = np.eye(4)
     c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
     T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.diag([1.0, -1.0, -1.0])
-    T[:3, 3] = (x, y, 0.259)
+    T[:3, 3] = (x, y, z)
     return T
+
+
+def _arrive_above_the_staging_branch_case(station: PhysicsEpisode) -> tuple[np.ndarray, np.ndarray]:
+    """Free-space moves (via above the container) to the pose over the staging area where the
+    branch they arrive in has no line down (found by a sweep of yaws); returns it and the
+    pre-grasp pose below it."""
+    above = _travel_pose(0.434, 0.366, -80, z=0.198)
+    assert station.arm.move_to(_travel_pose(0.45, 0.0, 0), 0.8).reached
+    assert station.arm.move_to(above, 0.8).reached
+    return above, _travel_pose(0.434, 0.366, -80, z=0.083)
 
 
 class TestGraspAndTransport:
