@@ -20,7 +20,8 @@ from scipy import ndimage
 from core.config import MarkerConfig, SimCameraConfig
 from core.perception.calibration import marker_frame
 from robot.base import CameraFrame, Device, requires_connection
-from robot.sim.world import SimWorld, cache_root, matrix_to_pose
+from robot.sim.cache import cache_root, write_atomic
+from robot.sim.world import SimWorld, matrix_to_pose
 
 NEAR, FAR = 0.05, 5.0
 #: RealSense z16 depth unit
@@ -72,18 +73,16 @@ def add_marker(world: SimWorld, marker: MarkerConfig) -> int:
     image = cv2.aruco.generateImageMarker(dictionary, marker.id, px)
     pad = px // cells * MARKER_BORDER_CELLS
     image = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
-    root = cache_root(world.config) / "marker"
-    root.mkdir(parents=True, exist_ok=True)
-    stem = root / f"{marker.dictionary}_{marker.id}"
-    texture = Path(f"{stem}.png")
-    cv2.imwrite(str(texture), cv2.cvtColor(image, cv2.COLOR_GRAY2RGB))
+    stem = cache_root(world.config) / "marker" / f"{marker.dictionary}_{marker.id}"
+    rgb = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    texture = write_atomic(Path(f"{stem}.png"), lambda tmp: cv2.imwrite(str(tmp), rgb))
     half = marker.length / 2 * image.shape[0] / px
     # a quad in the marker frame (x right, y up as the printed image is read); the image's top row is +y
-    mesh = Path(f"{stem}.obj")
-    mesh.write_text(
+    quad = (
         f"v {-half} {-half} 0\nv {half} {-half} 0\nv {half} {half} 0\nv {-half} {half} 0\n"
         "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvn 0 0 1\nf 1/1/1 2/2/1 3/3/1\nf 1/1/1 3/3/1 4/4/1\n"
     )
+    mesh = write_atomic(Path(f"{stem}.obj"), lambda tmp: tmp.write_text(quad))
     vis = world.p.createVisualShape(pb.GEOM_MESH, fileName=str(mesh), rgbaColor=[1, 1, 1, 1])
     T = marker_frame(marker.position, marker.yaw)
     pos, quat = matrix_to_pose(T)

@@ -16,6 +16,7 @@ import pybullet_data
 
 from core.config import GripperConfig
 from core.gripper import HAND_YAW, FinRayGripper
+from robot.sim.cache import write_atomic
 
 #: pybullet's collision margin on convex meshes, metres (robot/sim/world.py shrinks objects by it)
 CONVEX_MARGIN = 0.001
@@ -61,13 +62,12 @@ def build_panda_urdf(gripper: GripperConfig, finger_friction: float, spinning_fr
     urdf = out / "panda_finray.urdf"
     if urdf.exists():
         return urdf
-    out.mkdir(parents=True, exist_ok=True)
     palm = hand.palm_mesh()
-    palm.export(out / "palm.obj")
+    write_atomic(out / "palm.obj", palm.export)
     # the pads sit CONVEX_MARGIN outward: pybullet's collision margin puts the contact surface back at q
     fingers = {side: hand.finger_mesh(2 * CONVEX_MARGIN, side) for side in (+1, -1)}
     for side, mesh in fingers.items():
-        mesh.export(out / f"finger_{'left' if side > 0 else 'right'}.obj")
+        write_atomic(out / f"finger_{'left' if side > 0 else 'right'}.obj", mesh.export)
     # fin-ray compliance: soft pad contacts; friction anchors keep a grasped object from creeping
     pad = (
         f'<contact><friction_anchor/><lateral_friction value="{finger_friction}"/>'
@@ -94,7 +94,6 @@ def build_panda_urdf(gripper: GripperConfig, finger_friction: float, spinning_fr
             f'<limit effort="{gripper.grasp_force * 2}" lower="0.0" upper="{half}" velocity="0.1"/></joint>'
         )
     parts.append("</robot>\n")
-    tmp = urdf.with_suffix(".tmp")
-    tmp.write_text("\n".join(parts))
-    tmp.replace(urdf)
-    return urdf
+    text = "\n".join(parts)
+    # written last: a URDF on disk means its meshes are complete
+    return write_atomic(urdf, lambda tmp: tmp.write_text(text))

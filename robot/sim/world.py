@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
+import tempfile
 from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -26,6 +27,7 @@ from scipy.spatial.transform import Rotation
 from core.catalog import CatalogObject
 from core.config import DensepackConfig
 from robot.base import Wrench
+from robot.sim.cache import cache_root, write_atomic
 from robot.sim.urdf import CONVEX_MARGIN, build_panda_urdf
 
 #: a Panda configuration with the hand pointing down above the table
@@ -52,13 +54,6 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Angle (rad) of the rotation taking R_a to R_b."""
     c = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
-def cache_root(config: DensepackConfig) -> Path:
-    if config.sim.cache_dir:
-        return Path(config.sim.cache_dir)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "densepack"
 
 
 def read_obj_parts(path: Path) -> list[np.ndarray]:
@@ -96,9 +91,8 @@ def write_obj_parts(path: Path, parts: list[np.ndarray]) -> None:
         lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in hull.vertices]
         lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in hull.faces]
         offset += len(hull.vertices)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
+    text = "\n".join(lines) + "\n"
+    write_atomic(path, lambda tmp: tmp.write_text(text))
 
 
 @contextmanager
@@ -251,8 +245,7 @@ class SimWorld:
     def _visual_file(self, obj: CatalogObject) -> str:
         out = cache_root(self.config) / "visual" / f"{self._mesh_digest(obj)}.obj"
         if not out.exists():
-            out.parent.mkdir(parents=True, exist_ok=True)
-            obj.mesh.export(out)
+            write_atomic(out, obj.mesh.export)
         return str(out)
 
     def _collision_file(self, obj: CatalogObject) -> str:
@@ -269,18 +262,20 @@ class SimWorld:
         if obj.volume >= self.config.sim.convex_ratio * float(mesh.convex_hull.volume):
             parts = [np.asarray(mesh.convex_hull.vertices)]
         else:
-            plain, decomposed = root / f"{digest}.obj", root / f"{digest}_vhacd.obj"
-            mesh.export(plain)
-            with quiet_stdout():
-                self.p.vhacd(
-                    str(plain),
-                    str(decomposed),
-                    str(root / f"{digest}_vhacd.log"),
-                    resolution=200000,
-                    maxNumVerticesPerCH=64,
-                    concavity=0.0015,
-                )
-            parts = read_obj_parts(decomposed)
+            # V-HACD's input, output and log stay in a folder of this process's own
+            with tempfile.TemporaryDirectory(dir=root) as work:
+                plain, decomposed = Path(work) / "plain.obj", Path(work) / "vhacd.obj"
+                mesh.export(plain)
+                with quiet_stdout():
+                    self.p.vhacd(
+                        str(plain),
+                        str(decomposed),
+                        str(Path(work) / "vhacd.log"),
+                        resolution=200000,
+                        maxNumVerticesPerCH=64,
+                        concavity=0.0015,
+                    )
+                parts = read_obj_parts(decomposed)
         write_obj_parts(out, [shrink(v, CONVEX_MARGIN) for v in parts])
         return str(out)
 
