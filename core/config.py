@@ -342,6 +342,10 @@ class PerceptionConfig(_Model):
     model_spacing: Positive = 0.002
     #: best Chamfer (m, symmetric mean) above this: "unrecognised object"
     unrecognised_chamfer: Positive = 0.004
+    #: CPU threads open3d may use (process-wide; 0 = all). Its TBB reductions sum in a different
+    #: order on every run, so with more than one thread ICP poses, and the episodes planned on
+    #: them, differ from run to run; 1 makes every run of a seed bit-identical
+    threads: Annotated[int, Field(ge=0)] = 1
 
 
 class NetFTConfig(_Model):

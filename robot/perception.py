@@ -27,6 +27,7 @@ from core.perception.clouds import (
     depth_to_points,
     extrude_to_floor,
     fit_plane,
+    limit_threads,
     merge_views,
     rounded,
     voxel_down,
@@ -91,6 +92,7 @@ class CameraPerception:
         self.config = config
         self.T_base_ws = T_base_ws
         self.seed = seed
+        limit_threads(config.perception.threads)
         self.models: list[ModelCloud] = model_library(
             [(o.id, o.mesh) for o in catalog.objects.values()], config.perception.model_spacing, seed=seed
         )

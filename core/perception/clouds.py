@@ -34,6 +34,12 @@ def crop_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return points[keep]
 
 
+def limit_threads(threads: int) -> None:
+    """Bound open3d's CPU threads for this process (0: no bound). It uses TBB, which ignores
+    OMP_NUM_THREADS; one thread keeps its reductions, hence ICP, reproducible."""
+    o3d.utility.set_max_threads(threads)
+
+
 def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
 

@@ -8,9 +8,9 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from core.perception.calibration import camera_extrinsics, detect_marker, marker_frame, mean_pose
-from core.perception.clouds import above_plane, average_depth, clusters, depth_to_points, fit_plane
+from core.perception.clouds import above_plane, average_depth, clusters, depth_to_points, fit_plane, limit_threads
 from core.perception.errors import CalibrationError, UnrecognisedObject
-from core.perception.identify import identify, model_library, visible_points
+from core.perception.identify import identify, model_library, refine_pose, visible_points
 from core.perception.metrics import pose_error, symmetries
 from tests.synthetic import K, marker_image, pose
 
@@ -139,6 +139,21 @@ def test_identification_finds_the_shape_and_its_pose_from_a_partial_noisy_view(l
         assert got.chamfer < 0.0015 < min(v for k, v in got.scores.items() if k != got.object_id)
         centroid, angle, _ = pose_error(got.T_base_obj, truth, model.points, symmetries(model.points, 0.0003))
         assert centroid < 0.002 and np.degrees(angle) < 2.0
+
+
+def test_icp_on_one_thread_gives_the_same_pose_bit_for_bit_every_time(library):
+    # on more threads open3d's TBB reductions sum in a varying order: the last bits of the pose
+    # change from call to call, and planning on it turns that into another episode
+    rng = np.random.default_rng(6)
+    truth = pose([0, 0, 0.4], [0.45, 0.38, 0.0])
+    seen = _observe(library[0], truth, VIEWPOINTS, rng)
+    guess = pose([0, 0, 0.43], [0.452, 0.377, 0.001])
+    limit_threads(1)
+    poses = {refine_pose(seen, library[0], guess, max_distance=0.008, iterations=40)[0].tobytes() for _ in range(12)}
+    assert len(poses) == 1
+    got = np.frombuffer(poses.pop()).reshape(4, 4)
+    centroid, angle, _ = pose_error(got, truth, library[0].points, symmetries(library[0].points, 0.0003))
+    assert centroid < 0.002 and np.degrees(angle) < 1.0
 
 
 def test_a_shape_unlike_every_model_is_unrecognised_with_its_score(library):
