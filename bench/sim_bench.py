@@ -109,7 +109,9 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
         )
     a0 = summary.get("A0")
     if a0:
-        lines.append(f"bar A0 end-to-end >= 4/5: {'met' if a0['end_to_end'] >= 4 else 'MISSED'}")
+        # the bar is 4 of 5 seeds: the same fraction of however many seeds ran
+        share = a0["end_to_end"] / len(a0["seeds"])
+        lines.append(f"bar A0 end-to-end >= 4 of 5 seeds (80 %): {'met' if share >= 0.8 else 'MISSED'} ({share:.0%})")
         lines.append(f"bar A0 mean utilization >= 90 %: {'met' if a0['utilization_mean'] >= 0.9 else 'MISSED'}")
         rtf = min(s["real_time_factor"] for s in summary.values())
         lines.append(f"bar simulation >= 3x real time: {'met' if rtf >= 3 else 'MISSED'} ({rtf:.1f}x)")

@@ -30,8 +30,16 @@ def test_summary_checks_each_bar():
     assert a0["planning_seconds_median"] == 2.0 and a0["execution_seconds_median"] == 6.0
     assert abs(a0["real_time_factor"] - 90.0 / 18.0) < 1e-9  # simulated over executed seconds
     lines = "\n".join(summary_lines(summary))
-    assert "bar A0 end-to-end >= 4/5: MISSED" in lines
+    assert "bar A0 end-to-end >= 4 of 5 seeds (80 %): MISSED (60%)" in lines
     assert "bar A0 mean utilization >= 90 %: met" in lines
     assert "bar A2 utilization below A0: met" in lines
     assert "bar simulation >= 3x real time: met (5.0x)" in lines
     assert "optimizer-infeasible 1" in format_run(runs[3])
+
+
+def test_the_end_to_end_bar_is_a_share_of_the_seeds_run():
+    # four successes are the bar on five seeds, not on ten
+    ten = [_run("A0", s, 1.0, s < 4) for s in range(10)]
+    assert "end-to-end >= 4 of 5 seeds (80 %): MISSED (40%)" in "\n".join(summary_lines(summarise_runs(ten)))
+    ten = [_run("A0", s, 1.0, s < 8) for s in range(10)]
+    assert "end-to-end >= 4 of 5 seeds (80 %): met (80%)" in "\n".join(summary_lines(summarise_runs(ten)))
