@@ -118,7 +118,8 @@ sim:                                # the pybullet station (robot/sim)
   perception_position_noise: 0.001  # m: oracle perception's error on the staged object's position
   perception_yaw_noise: 0.005       # rad: ... and on its yaw
   cache_dir: null                   # convex decompositions and the fin-ray URDF; null = ~/.cache/densepack
-  convex_ratio: 0.92                # objects below this fraction of their hull volume are decomposed (V-HACD)
+  convex_ratio: 0.92                # objects below this fraction of their hull volume are decomposed (CoACD)
+  decomposition_threshold: 0.05     # CoACD concavity: lower = more, tighter convex parts
   cameras:                          # two RealSense-like cameras, far side of the table, left and right
     - name: d415
       model: D415

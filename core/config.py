@@ -237,10 +237,13 @@ class SimConfig(_Model):
     #: oracle perception: noise on the staged object's pose (metres, radians of yaw)
     perception_position_noise: NonNegative = 0.001
     perception_yaw_noise: NonNegative = 0.005
-    #: convex decomposition cache; null = ~/.cache/densepack/vhacd
+    #: the simulator's cache (convex parts, visuals, URDF, marker); null = ~/.cache/densepack
     cache_dir: str | None = None
-    #: objects whose volume is below this fraction of their convex hull are decomposed (vhacd)
+    #: objects whose volume is below this fraction of their convex hull are decomposed (CoACD)
     convex_ratio: Annotated[float, Field(gt=0, le=1)] = 0.92
+    #: CoACD's concavity threshold: lower gives more, tighter parts (0.05: the printed duck in 8
+    #: parts within 2.6 mm of its mesh; 0.02: 29 parts, 1 mm, three times the time)
+    decomposition_threshold: Annotated[float, Field(gt=0, le=1)] = 0.05
     #: two RGB-D cameras on opposite sides of the workspace
     cameras: tuple[SimCameraConfig, ...] = (D415, D455)
 

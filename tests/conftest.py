@@ -47,6 +47,6 @@ def ycb(config: DensepackConfig) -> Catalog:
 
 @pytest.fixture(scope="session")
 def sim_config(config: DensepackConfig, tmp_path_factory: pytest.TempPathFactory) -> DensepackConfig:
-    """The default config with the simulator's caches (V-HACD, URDF, marker) in a session folder."""
+    """The default config with the simulator's caches (convex parts, URDF, marker) in a session folder."""
     cache = str(tmp_path_factory.mktemp("sim-cache"))
     return config.model_copy(update={"sim": config.sim.model_copy(update={"cache_dir": cache})})

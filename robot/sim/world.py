@@ -11,13 +11,13 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
-import tempfile
 from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import coacd
 import numpy as np
 import pybullet as pb
 import trimesh
@@ -56,24 +56,6 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
-def read_obj_parts(path: Path) -> list[np.ndarray]:
-    """Vertices (V, 3) of each object ("o ...") in an OBJ file such as V-HACD writes."""
-    parts: list[list[list[float]]] = []
-    verts: list[list[float]] = []
-    used: list[set[int]] = []
-    for line in path.read_text().splitlines():
-        if line.startswith("o ") or (line.startswith("f ") and not used):
-            used.append(set())
-        elif line.startswith("v "):
-            verts.append([float(v) for v in line.split()[1:4]])
-        elif line.startswith("f "):
-            used[-1].update(int(t.split("/")[0]) - 1 for t in line.split()[1:])
-    for idx in used:
-        if len(idx) >= 4:
-            parts.append([verts[i] for i in sorted(idx)])
-    return [np.asarray(p) for p in parts]
-
-
 def shrink(vertices: np.ndarray, margin: float) -> np.ndarray:
     """Scale a convex part about its box centre so each face moves in by about `margin`."""
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
@@ -97,7 +79,7 @@ def write_obj_parts(path: Path, parts: list[np.ndarray]) -> None:
 
 @contextmanager
 def quiet_stdout() -> Iterator[None]:
-    """Silence C-level prints on fd 1 (pybullet's connect banner, V-HACD's progress log)."""
+    """Silence C-level prints on fd 1 (pybullet's connect banner)."""
     sys.stdout.flush()
     saved = os.dup(1)
     try:
@@ -249,33 +231,29 @@ class SimWorld:
         return str(out)
 
     def _collision_file(self, obj: CatalogObject) -> str:
-        """An OBJ of convex parts for `obj`, shrunk by pybullet's collision margin, cached by mesh hash.
+        """An OBJ of convex parts for `obj`, shrunk by pybullet's collision margin, cached by mesh
+        hash and decomposition settings.
 
-        Near-convex meshes are one hull; concave ones are decomposed by V-HACD."""
+        Near-convex meshes are one hull; concave ones are decomposed by CoACD, whose parts follow
+        the surface: V-HACD's hulls bridged the duck's concavities, a simulated duck up to 8 mm
+        fatter than the mesh the planner packs, so fingers planned clear of it touched it."""
         mesh = obj.mesh
-        digest = self._mesh_digest(obj)
-        root = cache_root(self.config) / "vhacd"
-        root.mkdir(parents=True, exist_ok=True)
-        out = root / f"{digest}_parts.obj"
+        sim = self.config.sim
+        threshold = sim.decomposition_threshold
+        out = cache_root(self.config) / "parts" / f"{self._mesh_digest(obj)}_coacd{threshold:g}.obj"
         if out.exists():
             return str(out)
-        if obj.volume >= self.config.sim.convex_ratio * float(mesh.convex_hull.volume):
+        if obj.volume >= sim.convex_ratio * float(mesh.convex_hull.volume):
             parts = [np.asarray(mesh.convex_hull.vertices)]
         else:
-            # V-HACD's input, output and log stay in a folder of this process's own
-            with tempfile.TemporaryDirectory(dir=root) as work:
-                plain, decomposed = Path(work) / "plain.obj", Path(work) / "vhacd.obj"
-                mesh.export(plain)
-                with quiet_stdout():
-                    self.p.vhacd(
-                        str(plain),
-                        str(decomposed),
-                        str(Path(work) / "vhacd.log"),
-                        resolution=200000,
-                        maxNumVerticesPerCH=64,
-                        concavity=0.0015,
-                    )
-                parts = read_obj_parts(decomposed)
+            coacd.set_log_level("error")
+            pieces = coacd.run_coacd(
+                coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
+                threshold=threshold,
+                max_ch_vertex=64,
+                seed=0,
+            )
+            parts = [np.asarray(vertices) for vertices, _ in pieces]
         write_obj_parts(out, [shrink(v, CONVEX_MARGIN) for v in parts])
         return str(out)
 
@@ -310,7 +288,9 @@ class SimWorld:
             baseInertialFramePosition=ipos,
             baseInertialFrameOrientation=iquat,
         )
-        # pybullet's createMultiBody ignores the inertia of a mesh shape we computed; set it here
+        # pybullet's createMultiBody ignores the inertia of a mesh shape we computed; set it here.
+        # Friction anchors hold static friction: without them a duck resting on the support crept
+        # 7.5 mm and 5 deg in 6 s with nothing touching it
         self.p.changeDynamics(
             body,
             -1,
@@ -318,6 +298,7 @@ class SimWorld:
             localInertiaDiagonal=list(map(float, inertia)),
             spinningFriction=0.001,
             rollingFriction=0.0005,
+            frictionAnchor=True,
         )
         sim_obj = SimObject(obj, body, T_obj_com)
         self.revision += 1

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _build_station(cache_dir: str) -> int:
-    """A fresh world with every printed object (the concave ones go through V-HACD) and the marker."""
+    """A fresh world with every printed object (the concave ones go through CoACD) and the marker."""
     base = load_config(ROOT / "config" / "default.yaml")
     config = base.model_copy(update={"sim": base.sim.model_copy(update={"cache_dir": cache_dir})})
     catalog = load_catalog(
@@ -44,13 +44,12 @@ def test_workers_building_one_fresh_cache_at_once_all_succeed(tmp_path):
     with multiprocessing.get_context("spawn").Pool(3) as pool:
         results = pool.map(_build_station, [cache] * 3)
     assert results == [7, 7, 7]
-    # only finished files are left: no private temporaries, no V-HACD scratch folders
+    # only finished files are left: no private temporaries
     left = sorted(p.name for p in Path(cache).rglob("*") if p.name.startswith(".") or p.name.startswith("tmp"))
     assert left == []
-    # one parts file per distinct mesh (the printed set holds four shapes, three of them twice) and
-    # nothing else: V-HACD's scratch files stayed in each worker's own folder
-    vhacd = sorted(p.name for p in (Path(cache) / "vhacd").iterdir())
-    assert len(vhacd) == 4 and all(name.endswith("_parts.obj") for name in vhacd)
+    # one parts file per distinct mesh (the printed set holds four shapes, three of them twice)
+    parts = sorted(p.name for p in (Path(cache) / "parts").iterdir())
+    assert len(parts) == 4 and all(name.endswith(".obj") for name in parts)
 
 
 def test_a_reader_sees_the_old_file_or_the_new_one_never_a_part(tmp_path):

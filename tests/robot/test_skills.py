@@ -198,19 +198,31 @@ class TestGraspAndTransport:
         assert np.linalg.norm(after[:3, 3] - before[:3, 3]) < 0.004  # no slip in the hand (m)
 
     def test_a_mug_picked_by_its_rim_is_let_go_where_it_is_set_down(self, station, ycb):
-        """The wall is thicker in the simulator than the grasp's width (its convex parts span
-        chords of the curve): the release opens from where the jaws stand, so the hand leaves
-        the mug behind instead of lifting it out again."""
+        """The rim grasp holds the 4 mm wall; the release opens past it and the hand leaves the
+        mug behind instead of lifting it out again."""
         _, rose = _pick(station, ycb, "mug")
         assert rose > 0.9 * station.config.execution.lift_height
-        assert station.gripper.width() > ycb["mug"].grasp.width + 0.002  # the jaws stand wider than the grasp
+        self._set_down_and_release(station, ycb["mug"].grasp.width)
+        assert station.world.held_bodies() == set()
+        assert station.world.object_pose("held")[2, 3] < 0.005  # still on the table, metres
+
+    def test_a_part_thicker_than_its_model_is_released_from_where_the_jaws_stand(self, station, ycb):
+        """A release that opened from the model's width would still squeeze a thicker part (the
+        sim's convex parts span chords of a curved wall; a real part has tolerances): it opens
+        from the jaws' actual width when that is wider."""
+        _pick(station, ycb, "mug")
+        thin_model = station.gripper.width() - 0.006  # the catalog claims a wall 6 mm thinner
+        self._set_down_and_release(station, thin_model)
+        assert station.world.held_bodies() == set()
+        assert station.world.object_pose("held")[2, 3] < 0.005
+
+    @staticmethod
+    def _set_down_and_release(station, width: float) -> None:
         down = station.world.tcp_pose()
         down[2, 3] -= station.config.execution.lift_height - 0.004
         station.arm.move_linear(down, 0.05)
-        release(station.station, ycb["mug"].grasp.width)
+        release(station.station, width)
         retract(station.station)
-        assert station.world.held_bodies() == set()
-        assert station.world.object_pose("held")[2, 3] < 0.005  # still on the table, metres
 
     def test_ft_baseline_cancels_the_held_objects_weight(self, station, printed):
         _pick(station, printed, "l_1")

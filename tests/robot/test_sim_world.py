@@ -1,0 +1,71 @@
+"""The simulated world's objects: collision geometry true to the mesh, resting objects at rest."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from robot.sim.world import SimWorld
+
+
+def _parts(path: str) -> list[np.ndarray]:
+    """Vertices of each convex part ("o ...") of a cached collision OBJ."""
+    parts: list[list[list[float]]] = []
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("o "):
+            parts.append([])
+        elif line.startswith("v "):
+            parts[-1].append([float(v) for v in line.split()[1:4]])
+    return [np.asarray(p) for p in parts]
+
+
+def test_the_simulated_duck_is_no_fatter_than_its_mesh(printed, sim_config):
+    # V-HACD's two hulls bridged the duck's concavities, up to 8 mm outside the mesh the planner
+    # packs; fingers planned clear of the duck then touched it
+    world = SimWorld(sim_config)
+    try:
+        duck = printed["duck_1"]
+        parts = _parts(world._collision_file(duck))
+    finally:
+        world.close()
+    assert len(parts) >= 4
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.t.geometry.TriangleMesh(
+            o3d.core.Tensor(np.asarray(duck.mesh.vertices, np.float32)),
+            o3d.core.Tensor(np.asarray(duck.mesh.faces, np.int32)),
+        )
+    )
+    surface = np.concatenate([trimesh.convex.convex_hull(p).sample(3000, seed=i) for i, p in enumerate(parts)])
+    outside = scene.compute_signed_distance(o3d.core.Tensor(surface.astype(np.float32))).numpy()
+    assert np.percentile(outside, 95) < 0.002 and outside.max() < 0.003  # metres
+
+
+def test_a_duck_resting_on_the_support_in_the_corner_stays_put(printed, sim_config):
+    # the pose of an episode where, without friction anchors, the stack crept 7.5 mm and 5 deg
+    # in 6 s with nothing touching it (the next object then met the duck where it no longer was)
+    world = SimWorld(sim_config)
+    try:
+        for key, x, y, z, yaw in (
+            ("support", 0.0465, 0.0789, 0.0005, -83.1),
+            ("duck_1", 0.0437, 0.1903, 0.0005, 43.1),
+            ("duck_2", 0.0602, 0.1125, 0.029, -80.6),
+        ):
+            obj = printed[key]
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_euler("z", yaw, degrees=True).as_matrix()
+            T[:3, 3] = (x, y, z - obj.bounds[0][2])
+            world.add_object(key, obj, world.T_base_ws @ T)
+            world.step(480)
+        before = {k: world.object_pose(k) for k in world.objects}
+        world.step(int(6.0 / world.dt))
+        for key, T0 in before.items():
+            T1 = world.object_pose(key)
+            assert np.linalg.norm(T1[:3, 3] - T0[:3, 3]) < 0.0005, key
+            assert Rotation.from_matrix(T0[:3, :3].T @ T1[:3, :3]).magnitude() < np.radians(0.3), key
+    finally:
+        world.close()
