@@ -26,6 +26,11 @@ geometry:
   contact_skin: 0.003               # object leaf spheres shrink by this, so touching surfaces do not count as collision
   gripper_clearance: 0.002          # gripper leaves grow by this: the gripper must not touch placed objects (a touching finger drags a neighbour up as it leaves)
   field_cell: 0.0025                # resolution of the precomputed distance fields
+  insertion_check: true             # the object descends straight down: nothing of C_k may stand over any part of it
+  insertion_cell: 0.001             # ... read on a heightmap of C_k this fine
+  insertion_clearance: 0.0015       # ... each point of C_k standing over this much around it (execution error: a part
+                                    #     tucked under a neighbour's flank scrapes it on the way down and lifts it)
+  insertion_tolerance: 0.001        # ... a part may end this far below it (a resting underside reads its support's slope)
 
 objective:
   weights:                          # paper Table opt_config

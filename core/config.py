@@ -47,6 +47,13 @@ class GeometryConfig(_Model):
     gripper_clearance: NonNegative = 0.002
     #: distance-field grid spacing, metres
     field_cell: Positive = 0.0025
+    #: the object goes in straight down: no part of it may end below something of C_k within
+    #: `insertion_clearance` (metres) beside it, read on a heightmap of this cell (metres) ...
+    insertion_check: bool = True
+    insertion_cell: Positive = 0.001
+    insertion_clearance: NonNegative = 0.0015
+    #: ... by more than this (metres): a resting object's underside reads its support's slope
+    insertion_tolerance: NonNegative = 0.001
 
 
 class Weights(_Model):

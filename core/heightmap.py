@@ -30,6 +30,19 @@ def heightmap_from_points(points: np.ndarray, inner_xy: tuple[float, float], cel
     return h
 
 
+def overhead_heightmap(points: np.ndarray, inner_xy: tuple[float, float], cell: float, reach: float) -> np.ndarray:
+    """Per cell, the highest point of the cloud within `reach` (xy, metres) of it: what a part
+    lowered straight down into that cell could scrape. (nx, ny) metres, the empty floor 0."""
+    from scipy.ndimage import maximum_filter
+
+    h = heightmap_from_points(points, inner_xy, cell)
+    r = int(np.floor(reach / cell + 1e-9))
+    if r == 0:
+        return h
+    i, j = np.mgrid[-r : r + 1, -r : r + 1]
+    return maximum_filter(h, footprint=i * i + j * j <= (reach / cell) ** 2 + 1e-9, mode="constant", cval=0.0)
+
+
 def floor_occupancy(h: np.ndarray, threshold: float = 0.005) -> float:
     """Fraction of the floor covered by something taller than `threshold` metres."""
     return float((h > threshold).mean())

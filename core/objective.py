@@ -133,9 +133,15 @@ class Objective:
         self.frontier_on = state.occupancy < o.frontier_gate
 
         # All moving points in one (N, 3) block so a candidate batch is one matrix product.
-        parts = [body.obj_centers, body.grip_centers, body.obj_hull, body.grip_hull]
+        g = config.geometry
+        self.overhead = None
+        if g.insertion_check and state.overhead is not None:
+            self.overhead = _t(state.overhead, device)
+        self.insertion_cell, self.insertion_tolerance = g.insertion_cell, g.insertion_tolerance
+        surface = body.surface if self.overhead is not None else np.zeros((0, 3))
+        parts = [body.obj_centers, body.grip_centers, body.obj_hull, body.grip_hull, surface]
         bounds = np.cumsum([0] + [len(p) for p in parts])
-        self._slices = [slice(int(bounds[i]), int(bounds[i + 1])) for i in range(4)]
+        self._slices = [slice(int(bounds[i]), int(bounds[i + 1])) for i in range(len(parts))]
         self.points = _t(np.concatenate(parts, axis=0), device)
         self.obj_r = _t(body.obj_radii, device)
         self.grip_r = _t(body.grip_radii, device)
@@ -204,7 +210,7 @@ class Objective:
         if z is not None:
             z = z.to(device=self.device, dtype=torch.float32)
         R, t, moved = self._moving(x, z)
-        so, sg, sh, sv = self._slices
+        so, sg, sh, sv, ss = self._slices
         hull = moved[:, sh]  # object hull vertices in ws
         zero = torch.zeros(len(x), device=self.device)
         terms: dict[str, torch.Tensor] = {}
@@ -234,6 +240,11 @@ class Objective:
         # feasibility: collision on object + gripper leaves, bounds on their exact corners
         leaves = moved[:, so.start : sg.stop]
         pen = torch.relu(self.leaf_r - self.field.query(leaves))  # (B, No + Ng)
+        if self.overhead is not None:
+            # straight-down insertion: a part ending below something of C_k beside it scrapes it
+            surface = moved[:, ss]
+            over_part = cell_heights(self.overhead, surface[..., :2], self.insertion_cell) - surface[..., 2]
+            pen = torch.cat([pen, torch.relu(over_part - self.insertion_tolerance)], dim=1)
         over = self._overflow(hull, self.hull_margin, object_part=True)
         if self.n_grip:
             over = torch.cat(

@@ -14,8 +14,8 @@ from scipy.spatial import ConvexHull
 from core.catalog import CatalogObject
 from core.config import DensepackConfig
 from core.fields import DistanceField, sphere_distance_field
-from core.gripper import FinRayGripper
-from core.heightmap import floor_occupancy, heightmap_from_points
+from core.gripper import FinRayGripper, sample_surface
+from core.heightmap import floor_occupancy, heightmap_from_points, overhead_heightmap
 from core.spheretree import SphereTree, build_sphere_tree
 
 
@@ -68,6 +68,17 @@ def prism_cloud(cloud: np.ndarray, spacing: float) -> np.ndarray:
 FIELD_REACH = 0.04
 HULL_POINTS = 256  # hull vertices kept for extremes; the rest is covered by `hull_margin`
 FOOTPRINT_HULL_POINTS = 48  # of those, the ones the heightmap lookup for z grounding uses
+#: surface samples for the insertion check lie this many cloud spacings apart
+INSERTION_SPACING_FACTOR = 2.0
+
+
+def voxel_subsample(points: np.ndarray, size: float) -> np.ndarray:
+    """One point per occupied voxel of `size` metres (the one nearest the voxel's centre)."""
+    ij = np.floor(points / size).astype(np.int64)
+    off = np.linalg.norm(points / size - ij - 0.5, axis=1)
+    order = np.lexsort((off, *ij.T[::-1]))
+    _, first = np.unique(ij[order], axis=0, return_index=True)
+    return points[order[first]]
 
 
 def support_gap(full: np.ndarray, subset: np.ndarray, directions: int = 512, seed: int = 0) -> float:
@@ -91,6 +102,7 @@ class PlanningBody:
     grip_hull: np.ndarray  # (Nv, 3) corners of the gripper's convex parts in the object frame
     grip_edges: np.ndarray  # (Ne, 2) edges between those corners, as indices
     approach: np.ndarray  # (3,) gripper approach axis (tcp +z) in the object frame
+    surface: np.ndarray  # (Ns, 3) object and finger surface samples for the straight-down insertion check
     gap_field: DistanceField = field(repr=False)  # distance to the nearest object leaf centre
 
     @property
@@ -121,8 +133,12 @@ def build_body(
         gc, gr = gtree.leaf_centers, gtree.leaf_radii + g.gripper_clearance
         gv, ge = hand.corners_and_edges(width)
         gv = gv @ T[:3, :3].T + T[:3, 3]
+        # the fingers go down beside the object: they too must not end under a neighbour
+        fingers = [sample_surface(m, g.cloud_spacing) for name, m in hand.meshes(width).items() if name != "palm"]
+        gs = np.concatenate(fingers) @ T[:3, :3].T + T[:3, 3]
     else:
         gc, gr, gv, ge = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)
+        gs = np.zeros((0, 3))
     centers = tree.leaf_centers
     hull_all = cloud[ConvexHull(cloud).vertices]
     hull = extreme_points(hull_all, HULL_POINTS)
@@ -145,6 +161,7 @@ def build_body(
         grip_hull=gv,
         grip_edges=ge,
         approach=obj.grasp.T_obj_tcp[:3, 2].copy(),
+        surface=voxel_subsample(np.r_[cloud, gs], INSERTION_SPACING_FACTOR * g.cloud_spacing),
         gap_field=gap,
     )
 
@@ -159,6 +176,7 @@ class ContainerState:
     heightmap: np.ndarray  # (nx, ny)
     occupancy: float
     field: DistanceField = field(repr=False)
+    overhead: np.ndarray | None = None  # (nx, ny) at geometry.insertion_cell: see overhead_heightmap
 
     @property
     def centers(self) -> np.ndarray:
@@ -178,4 +196,5 @@ def build_container_state(cloud: np.ndarray, config: DensepackConfig, device: st
         tree, radii, centers = None, np.zeros(0), np.zeros((0, 3))
         lo, hi = np.zeros(3), np.ones(3) * g.field_cell
     fld = sphere_distance_field(centers, radii, lo, hi, g.field_cell, cutoff=FIELD_REACH, device=device)
-    return ContainerState(cloud, tree, radii, hmap, floor_occupancy(hmap), fld)
+    overhead = overhead_heightmap(cloud, c.inner[:2], g.insertion_cell, g.insertion_clearance)
+    return ContainerState(cloud, tree, radii, hmap, floor_occupancy(hmap), fld, overhead)

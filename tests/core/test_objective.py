@@ -51,7 +51,10 @@ class TestCollision:
     def test_field_matches_the_exact_pairwise_definition(self, printed, config, device):
         duck = printed["duck_1"]
         cloud = np.r_[placed_cloud(printed["l_1"], 0.02, 0.02), placed_cloud(printed["vase_1"], 0.1, 0.2)]
-        o, body, state = make(duck, config, cloud, device)
+        leaves_only = config.model_copy(
+            update={"geometry": config.geometry.model_copy(update={"insertion_check": False})}
+        )
+        o, body, state = make(duck, leaves_only, cloud, device)
         rng = np.random.default_rng(0)
         X = torch.as_tensor(
             np.c_[
@@ -77,6 +80,57 @@ class TestCollision:
         shallow = exact_max < 5e-3  # around the feasibility threshold the field is tight
         assert err[shallow].max() < 1e-3 and err.max() < 2e-3
         assert np.corrcoef(exact_max, approx_max)[0, 1] > 0.98
+
+
+class TestInsertion:
+    """The object is lowered straight down: it may not end under something standing beside it."""
+
+    @staticmethod
+    def ledge(x_edge, height, config):
+        """A thin plate at `height` m covering x >= x_edge across the container (a neighbour's
+        overhang), as C_k points."""
+        W, D, _ = config.container.inner
+        g = np.mgrid[x_edge:W:0.002, 0.0:D:0.002].reshape(2, -1).T
+        return np.c_[g, np.full(len(g), height)]
+
+    def test_a_part_under_an_overhang_is_infeasible(self, printed, config, device):
+        vase = printed["vase_1"]
+        top = float(vase.cloud[:, 2].max())
+        high = top + 0.02  # well clear of the vase's top: the sphere trees see no collision
+        plate = self.ledge(0.076, high, config)
+        unchecked = config.model_copy(
+            update={"geometry": config.geometry.model_copy(update={"insertion_check": False})}
+        )
+        # the object alone: the fingers, standing over the vase's top, would hit the plate anyway
+        o, body, _ = make(vase, config, plate, device, with_gripper=False)
+        off, _, _ = make(vase, unchecked, plate, device, with_gripper=False)
+        half = float(np.ptp(body.surface[:, 0]) / 2)
+        floor = torch.zeros(1)
+        # the vase at x, on the floor (z given, as the HM baseline gives it)
+        under = x_of(0.076 - half + 0.01, 0.15)
+        beside_near = x_of(0.076 - half - 0.0009, 0.15)
+        beside_clear = x_of(0.076 - half - 0.004, 0.15)
+        assert off.evaluate(under, floor).max_penetration.item() == 0.0  # the leaves see nothing
+        tucked = o.evaluate(under, floor)
+        assert tucked.max_penetration.item() > high - top  # the plate stands over the vase's top
+        assert not o.is_feasible(tucked).item()
+        assert not o.is_feasible(o.evaluate(beside_near, floor)).item()  # within the clearance
+        clear = o.evaluate(beside_clear, floor)
+        assert clear.max_penetration.item() == 0.0 and o.is_feasible(clear).item()
+
+    def test_resting_on_a_support_is_not_an_insertion_fault(self, printed, config, device):
+        # an object dropped onto what is under it (z grounded): the check adds no penetration,
+        # on the support's flat top nor on a duck's curved back
+        unchecked = config.model_copy(
+            update={"geometry": config.geometry.model_copy(update={"insertion_check": False})}
+        )
+        for below, above in (("support", "duck_1"), ("duck_1", "l_1")):
+            cloud = placed_cloud(printed[below], 0.076, 0.15)
+            on, _, _ = make(printed[above], config, cloud, device, with_gripper=False)
+            off, _, _ = make(printed[above], unchecked, cloud, device, with_gripper=False)
+            x = x_of(0.076, 0.15)
+            extra = on.evaluate(x).max_penetration.item() - off.evaluate(x).max_penetration.item()
+            assert extra <= config.objective.feasible_tolerance, (below, above, extra)
 
 
 class TestBounds:
