@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation, Slerp
 
 from robot.base import Device, Guard, MotionResult, MotionStopped, UnreachablePoseError, Wrench, requires_connection
@@ -38,6 +39,11 @@ MAX_JOINT_STEP = 0.2
 IK_STRIDE = 2
 #: settle: after the last waypoint, wait at most this long for the tcp to arrive
 SETTLE_SECONDS = 1.0
+#: bounded least-squares IK: metres a radian of rotation error counts as, the pull toward the
+#: seed (m per rad), and the most residual evaluations
+ROTATION_WEIGHT = 0.1
+SEED_PULL = 1e-3
+LSQ_EVALS = 400
 
 
 class PandaKinematics:
@@ -56,8 +62,9 @@ class PandaKinematics:
         s = self.p.getLinkState(self.robot, self.tcp, computeForwardKinematics=True)
         return pose_to_matrix(s[4], s[5])
 
-    def ik(self, T: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
-        """Joint angles reaching T (4, 4) near `seed`, or None."""
+    def ik(self, T: np.ndarray, seed: np.ndarray, *, bounded: bool = False) -> np.ndarray | None:
+        """Joint angles reaching T (4, 4) near `seed`, or None. `bounded`: where pybullet's IK
+        fails, try bounded least squares from the seed (a straight line's next point)."""
         pos, quat = matrix_to_pose(T)
         q = seed.copy()
         F = self.fk(q)
@@ -82,6 +89,28 @@ class PandaKinematics:
             dr = rotation_angle(F[:3, :3], T[:3, :3])
             if dp < IK_POSITION_TOL and dr < IK_ROTATION_TOL:
                 return q
+        return self._bounded_ik(T, seed) if bounded else None
+
+    def _bounded_ik(self, T: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+        """Bounded least squares from `seed` (scipy's trust-region reflective): pybullet's IK
+        clips at the joint limits and stalls there, e.g. with the elbow folded near the base,
+        where solutions within the limits exist. A small pull toward the seed keeps the arm from
+        drifting along its null space, so a line stays continuous."""
+        lo, hi = self.lower, self.upper
+
+        def residual(q: np.ndarray) -> np.ndarray:
+            F = self.fk(q)
+            turn = Rotation.from_matrix(T[:3, :3].T @ F[:3, :3]).as_rotvec()
+            return np.r_[F[:3, 3] - T[:3, 3], ROTATION_WEIGHT * turn, SEED_PULL * (q - seed)]
+
+        x0 = np.clip(seed, lo + 1e-6, hi - 1e-6)
+        fit = least_squares(residual, x0, bounds=(lo, hi), diff_step=1e-5, xtol=1e-10, ftol=1e-10, max_nfev=LSQ_EVALS)
+        F = self.fk(fit.x)
+        if (
+            np.linalg.norm(F[:3, 3] - T[:3, 3]) < IK_POSITION_TOL
+            and rotation_angle(F[:3, :3], T[:3, :3]) < IK_ROTATION_TOL
+        ):
+            return np.asarray(fit.x)
         return None
 
     def wrist_turns(self, T: np.ndarray, q: np.ndarray) -> list[np.ndarray]:
@@ -204,7 +233,7 @@ class SimArm(Device):
         path: list[np.ndarray] = []
         for i in range(IK_STRIDE - 1, len(line) + IK_STRIDE - 1, IK_STRIDE):
             T = line[min(i, len(line) - 1)]
-            sol = self.kin.ik(T, q)
+            sol = self.kin.ik(T, q, bounded=True)
             if sol is None:  # other seeds, but only a solution that keeps the motion continuous
                 sol = self.kin.ik_anywhere(T, q)
                 sol = sol if sol is not None and np.abs(sol - q).max() < MAX_JOINT_STEP else None
@@ -230,7 +259,7 @@ class SimArm(Device):
             for T in back[1:]:
                 if q is None:
                     break
-                prev, q = q, self.kin.ik(T, q)
+                prev, q = q, self.kin.ik(T, q, bounded=True)
                 q = q if q is not None and np.abs(q - prev).max() < MAX_JOINT_STEP else None
             if q is None:
                 continue

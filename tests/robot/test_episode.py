@@ -41,10 +41,9 @@ def test_a_physics_blow_up_ends_the_episode_as_a_recorded_station_fault(printed,
 def test_optimized_episode_in_physics_succeeds_end_to_end(printed, oracle_config):
     """The whole loop in physics: plan, pick, carry, guarded descent, release, push, judge.
 
-    The station completes about four episodes in five end to end (`densepack bench sim`: oracle
-    5/5, cameras 4/5 on seeds 0-4), and the same seed is not bit-identical between runs, so one
-    fixed seed would fail CI about one time in five: the order gets a second seed when the first
-    does not complete, and the test fails when neither does."""
+    Episodes are deterministic per seed; oracle seeds 0 and 1 both complete at this commit
+    (`densepack bench sim --perception oracle`: 6/10 over seeds 0-9). A change that costs one of
+    them still passes on the other, so the test fails only when neither completes."""
     missed = []
     for seed in (0, 1):
         result = run_physics_episode(printed, list(SEQUENCES["optimized"]), oracle_config, seed=seed)
