@@ -10,7 +10,7 @@ from core.geometry import transform_points
 from core.scene import build_container_state
 from robot.base import Arm, ForceTorqueSensor, Gripper, NotConnectedError, UnreachablePoseError
 from robot.episode import PhysicsEpisode
-from robot.sim.drivers import SimArm
+from robot.sim.drivers import PandaKinematics, SimArm
 from robot.skills import (
     baseline,
     choose_flip,
@@ -37,6 +37,15 @@ def _pick(episode: PhysicsEpisode, catalog: Catalog, oid: str) -> tuple[np.ndarr
 
 def _in_hand(episode: PhysicsEpisode) -> np.ndarray:
     return np.linalg.inv(episode.world.tcp_pose()) @ episode.world.object_pose("held")
+
+
+@pytest.fixture
+def pybullet_ik_only(monkeypatch):
+    """IK without the bounded least-squares fallback: the cases below were found with pybullet's
+    IK alone, which has no continuous line for them. The fallback follows those lines now
+    (tests/robot/test_sim_arm.py), so the branch change and the waypoint are checked on the IK
+    that needs them."""
+    monkeypatch.setattr(PandaKinematics, "_bounded_ik", lambda self, T, seed: None)
 
 
 class TestDrivers:
@@ -82,7 +91,7 @@ class TestDrivers:
         assert not arm._dips(arm._joint_path(goal, 0.35), 0.259 - MAX_JOINT_MOVE_DIP)
         assert arm.move_to(B, 0.35).reached
 
-    def test_a_free_move_that_would_swing_low_and_has_no_line_goes_through_a_waypoint(self, station):
+    def test_a_free_move_that_would_swing_low_and_has_no_line_goes_through_a_waypoint(self, station, pybullet_ik_only):
         """Staging area to above the container with the wrist turning far: the direct joint move
         dips more than allowed and the straight line leaves the joint limits (both measured for
         this pair, found by a search over such pairs), so the arm goes through a waypoint and
@@ -106,7 +115,9 @@ class TestDrivers:
         assert np.linalg.norm(station.world.tcp_pose()[:3, 3] - B[:3, 3]) < 0.003
         assert min(lowest) > 0.259 - MAX_JOINT_MOVE_DIP
 
-    def test_a_line_down_from_where_a_free_move_arrived_changes_branch_first_where_it_must(self, station):
+    def test_a_line_down_from_where_a_free_move_arrived_changes_branch_first_where_it_must(
+        self, station, pybullet_ik_only
+    ):
         """Found by a sweep of yaws over the staging area: after this free-space move, the arm's
         branch has no continuous IK down the line to the pre-grasp height. Standing where the
         free move arrived, the arm changes branch in place (never dipping) and goes straight down."""
@@ -130,7 +141,7 @@ class TestDrivers:
         descending = track[track[:, 2] < above[2, 3] - 0.01]
         assert np.linalg.norm(descending[:, :2] - down[:2, 3], axis=1).max() < 0.003  # straight down
 
-    def test_a_line_from_anywhere_else_does_not_change_branch(self, station):
+    def test_a_line_from_anywhere_else_does_not_change_branch(self, station, pybullet_ik_only):
         """The change of branch is only for a line starting where a free-space move arrived: a
         line that begins after any other motion (here a short linear one) is refused as before."""
         arm = station.arm
