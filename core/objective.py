@@ -134,9 +134,7 @@ class Objective:
 
         # All moving points in one (N, 3) block so a candidate batch is one matrix product.
         g = config.geometry
-        self.overhead = None
-        if g.insertion_check and state.overhead is not None:
-            self.overhead = _t(state.overhead, device)
+        self.overhead = _t(state.overhead, device) if g.insertion_check and state.overhead is not None else None
         self.insertion_cell, self.insertion_tolerance = g.insertion_cell, g.insertion_tolerance
         surface = body.surface if self.overhead is not None else np.zeros((0, 3))
         parts = [body.obj_centers, body.grip_centers, body.obj_hull, body.grip_hull, surface]

@@ -176,7 +176,7 @@ class ContainerState:
     heightmap: np.ndarray  # (nx, ny)
     occupancy: float
     field: DistanceField = field(repr=False)
-    overhead: np.ndarray | None = None  # (nx, ny) at geometry.insertion_cell: see overhead_heightmap
+    overhead: np.ndarray | None = None  # (nx, ny) at geometry.insertion_cell (None: check off); see overhead_heightmap
 
     @property
     def centers(self) -> np.ndarray:
@@ -196,5 +196,7 @@ def build_container_state(cloud: np.ndarray, config: DensepackConfig, device: st
         tree, radii, centers = None, np.zeros(0), np.zeros((0, 3))
         lo, hi = np.zeros(3), np.ones(3) * g.field_cell
     fld = sphere_distance_field(centers, radii, lo, hi, g.field_cell, cutoff=FIELD_REACH, device=device)
-    overhead = overhead_heightmap(cloud, c.inner[:2], g.insertion_cell, g.insertion_clearance)
+    overhead = (
+        overhead_heightmap(cloud, c.inner[:2], g.insertion_cell, g.insertion_clearance) if g.insertion_check else None
+    )
     return ContainerState(cloud, tree, radii, hmap, floor_occupancy(hmap), fld, overhead)

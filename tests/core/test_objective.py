@@ -15,6 +15,10 @@ def make(obj, config, cloud=None, device="cpu", **kw):
     return Objective(body, state, config, device=device), body, state
 
 
+def without_insertion_check(config):
+    return config.model_copy(update={"geometry": config.geometry.model_copy(update={"insertion_check": False})})
+
+
 def x_of(x, y, theta=(0.0, 0.0, 0.0)):
     return torch.tensor([[x, y, *theta]], dtype=torch.float32)
 
@@ -51,9 +55,7 @@ class TestCollision:
     def test_field_matches_the_exact_pairwise_definition(self, printed, config, device):
         duck = printed["duck_1"]
         cloud = np.r_[placed_cloud(printed["l_1"], 0.02, 0.02), placed_cloud(printed["vase_1"], 0.1, 0.2)]
-        leaves_only = config.model_copy(
-            update={"geometry": config.geometry.model_copy(update={"insertion_check": False})}
-        )
+        leaves_only = without_insertion_check(config)
         o, body, state = make(duck, leaves_only, cloud, device)
         rng = np.random.default_rng(0)
         X = torch.as_tensor(
@@ -98,9 +100,7 @@ class TestInsertion:
         top = float(vase.cloud[:, 2].max())
         high = top + 0.02  # well clear of the vase's top: the sphere trees see no collision
         plate = self.ledge(0.076, high, config)
-        unchecked = config.model_copy(
-            update={"geometry": config.geometry.model_copy(update={"insertion_check": False})}
-        )
+        unchecked = without_insertion_check(config)
         # the object alone: the fingers, standing over the vase's top, would hit the plate anyway
         o, body, _ = make(vase, config, plate, device, with_gripper=False)
         off, _, _ = make(vase, unchecked, plate, device, with_gripper=False)
@@ -121,9 +121,7 @@ class TestInsertion:
     def test_resting_on_a_support_is_not_an_insertion_fault(self, printed, config, device):
         # an object dropped onto what is under it (z grounded): the check adds no penetration,
         # on the support's flat top nor on a duck's curved back
-        unchecked = config.model_copy(
-            update={"geometry": config.geometry.model_copy(update={"insertion_check": False})}
-        )
+        unchecked = without_insertion_check(config)
         for below, above in (("support", "duck_1"), ("duck_1", "l_1")):
             cloud = placed_cloud(printed[below], 0.076, 0.15)
             on, _, _ = make(printed[above], config, cloud, device, with_gripper=False)
