@@ -21,8 +21,9 @@ class DistanceField:
     """Distances on a regular grid.
 
     origin: (3,) corner of cell (0, 0, 0), metres; data: (nx*ny*nz, 4) per cell, the gradient
-    times the cell size g (columns 1-3) and the distance at the cell's corner by that gradient,
-    d_centre - g . (0.5, 0.5, 0.5) (column 0), so a query is d = data0 + g . (rel - cell index).
+    times the cell size g (columns 1-3) and that cell's first-order expansion read at the grid
+    origin, d_centre - g . (index + 0.5) (column 0), so a query at rel (cells from the origin)
+    is d = data0 + g . rel: one gather and one dot product, no per-query offset.
     outside: "far" fields carry a one-cell border of FAR (gradient 0) that clamped queries from
     beyond the box land on; "extend" fields clamp and add the distance to the box.
     """
@@ -32,26 +33,33 @@ class DistanceField:
     shape: tuple[int, int, int]
     data: torch.Tensor
     outside: str
-    _hi: torch.Tensor = field(init=False, repr=False)
-    _strides: torch.Tensor = field(init=False, repr=False)
+    _origin: tuple[float, float, float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        nx, ny, nz = self.shape
-        dev = self.data.device
-        object.__setattr__(self, "_hi", torch.tensor([nx - 1, ny - 1, nz - 1], dtype=torch.float32, device=dev))
-        object.__setattr__(self, "_strides", torch.tensor([ny * nz, nz, 1], dtype=torch.float32, device=dev))
+        object.__setattr__(self, "_origin", tuple(float(v) for v in self.origin.cpu()))
 
     def query(self, p: torch.Tensor) -> torch.Tensor:
         """p: (..., 3) metres, in the field's frame -> (...) distances, metres."""
-        rel = (p - self.origin) * (1.0 / self.cell)
-        idx_c = torch.clamp(torch.floor(rel), min=torch.zeros_like(self._hi), max=self._hi)
-        row = self.data[(idx_c @ self._strides).long()]  # (..., 4)
-        offset = rel - idx_c  # in cells, from the cell's corner
-        value = row[..., 0] + (row[..., 1:] * offset).sum(-1)
+        return self.query_xyz(p[..., 0], p[..., 1], p[..., 2])
+
+    def query_xyz(self, x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """query with the coordinates as separate (...) tensors (the planner's layout)."""
+        inv = 1.0 / self.cell
+        rel = [(c - o) * inv for c, o in zip((x, y, z), self._origin, strict=True)]
+        idx = [r.floor().clamp_(0.0, n - 1) for r, n in zip(rel, self.shape, strict=True)]
+        _, ny, nz = self.shape
+        flat = (idx[0] * (ny * nz)).add_(idx[1], alpha=nz).add_(idx[2]).long()
+        # index_select, not data[flat]: on CPU advanced indexing is several times slower
+        row = self.data.index_select(0, flat.reshape(-1)).view(*flat.shape, 4)
+        value = torch.addcmul(row[..., 0], row[..., 1], rel[0])
+        value.addcmul_(row[..., 2], rel[1]).addcmul_(row[..., 3], rel[2])
         if self.outside == "far":
             return value
-        out_dist = ((offset - 0.5).abs() - 0.5).clamp_min(0.0).square().sum(-1).sqrt() * self.cell
-        centre = row[..., 0] + 0.5 * row[..., 1:].sum(-1)
+        offset = [r - i for r, i in zip(rel, idx, strict=True)]  # in cells, from the clamped cell's corner
+        out_sq = sum(((o - 0.5).abs_() - 0.5).clamp_min_(0.0).square_() for o in offset)
+        assert isinstance(out_sq, torch.Tensor)
+        out_dist = out_sq.sqrt_() * self.cell
+        centre = value - sum(row[..., c + 1] * (offset[c] - 0.5) for c in range(3))
         return torch.where(out_dist > 0, centre + out_dist, value)
 
 
@@ -101,7 +109,8 @@ def sphere_distance_field(
         border = np.zeros(shape, dtype=bool)
         border[[0, -1], :, :] = border[:, [0, -1], :] = border[:, :, [0, -1]] = True
         data[border.ravel()] = (FAR, 0.0, 0.0, 0.0)
-    data[:, 0] -= 0.5 * data[:, 1:].sum(axis=1)
+    index = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), -1).reshape(-1, 3)
+    data[:, 0] -= (data[:, 1:] * (index + 0.5)).sum(axis=1)
     return DistanceField(
         origin=torch.tensor(lo, dtype=torch.float32, device=device),
         cell=cell,

@@ -53,10 +53,17 @@ def cell_heights(h: torch.Tensor, xy: torch.Tensor, cell: float) -> torch.Tensor
 
     h: (nx, ny); xy: (..., 2) in ws, metres -> (...) heights, metres.
     """
+    return cell_heights_xy(h, xy[..., 0], xy[..., 1], cell)
+
+
+def cell_heights_xy(h: torch.Tensor, x: torch.Tensor, y: torch.Tensor, cell: float) -> torch.Tensor:
+    """cell_heights with the coordinates as separate (...) tensors (the planner's layout)."""
     nx, ny = h.shape
-    i = torch.floor(xy[..., 0] / cell).long().clamp_(0, nx - 1)
-    j = torch.floor(xy[..., 1] / cell).long().clamp_(0, ny - 1)
-    return h.reshape(-1)[i * ny + j]
+    # float index arithmetic and index_select: several times faster than long tensors and h[i, j]
+    i = (x / cell).floor_().clamp_(0.0, nx - 1)
+    j = (y / cell).floor_().clamp_(0.0, ny - 1)
+    flat = i.mul_(ny).add_(j).long()
+    return h.reshape(-1).index_select(0, flat.reshape(-1)).view(flat.shape)
 
 
 def ground_z(
@@ -76,8 +83,20 @@ def ground_z(
     "paper": z* = max over footprint cells of h - min_p (R p)_z  (Eq. zground).
     "per_cell": z* = max_p (h(cell(p)) - (R p)_z), the lowest drop that clears every cell.
     """
-    under = cell_heights(h, points_rot[..., :2] + xy[:, None, :], cell)  # (B, N)
+    return ground_z_planes(h, points_rot.transpose(1, 2), xy, cell, rule, lowest)
+
+
+def ground_z_planes(
+    h: torch.Tensor,
+    rotated: torch.Tensor,
+    xy: torch.Tensor,
+    cell: float,
+    rule: Literal["paper", "per_cell"] = "paper",
+    lowest: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """ground_z with the points as coordinate planes: rotated (B, 3, N)."""
+    under = cell_heights_xy(h, rotated[:, 0] + xy[:, :1], rotated[:, 1] + xy[:, 1:2], cell)  # (B, N)
     if rule == "paper":
-        low = points_rot[..., 2].amin(dim=1) if lowest is None else lowest
+        low = rotated[:, 2].amin(dim=1) if lowest is None else lowest
         return under.amax(dim=1) - low
-    return (under - points_rot[..., 2]).amax(dim=1)
+    return (under - rotated[:, 2]).amax(dim=1)

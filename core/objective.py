@@ -22,7 +22,7 @@ import torch
 
 from core.config import DensepackConfig
 from core.geometry import axis_angle_to_matrix
-from core.heightmap import cell_heights, ground_z
+from core.heightmap import cell_heights_xy, ground_z_planes
 from core.scene import FOOTPRINT_HULL_POINTS, ContainerState, PlanningBody
 
 #: directions in the xy plane along which the stability rule checks the support region
@@ -72,6 +72,12 @@ def stability_on(config: DensepackConfig) -> bool:
     return o.weights.stability > 0 or o.stability_required
 
 
+def stability_directions(device: str | torch.device = "cpu") -> torch.Tensor:
+    """(K, 2) unit xy directions along which the stability rule checks the support region."""
+    angles = torch.arange(STABILITY_DIRECTIONS, device=device) * (2 * math.pi / STABILITY_DIRECTIONS)
+    return torch.stack([torch.cos(angles), torch.sin(angles)], dim=1)
+
+
 def support_shortfall(
     hull: torch.Tensor,
     centroid: torch.Tensor,
@@ -80,18 +86,28 @@ def support_shortfall(
     directions: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """(B,) metres the centroids (B, 3) fall short of lying `stability_margin` inside the support
-    points of the hull (B, V, 3) on `heightmap`, summed over the directions (2, K) (see
+    points of the hull (B, V, 3) on `heightmap`, summed over the directions (K, 2) (see
     Objective._unsupported)."""
+    return support_shortfall_planes(hull.transpose(1, 2), centroid, heightmap, config, directions)
+
+
+def support_shortfall_planes(
+    hull: torch.Tensor,
+    centroid: torch.Tensor,
+    heightmap: torch.Tensor,
+    config: DensepackConfig,
+    directions: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """support_shortfall with the hull as coordinate planes: (B, 3, V)."""
     o = config.objective
     if directions is None:
-        angles = torch.arange(STABILITY_DIRECTIONS, device=hull.device) * (2 * math.pi / STABILITY_DIRECTIONS)
-        directions = torch.stack([torch.cos(angles), torch.sin(angles)])
-    under = cell_heights(heightmap, hull[..., :2], config.heightmap.cell)
-    gap = hull[..., 2] - under
+        directions = stability_directions(hull.device)
+    under = cell_heights_xy(heightmap, hull[:, 0], hull[:, 1], config.heightmap.cell)
+    gap = hull[:, 2] - under
     touching = gap < gap.amin(dim=1, keepdim=True) + o.stability_contact
-    reach = (hull[..., :2] - centroid[:, None, :2]) @ directions  # (B, V, K)
-    reach = torch.where(touching[..., None], reach, torch.full_like(reach, -1.0))
-    return torch.relu(o.stability_margin - reach.amax(dim=1)).sum(dim=1)
+    reach = directions @ (hull[:, :2] - centroid[:, :2, None])  # (B, K, V)
+    reach.masked_fill_(~touching[:, None, :], -1.0)
+    return torch.relu(o.stability_margin - reach.amax(dim=2)).sum(dim=1)
 
 
 class Objective:
@@ -116,8 +132,7 @@ class Objective:
         self.W, self.D, self.H = c.inner
         self.height_limit = c.height_limit
         self.wall_clearance = config.objective.wall_clearance
-        angles = torch.arange(STABILITY_DIRECTIONS, device=device) * (2 * math.pi / STABILITY_DIRECTIONS)
-        self._directions = torch.stack([torch.cos(angles), torch.sin(angles)])  # (2, K)
+        self._directions = stability_directions(device)
         self.diag = math.sqrt(self.W**2 + self.D**2 + self.H**2)
         self.volume_norm = self.W * self.D * self.H
         o = config.objective
@@ -132,22 +147,29 @@ class Objective:
         self.rule = config.heightmap.grounding
         self.frontier_on = state.occupancy < o.frontier_gate
 
-        # All moving points in one (N, 3) block so a candidate batch is one matrix product.
+        # All moving points in one (3, N) block so a candidate batch is one matrix product; the
+        # moved points are (B, 3, N) coordinate planes, so every per-coordinate step runs on
+        # contiguous rows. Gripper leaves come first: the collision leaves (gripper + object) and
+        # the grounding footprint (object leaves + the most extreme hull points) are then each
+        # one slice.
         g = config.geometry
         self.overhead = _t(state.overhead, device) if g.insertion_check and state.overhead is not None else None
         self.insertion_cell, self.insertion_tolerance = g.insertion_cell, g.insertion_tolerance
         surface = body.surface if self.overhead is not None else np.zeros((0, 3))
-        parts = [body.obj_centers, body.grip_centers, body.obj_hull, body.grip_hull, surface]
+        parts = [body.grip_centers, body.obj_centers, body.obj_hull, body.grip_hull, surface]
         bounds = np.cumsum([0] + [len(p) for p in parts])
-        self._slices = [slice(int(bounds[i]), int(bounds[i + 1])) for i in range(len(parts))]
-        self.points = _t(np.concatenate(parts, axis=0), device)
-        self.obj_r = _t(body.obj_radii, device)
-        self.grip_r = _t(body.grip_radii, device)
+        self._grip, self._obj, self._hull, self._corners, self._surface = (
+            slice(int(bounds[i]), int(bounds[i + 1])) for i in range(len(parts))
+        )
+        self._leaves = slice(self._grip.start, self._obj.stop)
+        self._footprint = slice(self._obj.start, min(self._hull.start + FOOTPRINT_HULL_POINTS, self._hull.stop))
+        self.points = _t(np.concatenate(parts, axis=0).T.copy(), device)  # (3, N)
         self.n_grip = len(body.grip_centers)
-        self.leaf_r = torch.cat([self.obj_r, self.grip_r])
-        self._below_rim = torch.tensor([0.0, 0.0, 1e-6], device=device)
-        self.hull_margin = torch.full((1,), body.hull_margin, device=device)
-        self.edges = torch.as_tensor(body.grip_edges, dtype=torch.long, device=device)
+        self.leaf_r = _t(np.r_[body.grip_radii, body.obj_radii], device)
+        self._below_rim = torch.tensor([0.0, 0.0, 1e-6], device=device)[:, None]
+        self.hull_margin = body.hull_margin
+        edges = torch.as_tensor(body.grip_edges, dtype=torch.long, device=device).reshape(-1, 2)
+        self._edge_a, self._edge_b = edges[:, 0].contiguous(), edges[:, 1].contiguous()
         self.obj_mean = _t(body.obj_centers.mean(axis=0), device)
         self.approach = _t(body.approach, device)
         self.gap_field = body.gap_field
@@ -161,30 +183,25 @@ class Objective:
             self.ck_mean = _t(ck.mean(axis=0), device)
             n = min(o.packing_gap_samples, len(ck))
             pick = np.random.default_rng(0).choice(len(ck), size=n, replace=False)
-            self.ck_sample = _t(ck[pick], device)
+            self.ck_sample = _t(ck[pick].T.copy(), device)  # (3, M)
 
     # -- pose ------------------------------------------------------------------------------------
 
     def _moving(
         self, x: torch.Tensor, z: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Rotations (B, 3, 3), ws translations (B, 3), moved points (B, N, 3).
+        """Rotations (B, 3, 3), ws translations (B, 3), moved points as planes (B, 3, N).
 
         z: (B,) heights from elsewhere (the HM baseline's own grounding); None grounds here.
         """
         R = axis_angle_to_matrix(x[:, 2:5])
-        B = len(x)
-        rotated = (self.points @ R.transpose(1, 2).permute(1, 0, 2).reshape(3, 3 * B)).view(-1, B, 3)
-        rotated = rotated.transpose(0, 1)  # (B, N, 3), rotated about the object origin
+        rotated = R @ self.points  # (B, 3, N), rotated about the object origin
         if z is None:
             # footprint: leaf centres and the most extreme hull points; lowest point: whole hull
-            o, h = self._slices[0], self._slices[2]
-            few = slice(h.start, min(h.start + FOOTPRINT_HULL_POINTS, h.stop))
-            ground = torch.cat([rotated[:, o], rotated[:, few]], dim=1)
-            lowest = rotated[:, h, 2].amin(dim=1)
-            z = ground_z(self.heightmap, ground, x[:, :2], self.cell, self.rule, lowest)
+            lowest = rotated[:, 2, self._hull].amin(dim=1)
+            z = ground_z_planes(self.heightmap, rotated[:, :, self._footprint], x[:, :2], self.cell, self.rule, lowest)
         t = torch.cat([x[:, :2], z[:, None]], dim=1)
-        return R, t, rotated + t[:, None, :]
+        return R, t, rotated.add_(t[:, :, None])
 
     def poses(self, x: torch.Tensor, z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """x: (B, 5) -> rotations (B, 3, 3) and translations (B, 3) of T_ws_obj."""
@@ -208,21 +225,22 @@ class Objective:
         if z is not None:
             z = z.to(device=self.device, dtype=torch.float32)
         R, t, moved = self._moving(x, z)
-        so, sg, sh, sv, ss = self._slices
-        hull = moved[:, sh]  # object hull vertices in ws
+        hull = moved[:, :, self._hull]  # object hull vertices in ws, (B, 3, V)
         zero = torch.zeros(len(x), device=self.device)
         terms: dict[str, torch.Tensor] = {}
 
         # packing quality, object only; extremes come exactly from the hull vertices
         mean_o = R @ self.obj_mean + t
-        o_lo, o_hi = hull.amin(dim=1), hull.amax(dim=1)
+        o_lo, o_hi = hull.amin(dim=2), hull.amax(dim=2)
         if self.has_container:
             lo = torch.minimum(o_lo, self.ck_lo)
             hi = torch.maximum(o_hi, self.ck_hi)
             terms["centroid"] = (mean_o - self.ck_mean).norm(dim=-1) / self.diag
             # container samples in each candidate's object frame: R^T (q - t)
-            local = self.ck_sample @ R - (t[:, None, :] @ R)
-            terms["packing_gap"] = self.gap_field.query(local).mean(dim=1) / self.diag
+            Rt = R.transpose(1, 2)
+            local = (Rt @ self.ck_sample).sub_(Rt @ t[:, :, None])  # (B, 3, M)
+            gap = self.gap_field.query_xyz(local[:, 0], local[:, 1], local[:, 2])
+            terms["packing_gap"] = gap.mean(dim=1) / self.diag
         else:
             lo, hi = o_lo, o_hi
             terms["centroid"] = zero
@@ -236,18 +254,18 @@ class Objective:
             terms["frontier"] = zero
 
         # feasibility: collision on object + gripper leaves, bounds on their exact corners
-        leaves = moved[:, so.start : sg.stop]
-        pen = torch.relu(self.leaf_r - self.field.query(leaves))  # (B, No + Ng)
+        leaves = moved[:, :, self._leaves]
+        pen = torch.relu(self.leaf_r - self.field.query_xyz(leaves[:, 0], leaves[:, 1], leaves[:, 2]))  # (B, Ng + No)
         if self.overhead is not None:
             # straight-down insertion: a part ending below something of C_k beside it scrapes it
-            surface = moved[:, ss]
-            over_part = cell_heights(self.overhead, surface[..., :2], self.insertion_cell) - surface[..., 2]
-            pen = torch.cat([pen, torch.relu(over_part - self.insertion_tolerance)], dim=1)
+            surface = moved[:, :, self._surface]
+            over_part = cell_heights_xy(self.overhead, surface[:, 0], surface[:, 1], self.insertion_cell)
+            over_part.sub_(surface[:, 2]).sub_(self.insertion_tolerance).relu_()
+            pen = torch.cat([pen, over_part], dim=1)
         over = self._overflow(hull, self.hull_margin, object_part=True)
         if self.n_grip:
-            over = torch.cat(
-                [over, self._overflow(self._rim_points(moved[:, sv]), zero[:, None], object_part=False)], 1
-            )
+            rim = self._rim_points(moved[:, :, self._corners])
+            over = torch.cat([over, self._overflow(rim, 0.0, object_part=False)], 1)
         terms["collision"] = pen.sum(dim=1) / self.unit
         terms["bounds"] = over.sum(dim=1) / self.unit
 
@@ -279,30 +297,31 @@ class Objective:
         at least the margin beyond it; the shortfall is summed over STABILITY_DIRECTIONS."""
         if not stability_on(self.config):
             return torch.zeros(len(hull), device=hull.device)
-        return support_shortfall(hull, centroid, self.heightmap, self.config, self._directions)
+        return support_shortfall_planes(hull, centroid, self.heightmap, self.config, self._directions)
 
     def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
-        """Gripper corners (B, V, 3) plus, per edge, the point where it crosses the rim plane.
+        """Gripper corners (B, 3, V) plus, per edge, the point where it crosses the rim plane.
 
         An edge that does not cross contributes its first corner again, so the set stays exact
         for the rim rule: the part of a convex piece below the rim is the hull of these points.
         """
-        a, b = corners[:, self.edges[:, 0]], corners[:, self.edges[:, 1]]
-        dz = b[..., 2] - a[..., 2]
-        s = ((self.H - a[..., 2]) / torch.where(dz.abs() < 1e-9, torch.ones_like(dz), dz)).clamp(0.0, 1.0)
-        crossing = (a[..., 2] - self.H) * (b[..., 2] - self.H) < 0
-        s = torch.where(crossing, s, torch.zeros_like(s))
+        a, b = corners.index_select(2, self._edge_a), corners.index_select(2, self._edge_b)
+        za, zb = a[:, 2], b[:, 2]
+        dz = zb - za
+        s = ((self.H - za) / torch.where(dz.abs() < 1e-9, torch.ones_like(dz), dz)).clamp_(0.0, 1.0)
+        crossing = (za - self.H) * (zb - self.H) < 0
+        s = s.masked_fill_(~crossing, 0.0)
         # nudge crossing points just below the rim so the rule counts them
-        p = a + s[..., None] * (b - a) - self._below_rim
-        return torch.cat([corners, p], dim=1)
+        p = a + s[:, None, :] * (b - a) - self._below_rim
+        return torch.cat([corners, p], dim=2)
 
-    def _overflow(self, p: torch.Tensor, r: torch.Tensor, *, object_part: bool) -> torch.Tensor:
+    def _overflow(self, p: torch.Tensor, r: float, *, object_part: bool) -> torch.Tensor:
         """Per-point summed overflow (B, N) of spheres (points when r = 0) beyond the container.
 
-        The object stays inside at all heights (and below the height limit); the gripper only
-        while below the rim, and never below the floor.
+        p: (B, 3, N) planes. The object stays inside at all heights (and below the height
+        limit); the gripper only while below the rim, and never below the floor.
         """
-        x, y, z = p.unbind(-1)
+        x, y, z = p.unbind(1)
         r_side = r + self.wall_clearance
         side = (
             torch.relu(r_side - x)
