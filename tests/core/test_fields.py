@@ -1,0 +1,55 @@
+"""The distance fields behind collision and the packing gap, against exact distances."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from core.fields import FAR, sphere_distance_field
+
+CELL = 0.0025
+CENTRE = np.array([0.05, 0.04, 0.03])
+RADIUS = 0.01
+LO, HI = np.zeros(3), np.array([0.1, 0.08, 0.06])
+
+
+def _exact(p: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(p - CENTRE, axis=-1) - RADIUS
+
+
+def _points_inside(n: int, seed: int = 0) -> np.ndarray:
+    p = np.random.default_rng(seed).uniform(LO, HI, size=(n, 3))
+    return p[np.linalg.norm(p - CENTRE, axis=1) > 0.006]  # first order needs some distance to the centre
+
+
+def test_one_sphere_is_read_to_first_order_and_never_with_more_clearance_than_there_is():
+    field = sphere_distance_field(CENTRE[None], np.array([RADIUS]), LO, HI, CELL, cutoff=0.2)
+    p = _points_inside(4000)
+    got = field.query(torch.tensor(p, dtype=torch.float32)).numpy()
+    err = _exact(p) - got
+    # |p - c| is convex, so the tangent plane from the cell centre lies below it
+    assert err.min() > -2e-6
+    assert np.median(err) < 5e-5 and err.max() < 6e-4
+    # the same reading with the coordinates as separate planes (the planner's layout)
+    t = torch.tensor(p.T.copy(), dtype=torch.float32)
+    assert torch.equal(field.query_xyz(t[0], t[1], t[2]), torch.tensor(got))
+
+
+def test_a_far_field_reports_far_beyond_its_box():
+    field = sphere_distance_field(CENTRE[None], np.array([RADIUS]), LO, HI, CELL, cutoff=0.2)
+    outside = torch.tensor([[-0.02, 0.04, 0.03], [0.05, 0.2, 0.03], [0.05, 0.04, -0.5]], dtype=torch.float32)
+    assert torch.allclose(field.query(outside), torch.full((3,), FAR))
+
+
+def test_an_extended_field_adds_the_distance_to_its_box():
+    field = sphere_distance_field(CENTRE[None], np.array([RADIUS]), LO, HI, CELL, cutoff=0.2, outside="extend")
+    p = _points_inside(2000, seed=1)
+    inside = field.query(torch.tensor(p, dtype=torch.float32)).numpy()
+    assert np.abs(_exact(p) - inside).max() < 6e-4
+    # 3 cm beyond the +x face, level with a row of cell centres: the value at the centre of the
+    # edge cell it clamps to, plus its 3 cm to the box
+    q = np.array([[HI[0] + 0.03, CENTRE[1] + 0.5 * CELL, CENTRE[2] + 0.5 * CELL]])
+    edge_centre = np.array([[HI[0] - 0.5 * CELL, q[0, 1], q[0, 2]]])
+    want = _exact(edge_centre)[0] + 0.03
+    got = float(field.query(torch.tensor(q, dtype=torch.float32))[0])
+    assert abs(got - want) < 1e-5
