@@ -48,16 +48,11 @@ def floor_occupancy(h: np.ndarray, threshold: float = 0.005) -> float:
     return float((h > threshold).mean())
 
 
-def cell_heights(h: torch.Tensor, xy: torch.Tensor, cell: float) -> torch.Tensor:
+def cell_heights_xy(h: torch.Tensor, x: torch.Tensor, y: torch.Tensor, cell: float) -> torch.Tensor:
     """Heightmap value under each point; points beyond the planform read the nearest edge cell.
 
-    h: (nx, ny); xy: (..., 2) in ws, metres -> (...) heights, metres.
+    h: (nx, ny); x, y: (...) ws coordinates, metres (coordinate planes) -> (...) heights, metres.
     """
-    return cell_heights_xy(h, xy[..., 0], xy[..., 1], cell)
-
-
-def cell_heights_xy(h: torch.Tensor, x: torch.Tensor, y: torch.Tensor, cell: float) -> torch.Tensor:
-    """cell_heights with the coordinates as separate (...) tensors (the planner's layout)."""
     nx, ny = h.shape
     # float index arithmetic and index_select: several times faster than long tensors and h[i, j]
     i = (x / cell).floor_().clamp_(0.0, nx - 1)
@@ -68,7 +63,7 @@ def cell_heights_xy(h: torch.Tensor, x: torch.Tensor, y: torch.Tensor, cell: flo
 
 def ground_z(
     h: torch.Tensor,
-    points_rot: torch.Tensor,
+    rotated: torch.Tensor,
     xy: torch.Tensor,
     cell: float,
     rule: Literal["paper", "per_cell"] = "paper",
@@ -76,25 +71,13 @@ def ground_z(
 ) -> torch.Tensor:
     """Height z* that drops rotated objects onto the heightmap.
 
-    h: (nx, ny) heightmap; points_rot: (B, N, 3) object points rotated about the object origin
-    (not yet translated); xy: (B, 2) candidate origins in ws -> (B,) z*, metres.
+    h: (nx, ny) heightmap; rotated: (B, 3, N) object points rotated about the object origin (not
+    yet translated), as coordinate planes; xy: (B, 2) candidate origins in ws -> (B,) z*, metres.
     lowest: (B,) the rotated object's lowest z when it is known from a fuller point set.
 
     "paper": z* = max over footprint cells of h - min_p (R p)_z  (Eq. zground).
     "per_cell": z* = max_p (h(cell(p)) - (R p)_z), the lowest drop that clears every cell.
     """
-    return ground_z_planes(h, points_rot.transpose(1, 2), xy, cell, rule, lowest)
-
-
-def ground_z_planes(
-    h: torch.Tensor,
-    rotated: torch.Tensor,
-    xy: torch.Tensor,
-    cell: float,
-    rule: Literal["paper", "per_cell"] = "paper",
-    lowest: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """ground_z with the points as coordinate planes: rotated (B, 3, N)."""
     under = cell_heights_xy(h, rotated[:, 0] + xy[:, :1], rotated[:, 1] + xy[:, 1:2], cell)  # (B, N)
     if rule == "paper":
         low = rotated[:, 2].amin(dim=1) if lowest is None else lowest

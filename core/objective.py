@@ -22,7 +22,7 @@ import torch
 
 from core.config import DensepackConfig
 from core.geometry import axis_angle_to_matrix
-from core.heightmap import cell_heights_xy, ground_z_planes
+from core.heightmap import cell_heights_xy, ground_z
 from core.scene import FOOTPRINT_HULL_POINTS, ContainerState, PlanningBody
 
 #: directions in the xy plane along which the stability rule checks the support region
@@ -86,19 +86,8 @@ def support_shortfall(
     directions: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """(B,) metres the centroids (B, 3) fall short of lying `stability_margin` inside the support
-    points of the hull (B, V, 3) on `heightmap`, summed over the directions (K, 2) (see
-    Objective._unsupported)."""
-    return support_shortfall_planes(hull.transpose(1, 2), centroid, heightmap, config, directions)
-
-
-def support_shortfall_planes(
-    hull: torch.Tensor,
-    centroid: torch.Tensor,
-    heightmap: torch.Tensor,
-    config: DensepackConfig,
-    directions: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """support_shortfall with the hull as coordinate planes: (B, 3, V)."""
+    points of the hull (B, 3, V coordinate planes) on `heightmap`, summed over the directions
+    (K, 2) (see Objective._unsupported)."""
     o = config.objective
     if directions is None:
         directions = stability_directions(hull.device)
@@ -199,7 +188,7 @@ class Objective:
         if z is None:
             # footprint: leaf centres and the most extreme hull points; lowest point: whole hull
             lowest = rotated[:, 2, self._hull].amin(dim=1)
-            z = ground_z_planes(self.heightmap, rotated[:, :, self._footprint], x[:, :2], self.cell, self.rule, lowest)
+            z = ground_z(self.heightmap, rotated[:, :, self._footprint], x[:, :2], self.cell, self.rule, lowest)
         t = torch.cat([x[:, :2], z[:, None]], dim=1)
         return R, t, rotated.add_(t[:, :, None])
 
@@ -297,7 +286,7 @@ class Objective:
         at least the margin beyond it; the shortfall is summed over STABILITY_DIRECTIONS."""
         if not stability_on(self.config):
             return torch.zeros(len(hull), device=hull.device)
-        return support_shortfall_planes(hull, centroid, self.heightmap, self.config, self._directions)
+        return support_shortfall(hull, centroid, self.heightmap, self.config, self._directions)
 
     def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
         """Gripper corners (B, 3, V) plus, per edge, the point where it crosses the rim plane.

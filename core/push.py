@@ -81,7 +81,7 @@ def slide_distance(
         hull_t = torch.as_tensor(hull, dtype=torch.float32, device=dev)[None] + shift
         centroid = torch.as_tensor(transform_points(T, body.obj_centers).mean(axis=0), dtype=torch.float32, device=dev)
         h = torch.as_tensor(state.heightmap, dtype=torch.float32, device=dev)
-        short = support_shortfall(hull_t, centroid[None] + shift[:, 0], h, config).cpu().numpy()
+        short = support_shortfall(hull_t.transpose(1, 2), centroid[None] + shift[:, 0], h, config).cpu().numpy()
         if short[0] <= tol:
             blocked |= short > tol
     first = int(np.argmax(blocked)) if blocked.any() else len(steps)
@@ -111,7 +111,7 @@ def _settle(body: PlanningBody, T: np.ndarray, state: ContainerState, config: De
     rotated = torch.as_tensor(np.r_[body.obj_hull, body.obj_centers] @ T[:3, :3].T, dtype=torch.float32)
     z = ground_z(
         torch.as_tensor(state.heightmap, dtype=torch.float32),
-        rotated[None],
+        rotated.T[None],
         torch.as_tensor(T[None, :2, 3], dtype=torch.float32),
         config.heightmap.cell,
         "per_cell",

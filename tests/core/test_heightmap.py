@@ -40,7 +40,7 @@ class TestGroundZ:
     def test_flat_box_rests_exactly_on_the_highest_support(self, scene):
         obj = torch.as_tensor(box_cloud((-0.02, -0.02, 0.0), (0.02, 0.02, 0.02), seed=2), dtype=torch.float32)
         xy = torch.tensor([[0.04, 0.05], [0.12, 0.05], [0.08, 0.05], [0.1, 0.2]])
-        z = ground_z(scene, obj[None].expand(4, -1, -1), xy, CELL)
+        z = ground_z(scene, obj.T[None].expand(4, -1, -1), xy, CELL)
         # on the low slab, on the high slab, straddling both (highest wins), on the floor
         assert z.tolist() == pytest.approx([0.03, 0.05, 0.05, 0.0], abs=1e-6)
 
@@ -53,7 +53,7 @@ class TestGroundZ:
         R = axis_angle_to_matrix(theta)
         rot = obj @ R.transpose(1, 2)
         xy = torch.as_tensor(rng.uniform([0.03, 0.03], [0.12, 0.27], size=(B, 2)), dtype=torch.float32)
-        z = ground_z(scene, rot, xy, CELL, rule)
+        z = ground_z(scene, rot.transpose(1, 2), xy, CELL, rule)
         placed = rot + torch.cat([xy, z[:, None]], 1)[:, None, :]
         i = (placed[..., 0] / CELL).long().clamp(0, 30)
         j = (placed[..., 1] / CELL).long().clamp(0, 60)
