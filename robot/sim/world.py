@@ -158,7 +158,10 @@ class SimWorld:
             parentFramePosition=[0, 0, 0],
             childFramePosition=[0, 0, 0],
         )
-        self.p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=200)
+        # erp 0.8: the gear also pulls the positions back into mirror, as the hand's rack does; at
+        # 0.1 they drifted 1.4 mm apart while holding, and a part released near one jaw stayed
+        # pinched (the support: fingers stalled at 39.4 and 37.9 mm of 40, then lifted with the hand)
+        self.p.changeConstraint(gear, gearRatio=-1, erp=0.8, maxForce=200)
         self.hold_arm(HOME_Q)
         self.hold_fingers(config.gripper.max_opening, config.gripper.grasp_force)
 

@@ -60,3 +60,16 @@ def test_optimized_episode_in_physics_succeeds_end_to_end(printed, oracle_config
         assert len(p.pushes) == 2
     assert any(q["reason"] == "pushed" and q["distance"] > 0.005 for p in result.placements for q in p.pushes)
     assert np.isfinite([p.sim_seconds for p in result.placements]).all()
+
+
+def test_a_part_released_close_to_one_jaw_is_let_go(printed, oracle_config):
+    """Oracle seed 5 releases the support (a 76 mm grasp in the 80 mm opening) 1.1 mm off the
+    jaws' centre. With the fingers' gear correcting position drift weakly (erp 0.1) they had
+    drifted 1.4 mm out of mirror while holding; opening, both stalled pressing the plate, the
+    retract carried it 42 mm up and it fell 11 deg askew and 20 mm off the wall. Kept mirrored,
+    the hand lets go: the plate stays square and the push sets it flush."""
+    p = run_physics_episode(printed, ["support"], oracle_config, seed=5).placements[0]
+    assert p.failure is None
+    turn = (np.degrees(p.final_rpy[2] - p.planned_rpy[2]) + 90.0) % 180.0 - 90.0  # the plate turns onto itself by 180
+    assert abs(turn) < 2.0
+    assert p.final_xyz[0] < 0.042  # metres: its centre when flush against the -x wall is at 38-39 mm
