@@ -157,6 +157,7 @@ class Objective:
         self.leaf_r = _t(np.r_[body.grip_radii, body.obj_radii], device)
         self._below_rim = torch.tensor([0.0, 0.0, 1e-6], device=device)[:, None]
         self.hull_margin = body.hull_margin
+        self.cloud = _t(body.obj_tree.points.T.copy(), device)  # (3, Nc) the whole object cloud
         edges = torch.as_tensor(body.grip_edges, dtype=torch.long, device=device).reshape(-1, 2)
         self._edge_a, self._edge_b = edges[:, 0].contiguous(), edges[:, 1].contiguous()
         self.obj_mean = _t(body.obj_centers.mean(axis=0), device)
@@ -191,6 +192,19 @@ class Objective:
             z = ground_z(self.heightmap, rotated[:, :, self._footprint], x[:, :2], self.cell, self.rule, lowest)
         t = torch.cat([x[:, :2], z[:, None]], dim=1)
         return R, t, rotated.add_(t[:, :, None])
+
+    def exact_z(self, x: torch.Tensor) -> torch.Tensor:
+        """Grounded z* (B,) with the lowest point taken over the whole object cloud.
+
+        The search reads the lowest point from the hull subset, which may sit up to `hull_margin`
+        above the true one; a chosen pose is lifted by the difference so that it does not dip into
+        what it rests on (a tilted banana went 1.3 mm into the floor and did not count as packed).
+        """
+        x = x.to(device=self.device, dtype=torch.float32)
+        R, t, moved = self._moving(x)
+        subset_low = moved[:, 2, self._hull].amin(dim=1)
+        full_low = (R @ self.cloud)[:, 2].amin(dim=1) + t[:, 2]
+        return t[:, 2] + (subset_low - full_low).clamp(min=0.0)
 
     def poses(self, x: torch.Tensor, z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """x: (B, 5) -> rotations (B, 3, 3) and translations (B, 3) of T_ws_obj."""

@@ -223,11 +223,12 @@ def finish(
 ) -> PlanResult:
     """Score the chosen x once more and package it, with its feasibility judged by the tolerances.
 
-    z: a fixed height (the HM baseline's); None grounds x on the heightmap.
+    z: a fixed height (the HM baseline's); None grounds x on the heightmap, with the lowest point
+    taken over the whole cloud (`Objective.exact_z`).
     """
     xt = torch.as_tensor(np.asarray(x, dtype=np.float32)[None])  # the same float32 the search scored
-    zt = None if z is None else torch.tensor([z], dtype=torch.float32)
     with torch.inference_mode():
+        zt = objective.exact_z(xt) if z is None else torch.tensor([z], dtype=torch.float32)
         ev = objective.evaluate(xt, zt)
     terms = objective.weighted_terms(ev)
     return PlanResult(

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from core.objective import TERMS, Evaluation, Objective
-from core.planner import plan_cma, search_scale
+from core.planner import finish, plan_cma, search_scale
 from core.scene import build_body, build_container_state
 
 
@@ -26,6 +26,9 @@ class ToyObjective:
 
     def pose_matrices(self, x, z=None):
         return np.tile(np.eye(4), (len(x), 1, 1))
+
+    def exact_z(self, x):
+        return torch.zeros(len(x))
 
     def is_feasible(self, ev):
         return ev.feasible(self.config.objective.feasible_tolerance, None)
@@ -73,3 +76,25 @@ def test_first_object_lands_upright_inside_and_near_the_origin(printed, config):
     assert pts[0].min() < 0.03 and pts[1].min() < 0.03
     assert set(res.terms) == set(TERMS)
     assert res.terms["orientation_cone"] == 0
+
+
+def test_a_chosen_tilted_pose_rests_on_its_lowest_point(ycb, config):
+    # the banana tilted as the YCB run chose it: the search's hull subset misses its lowest point
+    obj = ycb["banana"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    objective = Objective(build_body(obj, config), state, config)
+    x = np.array([0.059, 0.3048, 0.0494, -0.0741, -1.2861])
+    xt = torch.as_tensor(x[None], dtype=torch.float32)
+
+    def lowest(T):
+        return float((T[:3, :3] @ obj.cloud.T + T[:3, 3:4])[2].min())
+
+    with torch.inference_mode():
+        searched = objective.pose_matrices(xt)[0]
+    assert lowest(searched) < -0.001  # what the batched grounding alone gives: 1 mm into the floor
+    res = finish(objective, obj.id, "cma", x, 0.0, 1, 1)
+    assert lowest(res.T_ws_obj) == pytest.approx(0.0, abs=1e-4)
+    assert res.z == pytest.approx(res.T_ws_obj[2, 3])
+    assert np.allclose(res.T_ws_obj[:3], searched[:3] + np.c_[np.zeros((3, 3)), [0, 0, res.z - searched[2, 3]]])
+    assert 0 < res.z - searched[2, 3] <= objective.hull_margin  # lifted, by no more than the subset can miss
+    assert res.max_penetration == 0 and res.max_overflow == 0
