@@ -37,6 +37,13 @@ WRIST_WEIGHT = 0.1
 MAX_JOINT_STEP = 0.2
 #: IK is solved every this many sensor ticks; joint targets are interpolated in between
 IK_STRIDE = 2
+#: a line's joint targets ask no joint for more than this fraction of its velocity limit; where
+#: they would (near the shoulder singularity, joint 2 at 0, joints 1 and 3 swing oppositely to
+#: hold the tcp), the line slows down, its speed changing by at most LINE_SPEED_RAMP of the
+#: planned speed per IK point. Untimed, joint 1 was asked for 3.2x its limit, lagged, then stopped
+#: short of joint 3: the tcp lurched at 63 m/s^2 and the held duck tripped the force guard
+LINE_JOINT_SPEED = 0.5
+LINE_SPEED_RAMP = 0.05
 #: settle: after the last waypoint, wait at most this long for the tcp to arrive
 SETTLE_SECONDS = 1.0
 #: bounded least-squares IK: metres a radian of rotation error counts as, the pull toward the
@@ -228,9 +235,13 @@ class SimArm(Device):
 
     def _line_path(self, line: list[np.ndarray], q: np.ndarray, T_goal: np.ndarray) -> list[np.ndarray]:
         """Joint targets, one per tick, along `line` from configuration q, IK'd every IK_STRIDE
-        ticks; UnreachablePoseError where the line leaves the joint limits or would need a jump."""
+        ticks, slower than planned where a joint would exceed LINE_JOINT_SPEED of its limit;
+        UnreachablePoseError where the line leaves the joint limits or would need a jump."""
         assert self.kin is not None
-        path: list[np.ndarray] = []
+        q0 = q
+        solutions: list[np.ndarray] = []
+        ticks: list[int] = []  # the line's ticks from the previous IK point to this one
+        done = 0
         for i in range(IK_STRIDE - 1, len(line) + IK_STRIDE - 1, IK_STRIDE):
             T = line[min(i, len(line) - 1)]
             sol = self.kin.ik(T, q, bounded=True)
@@ -242,8 +253,27 @@ class SimArm(Device):
                     f"{self.name}: tcp position {np.round(T[:3, 3], 3).tolist()} on the line to "
                     f"{np.round(T_goal[:3, 3], 3).tolist()} has no IK solution within the joint limits"
                 )
-            steps = min(i, len(line) - 1) + 1 - len(path)
-            path.extend(q + (sol - q) * (k + 1) / steps for k in range(steps))
+            solutions.append(sol)
+            ticks.append(min(i, len(line) - 1) + 1 - done)
+            done += ticks[-1]
+            q = sol
+        return self._timed(q0, solutions, np.asarray(ticks))
+
+    def _timed(self, q: np.ndarray, solutions: list[np.ndarray], ticks: np.ndarray) -> list[np.ndarray]:
+        """Joint targets, one per tick, through `solutions` from q: the planned `ticks` between
+        them (N,), stretched where a joint would run faster than LINE_JOINT_SPEED of its limit,
+        the speed ramping into and out of each slow stretch."""
+        tick = self.world.steps_per_sample * self.world.dt
+        steps = np.abs(np.diff(np.stack([q, *solutions]), axis=0))  # (N, 7) rad
+        needed = (steps / (LINE_JOINT_SPEED * self.world.q_velocity)).max(axis=1) / tick
+        speed = np.minimum(1.0, ticks / np.maximum(needed, 1e-12))  # fraction of the planned speed
+        for order in (slice(None), slice(None, None, -1)):  # forward, then backward: bounded ramps
+            s = speed[order]
+            for j in range(1, len(s)):
+                s[j] = min(s[j], s[j - 1] + LINE_SPEED_RAMP)
+        path: list[np.ndarray] = []
+        for sol, n in zip(solutions, np.ceil(ticks / speed - 1e-9).astype(int), strict=True):
+            path.extend(q + (sol - q) * (k + 1) / n for k in range(n))
             q = sol
         return path
 

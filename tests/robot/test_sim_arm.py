@@ -1,4 +1,5 @@
-"""The simulated arm's straight lines: IK within the joint limits where pybullet's own IK stalls."""
+"""The simulated arm's straight lines: IK within the joint limits where pybullet's own IK stalls,
+and joint speeds within the limits where the IK swings through the shoulder singularity."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from robot.base import UnreachablePoseError
-from robot.sim.drivers import IK_POSITION_TOL, MAX_JOINT_STEP, PandaKinematics, SimArm
+from robot.sim.drivers import IK_POSITION_TOL, LINE_JOINT_SPEED, MAX_JOINT_STEP, PandaKinematics, SimArm
 from robot.sim.world import SimWorld
 
 # Recorded in an episode (oracle seed 2, per-cell grounding): an L carried down to its goal near
@@ -19,6 +20,20 @@ T_START = [
     [0.0, 0.0, 0.0, 1.0],
 ]
 Z_GOAL = 0.11893
+
+# Recorded in an episode (oracle seed 7): duck_1 carried straight down above its goal with joint 2
+# near 0 (joints 1 and 3 turn about one axis) and the wrist at its limit; the IK swings joints 1
+# and 3 1.8 rad apart on the way. Full precision: rounded to 4 decimals, the line has no IK.
+Q_SINGULAR = [
+    0.33674307753111204,
+    -0.2807682707266051,
+    -0.23379751851250757,
+    -2.4228740809504354,
+    -0.07656328668201885,
+    2.147886612533698,
+    -2.955980055709792,
+]
+Z_SINGULAR_GOAL = 0.0713
 
 
 @pytest.fixture
@@ -45,8 +60,55 @@ def test_a_line_down_near_the_base_stays_within_the_joint_limits(arm, monkeypatc
     kin = arm.kin
     assert np.all(path >= kin.lower - 1e-9) and np.all(path <= kin.upper + 1e-9)
     assert np.abs(np.diff(np.r_[q0[None], path], axis=0)).max() < MAX_JOINT_STEP  # no jump
-    for i in range(0, len(path), 25):  # the hand follows the line at its fixed rotation
-        F = kin.fk(path[i])
-        assert np.linalg.norm(F[:3, 3] - line[i][:3, 3]) < 2e-3
+    a, d = start[:3, 3], goal[:3, 3] - start[:3, 3]
+    for q in path[::25]:  # the hand follows the line (slower where a joint would be too fast) at its fixed rotation
+        F = kin.fk(q)
+        assert np.linalg.norm(F[:3, 3] - a - d * np.clip((F[:3, 3] - a) @ d / (d @ d), 0, 1)) < 2e-3
         assert np.degrees(np.arccos(np.clip(F[:3, 2] @ goal[:3, 2], -1, 1))) < 0.5
     assert np.linalg.norm(kin.fk(path[-1])[:3, 3] - goal[:3, 3]) < IK_POSITION_TOL
+
+
+def _stand_at(arm: SimArm, q: list[float]) -> None:
+    world = arm.world
+    for j, v in zip(world.arm_joints, q, strict=True):
+        world.p.resetJointState(world.robot, j, v)
+    arm._q_cmd = np.asarray(q)
+    world.hold_arm(arm._q_cmd)
+
+
+def test_a_line_through_the_shoulder_singularity_keeps_every_joint_within_its_speed(arm):
+    q0 = np.asarray(Q_SINGULAR)
+    world = arm.world
+    start = arm.kin.fk(q0)
+    goal = start.copy()
+    goal[2, 3] = Z_SINGULAR_GOAL
+    line = arm._line(start, goal, 0.05)
+    path = np.asarray(arm._line_path(line, q0, goal))
+    tick = world.steps_per_sample * world.dt
+    speed = np.abs(np.diff(np.r_[q0[None], path], axis=0)).max(axis=0) / tick  # (7,) rad/s
+    assert abs(path[-1, 0] - q0[0]) > 1.0  # the swing this case is about: joint 1 turns over 1 rad
+    assert np.all(speed <= LINE_JOINT_SPEED * world.q_velocity + 1e-6)  # untimed: joint 1 at 3.2x its limit
+    assert np.linalg.norm(arm.kin.fk(path[-1])[:3, 3] - goal[:3, 3]) < IK_POSITION_TOL
+
+
+def test_a_carry_through_the_shoulder_singularity_does_not_lurch_the_held_object(arm, printed):
+    """Joints asked beyond their speed lag, then stop out of step: the tcp lurched at 63 m/s^2
+    (0.7 m/s in a 0.05 m/s move), 11 N on the 0.18 kg duck, and the 8 N guard stopped a carry
+    that touched nothing."""
+    world = arm.world
+    _stand_at(arm, Q_SINGULAR)
+    velocity = []
+
+    def sample() -> bool:
+        velocity.append(world.p.getLinkState(world.robot, world.tcp_link, computeLinkVelocity=True)[6])
+        return False
+
+    goal = world.tcp_pose()
+    goal[2, 3] = Z_SINGULAR_GOAL
+    assert arm.move_linear(goal, 0.05, sample).reached
+    tick = world.steps_per_sample * world.dt
+    v = np.asarray(velocity)  # (T, 3) m/s, base
+    acceleration = np.linalg.norm(np.diff(v, axis=0), axis=1).max() / tick  # m/s^2
+    assert np.linalg.norm(v, axis=1).max() < 0.06  # m/s: the line's own speed, no more
+    assert acceleration < 6.0
+    assert printed["duck_1"].mass * acceleration < world.config.execution.collision_force_threshold / 4
