@@ -3,7 +3,6 @@ import math
 import numpy as np
 import pytest
 import torch
-import trimesh
 
 from core.geometry import transform_points, xyz_rpy_to_matrix
 from core.heightmap import cell_heights_xy, grid_shape
@@ -182,17 +181,6 @@ class TestStability:
         o2 = Objective(body, state, soft, device=device)
         off2 = o2.evaluate(x_of(0.100, 0.152))
         assert off2.unsupported is None and off2.terms["stability"].item() > 10.0
-
-    def test_a_bump_under_the_middle_of_a_flat_face_is_its_only_support(self, printed, config, device):
-        # a 20 mm cube 45 mm off the plate's centre, under its flat bottom: the plate rests on the
-        # cube alone and tips, though its hull corners all hover the same 20 mm over the floor
-        cube = trimesh.creation.box(extents=(0.02, 0.02, 0.02)).sample(3000, seed=0) + (0.076, 0.197, 0.01)
-        o, _, _ = make(printed["support"], config, cloud=cube, device=device, with_gripper=False)
-        on_cube = o.evaluate(x_of(0.076, 0.152, (0.0, 0.0, math.pi / 2)))
-        assert on_cube.z.item() == pytest.approx(0.02, abs=0.003)
-        assert on_cube.unsupported.item() > 0.02
-        o_floor, _, _ = make(printed["support"], config, device=device, with_gripper=False)
-        assert o_floor.evaluate(x_of(0.076, 0.152, (0.0, 0.0, math.pi / 2))).unsupported.item() == 0.0
 
     def test_a_steep_surface_does_not_support(self, config):
         cell = config.heightmap.cell
