@@ -18,10 +18,10 @@ from scipy.spatial.transform import Rotation
 
 from core.baseline_hm import plan_hm
 from core.catalog import Catalog, CatalogObject
-from core.config import DensepackConfig, ObjectiveConfig
+from core.config import DensepackConfig
 from core.geometry import matrix_to_xyz_rpy, transform_points
 from core.metrics import fill_density, inside_container, utilisation
-from core.objective import ANY_SLOPE, Objective
+from core.objective import Objective
 from core.planner import PlanResult, Progress, plan_cma
 from core.push import PushOutcome, consolidate
 from core.scene import ContainerState, PlanningBody, build_body, build_container_state
@@ -62,7 +62,6 @@ class Placement:
     perceived_id: str | None = None  # what perception identified in the staging area
     perception_seconds: float = 0.0  # wall seconds of the perceive step (part of scene_seconds)
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
-    slope_relaxed: bool = False  # planned with every surface counted as support (the first fallback)
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> Placement:
@@ -104,7 +103,6 @@ def make_placement(
         pushes=[asdict(o) for o in pushes],
         T_ws_obj=T_final.tolist(),
         stability_relaxed=plan.stability_relaxed,
-        slope_relaxed=plan.slope_relaxed,
         **extra,
     )
 
@@ -149,44 +147,27 @@ def plan_one(
     """Plan one placement against C_k with the chosen planner and ablation.
 
     With `objective.stability_fallback`, a search that finds no pose passing the stability rule
-    is run again with every surface counted as support (`stability_max_slope` off: the rule as it
-    was before the slope limit), then, if that finds none either, without the rule (the paper's
-    objective); the plan says `slope_relaxed` or `stability_relaxed`.
+    is run once more without it (the paper's objective); the plan then says `stability_relaxed`.
     """
     plan, objective = _plan_once(obj, state, config, bodies, planner, ablation, seed, progress)
     o = config.objective
     if plan.feasible or not o.stability_fallback or (o.weights.stability == 0 and not o.stability_required):
         return plan, objective
-    spent = [plan]
-    for relax in _stability_fallbacks(o):
-        again, objective2 = _plan_once(
-            obj, state, config.model_copy(update={"objective": relax}), bodies, planner, ablation, seed, progress
-        )
-        if again.feasible:
-            again.slope_relaxed = relax.stability_required
-            again.stability_relaxed = not relax.stability_required
-            return _charged(again, spent), objective2
-        spent.append(again)
-    return _charged(plan, spent[1:]), objective  # nothing found: the searches still count
-
-
-def _charged(plan: PlanResult, earlier: list[PlanResult]) -> PlanResult:
-    """`plan` with the seconds, generations and evaluations of the `earlier` searches added."""
-    for p in earlier:
-        plan.seconds += p.seconds
-        plan.generations += p.generations
-        plan.evaluations += p.evaluations
-    return plan
-
-
-def _stability_fallbacks(o: ObjectiveConfig) -> list[ObjectiveConfig]:
-    """The objective settings to retry with, mildest first."""
-    out = []
-    if o.stability_max_slope < ANY_SLOPE:
-        out.append(o.model_copy(update={"stability_max_slope": ANY_SLOPE}))
-    no_weight = o.weights.model_copy(update={"stability": 0.0})
-    out.append(o.model_copy(update={"stability_required": False, "weights": no_weight}))
-    return out
+    relaxed = config.model_copy(
+        update={
+            "objective": o.model_copy(
+                update={"stability_required": False, "weights": o.weights.model_copy(update={"stability": 0.0})}
+            )
+        }
+    )
+    again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress)
+    if not again.feasible:
+        return plan, objective
+    again.stability_relaxed = True
+    again.seconds += plan.seconds
+    again.generations += plan.generations
+    again.evaluations += plan.evaluations
+    return again, objective2
 
 
 def _plan_once(

@@ -45,7 +45,6 @@ class PlanResult:
     evaluations: int
     history: list[float] = field(default_factory=list)  # best score after each generation
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
-    slope_relaxed: bool = False  # planned with every surface counted as support (the first fallback)
     #: (R, 4, 4) T_ws_obj of each CMA-ES restart's best sample (what the 3D view shows)
     candidates: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
 

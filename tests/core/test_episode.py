@@ -79,7 +79,7 @@ def test_stability_fallback_plans_without_the_rule_only_when_nothing_passes_it(p
     # a margin no pose can meet: the rule rejects everything
     strict = config.model_copy(update={"objective": config.objective.model_copy(update={"stability_margin": 0.5})})
     plan, _ = plan_one(obj, state, strict, BodyCache(strict), seed=0)
-    assert plan.feasible and plan.stability_relaxed and not plan.slope_relaxed
+    assert plan.feasible and plan.stability_relaxed
     assert plan.terms["stability"] == 0.0 and plan.max_penetration <= config.objective.feasible_tolerance
     no_fallback = strict.model_copy(
         update={"objective": strict.objective.model_copy(update={"stability_fallback": False})}
@@ -89,19 +89,3 @@ def test_stability_fallback_plans_without_the_rule_only_when_nothing_passes_it(p
     # the default rule is met on an empty floor: no fallback
     plan, _ = plan_one(obj, state, config, BodyCache(config), seed=0)
     assert plan.feasible and not plan.stability_relaxed
-
-
-def test_the_slope_limit_is_relaxed_before_the_stability_rule(printed, config):
-    # the whole floor tilts 10 deg and only 5 deg counts as level: no surface supports anything,
-    # but the rule without the limit is met by a plate lying along the slope
-    xs, ys = np.meshgrid(np.arange(0.0, 0.1524, 0.003), np.arange(0.0, 0.3048, 0.003))
-    cloud = np.c_[xs.ravel(), ys.ravel(), np.tan(np.radians(10)) * xs.ravel()]
-    state = build_container_state(cloud, config)
-    steep = config.model_copy(
-        update={"objective": config.objective.model_copy(update={"stability_max_slope": np.radians(5)})}
-    )
-    plan, _ = plan_one(printed["support"], state, steep, BodyCache(steep), seed=0)
-    assert plan.feasible and plan.slope_relaxed and not plan.stability_relaxed
-    assert plan.terms["stability"] == 0.0
-    tilt = np.degrees(np.arccos(plan.T_ws_obj[2, 2]))
-    assert 5 < tilt < 15  # it lies along the slope, not flat on its high end
