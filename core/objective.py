@@ -78,10 +78,6 @@ def stability_directions(device: str | torch.device = "cpu") -> torch.Tensor:
     return torch.stack([torch.cos(angles), torch.sin(angles)], dim=1)
 
 
-#: a `stability_max_slope` that counts every surface as support
-ANY_SLOPE = math.pi / 2
-
-
 def level_map(heightmap: torch.Tensor, config: DensepackConfig) -> torch.Tensor:
     """(nx, ny) 1.0 where the heightmap is level enough to support a resting object, else 0.0."""
     flat = level_cells(heightmap.cpu().numpy(), config.heightmap.cell, config.objective.stability_max_slope)
@@ -298,7 +294,7 @@ class Objective:
         else:
             terms["orientation_cone"] = terms["orientation_tilt"] = zero
 
-        unsupported = self._unsupported(moved[:, :, self._footprint], mean_o)
+        unsupported = self._unsupported(hull, mean_o)
         terms["stability"] = unsupported / self.unit
 
         total = sum(self.weights[k] * terms[k] for k in TERMS)
@@ -307,20 +303,18 @@ class Objective:
         hard = unsupported if self.config.objective.stability_required else None
         return Evaluation(total, terms, t[:, 2], pen.amax(dim=1), over.amax(dim=1), tilt, hard)
 
-    def _unsupported(self, footprint: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
+    def _unsupported(self, hull: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
         """(B,) metres by which the centroid's xy falls short of lying inside the support region
         by the stability margin: not in the paper, but a pose resting on an edge tips over.
 
-        Support = footprint points (B, 3, V: leaf centres and the most extreme hull points)
-        within `stability_contact` of the smallest gap between them and the heightmap below
-        (where the object comes to rest when dropped; hull points alone missed an L resting
-        on a duck under the middle of its flat face and saw it level on the floor), over
+        Support = hull points (B, V, 3) within `stability_contact` of the smallest gap between
+        the hull and the heightmap below it (where the object comes to rest when dropped), over
         a surface no steeper than `stability_max_slope` (a light object's flank gives way). The
         centroid is inside their convex hull when, in every direction, some support point lies
         at least the margin beyond it; the shortfall is summed over STABILITY_DIRECTIONS."""
         if not stability_on(self.config):
-            return torch.zeros(len(footprint), device=footprint.device)
-        return support_shortfall(footprint, centroid, self.heightmap, self.config, self._directions, self._level)
+            return torch.zeros(len(hull), device=hull.device)
+        return support_shortfall(hull, centroid, self.heightmap, self.config, self._directions, self._level)
 
     def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
         """Gripper corners (B, 3, V) plus, per edge, the point where it crosses the rim plane.

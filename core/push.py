@@ -78,14 +78,12 @@ def slide_distance(
     if stability_on(config):
         # an object resting on another one is pushed no further than it stays supported there:
         # a push past the support's edge slides it off (measured: an L pushed off a duck's back)
-        rest = torch.as_tensor(transform_points(T, body.footprint), dtype=torch.float32, device=dev)[None] + shift
+        hull_t = torch.as_tensor(hull, dtype=torch.float32, device=dev)[None] + shift
         centroid = torch.as_tensor(transform_points(T, body.obj_centers).mean(axis=0), dtype=torch.float32, device=dev)
         h = torch.as_tensor(state.heightmap, dtype=torch.float32, device=dev)
-        # every surface counts here (no slope limit): the push only must not carry it past an edge
-        level = torch.ones_like(h)
-        short = support_shortfall(rest.transpose(1, 2), centroid[None] + shift[:, 0], h, config, level=level)
-        if float(short[0]) <= tol:
-            blocked |= (short > tol).cpu().numpy()
+        short = support_shortfall(hull_t.transpose(1, 2), centroid[None] + shift[:, 0], h, config).cpu().numpy()
+        if short[0] <= tol:
+            blocked |= short > tol
     first = int(np.argmax(blocked)) if blocked.any() else len(steps)
     return float(min(steps[first - 1], max(to_wall, 0.0)))
 

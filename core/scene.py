@@ -109,13 +109,6 @@ class PlanningBody:
     def obj_centers(self) -> np.ndarray:
         return self.obj_tree.leaf_centers
 
-    @property
-    def footprint(self) -> np.ndarray:
-        """(Nf, 3) the points an object rests on: its leaf centres and the most extreme hull
-        points. z grounding and the stability rule read these; the hull alone misses a contact
-        under the middle of a flat face."""
-        return np.r_[self.obj_centers, self.obj_hull[:FOOTPRINT_HULL_POINTS]]
-
 
 def build_body(
     obj: CatalogObject,
