@@ -48,7 +48,6 @@ objective:
   wall_clearance: 0.005             # planned poses keep 5 mm from the walls (perception/grasp drift); the push closes it
   stability_contact: 0.002          # hull points this close to the heightmap below them support the object
   stability_margin: 0.005           # the centroid must lie this far inside the support points' xy box
-  stability_max_slope: 0.5236       # 30 deg: a steeper surface does not support (a light duck gives way under an L)
   stability_required: true          # a hard rule, like collision and bounds
   stability_fallback: true          # nothing passes the rule: replan without it (paper objective); measured, such late L's settle level in pybullet
   frontier_gate: 0.70               # paper: frontier term active only while floor occupancy < 70 %

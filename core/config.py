@@ -87,9 +87,6 @@ class ObjectiveConfig(_Model):
     #: makes it a hard rule like collision and bounds
     stability_contact: Positive = 0.002
     stability_margin: NonNegative = 0.005
-    #: radians: only a surface at most this steep under a hull point supports it; on a steeper
-    #: flank a light neighbour gives way (an L set on a duck's flank shoved the duck 17 mm aside)
-    stability_max_slope: Annotated[float, Field(gt=0, le=1.5708)] = 0.5236
     stability_required: bool = True
     #: when no pose passes the stability rule, plan once more without it (the paper's objective)
     #: rather than leave the object out: late objects in a full container often have only

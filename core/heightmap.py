@@ -48,21 +48,6 @@ def floor_occupancy(h: np.ndarray, threshold: float = 0.005) -> float:
     return float((h > threshold).mean())
 
 
-def level_cells(h: np.ndarray, cell: float, max_slope: float) -> np.ndarray:
-    """(nx, ny) bool: cells where the surface is at most `max_slope` (radians) steep.
-
-    The slope along each axis is the smaller of the two one-sided differences to the neighbours,
-    so the top of a plate reads level up to its edge while a curved flank reads steep from both
-    sides; the planform's border cells use their one neighbour inside.
-    """
-    pad = np.pad(np.asarray(h, dtype=np.float64), 1, constant_values=np.nan)
-    mid = pad[1:-1, 1:-1]
-    sx = np.fmin(np.abs(pad[2:, 1:-1] - mid), np.abs(mid - pad[:-2, 1:-1]))
-    sy = np.fmin(np.abs(pad[1:-1, 2:] - mid), np.abs(mid - pad[1:-1, :-2]))
-    slope = np.hypot(np.nan_to_num(sx), np.nan_to_num(sy)) / cell
-    return slope <= math.tan(max_slope)
-
-
 def cell_heights_xy(h: torch.Tensor, x: torch.Tensor, y: torch.Tensor, cell: float) -> torch.Tensor:
     """Heightmap value under each point; points beyond the planform read the nearest edge cell.
 

@@ -22,7 +22,7 @@ import torch
 
 from core.config import DensepackConfig
 from core.geometry import axis_angle_to_matrix
-from core.heightmap import cell_heights_xy, ground_z, level_cells
+from core.heightmap import cell_heights_xy, ground_z
 from core.scene import FOOTPRINT_HULL_POINTS, ContainerState, PlanningBody
 
 #: directions in the xy plane along which the stability rule checks the support region
@@ -78,34 +78,22 @@ def stability_directions(device: str | torch.device = "cpu") -> torch.Tensor:
     return torch.stack([torch.cos(angles), torch.sin(angles)], dim=1)
 
 
-def level_map(heightmap: torch.Tensor, config: DensepackConfig) -> torch.Tensor:
-    """(nx, ny) 1.0 where the heightmap is level enough to support a resting object, else 0.0."""
-    flat = level_cells(heightmap.cpu().numpy(), config.heightmap.cell, config.objective.stability_max_slope)
-    return torch.as_tensor(flat, dtype=torch.float32, device=heightmap.device)
-
-
 def support_shortfall(
     hull: torch.Tensor,
     centroid: torch.Tensor,
     heightmap: torch.Tensor,
     config: DensepackConfig,
     directions: torch.Tensor | None = None,
-    level: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """(B,) metres the centroids (B, 3) fall short of lying `stability_margin` inside the support
     points of the hull (B, 3, V coordinate planes) on `heightmap`, summed over the directions
-    (K, 2) (see Objective._unsupported). level: (nx, ny) 1.0 where the surface is level enough
-    to support (`level_map`), computed here when not given."""
+    (K, 2) (see Objective._unsupported)."""
     o = config.objective
     if directions is None:
         directions = stability_directions(hull.device)
-    if level is None:
-        level = level_map(heightmap, config)
-    cell = config.heightmap.cell
-    under = cell_heights_xy(heightmap, hull[:, 0], hull[:, 1], cell)
+    under = cell_heights_xy(heightmap, hull[:, 0], hull[:, 1], config.heightmap.cell)
     gap = hull[:, 2] - under
     touching = gap < gap.amin(dim=1, keepdim=True) + o.stability_contact
-    touching &= cell_heights_xy(level, hull[:, 0], hull[:, 1], cell) > 0.5
     reach = directions @ (hull[:, :2] - centroid[:, :2, None])  # (B, K, V)
     reach.masked_fill_(~touching[:, None, :], -1.0)
     return torch.relu(o.stability_margin - reach.amax(dim=2)).sum(dim=1)
@@ -176,7 +164,6 @@ class Objective:
         self.approach = _t(body.approach, device)
         self.gap_field = body.gap_field
         self.heightmap = _t(state.heightmap, device)
-        self._level = level_map(self.heightmap, config)
         self.field = state.field
         ck = state.centers
         self.has_container = len(ck) > 0
@@ -308,13 +295,12 @@ class Objective:
         by the stability margin: not in the paper, but a pose resting on an edge tips over.
 
         Support = hull points (B, V, 3) within `stability_contact` of the smallest gap between
-        the hull and the heightmap below it (where the object comes to rest when dropped), over
-        a surface no steeper than `stability_max_slope` (a light object's flank gives way). The
+        the hull and the heightmap below it (where the object comes to rest when dropped). The
         centroid is inside their convex hull when, in every direction, some support point lies
         at least the margin beyond it; the shortfall is summed over STABILITY_DIRECTIONS."""
         if not stability_on(self.config):
             return torch.zeros(len(hull), device=hull.device)
-        return support_shortfall(hull, centroid, self.heightmap, self.config, self._directions, self._level)
+        return support_shortfall(hull, centroid, self.heightmap, self.config, self._directions)
 
     def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
         """Gripper corners (B, 3, V) plus, per edge, the point where it crosses the rim plane.

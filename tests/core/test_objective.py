@@ -5,8 +5,7 @@ import pytest
 import torch
 
 from core.geometry import transform_points, xyz_rpy_to_matrix
-from core.heightmap import cell_heights_xy, grid_shape
-from core.objective import TERMS, Objective, exact_collision, support_shortfall
+from core.objective import TERMS, Objective, exact_collision
 from core.scene import build_body, build_container_state
 
 
@@ -181,25 +180,6 @@ class TestStability:
         o2 = Objective(body, state, soft, device=device)
         off2 = o2.evaluate(x_of(0.100, 0.152))
         assert off2.unsupported is None and off2.terms["stability"].item() > 10.0
-
-    def test_a_steep_surface_does_not_support(self, config):
-        cell = config.heightmap.cell
-        nx, ny = grid_shape(config.container.inner[:2], cell)
-        i = np.arange(nx)[:, None] * np.ones((1, ny))
-        ramp = math.tan(math.radians(40)) * cell * i  # a flank rising 40 deg along x
-        plate = np.where(i < 12, 0.03, 0.0)  # a 30 mm plate with its edge at x = 60 mm
-        xs, ys = np.meshgrid(np.linspace(0.012, 0.058, 10), np.linspace(0.10, 0.14, 10))
-
-        def shortfall(h, max_slope_deg):
-            o = config.objective.model_copy(update={"stability_max_slope": math.radians(max_slope_deg)})
-            h = torch.as_tensor(h, dtype=torch.float32)
-            x, y = (torch.as_tensor(v.ravel(), dtype=torch.float32) for v in (xs, ys))
-            hull = torch.stack([x, y, cell_heights_xy(h, x, y, cell)])[None]  # resting everywhere
-            return float(support_shortfall(hull, hull.mean(dim=2), h, config.model_copy(update={"objective": o}))[0])
-
-        assert shortfall(ramp, 30) > 0.01  # on a 40 deg flank nothing supports it
-        assert shortfall(ramp, 45) == 0.0
-        assert shortfall(plate, 30) == 0.0  # a plate's top is level up to its edge
 
 
 class TestOrientation:
