@@ -28,6 +28,7 @@ from core.episode import (
     summarise,
 )
 from core.geometry import transform_points
+from core.metrics import inside_container
 from core.perception.errors import CalibrationError, NoObjectFound, UnrecognisedObject
 from core.planner import PlanResult
 from core.push import PushOutcome
@@ -93,6 +94,17 @@ class Judge:
             if moved > ex.disturbance_distance or tilt > ex.disturbance_angle:
                 out.append(f"{key} ({moved * 1000:.0f} mm, {np.degrees(tilt):.0f} deg)")
         return out
+
+    def left_container(self, key: str, obj: CatalogObject) -> str | None:
+        """How object `key` ended outside the container (above the height limit included), in ws
+        millimetres; None when it lies inside."""
+        T = np.linalg.inv(self.world.T_base_ws) @ self.world.object_pose(key)
+        points = transform_points(T, obj.cloud)
+        if inside_container(points, self.config.container):
+            return None
+        lo, hi = points.min(axis=0) * 1000, points.max(axis=0) * 1000
+        spans = ", ".join(f"{n} {a:.0f}..{b:.0f}" for n, a, b in zip("xyz", lo, hi, strict=True))
+        return f"{key} ended outside the container ({spans} mm)"
 
 
 @dataclass
@@ -367,6 +379,10 @@ class PhysicsEpisode:
             if moved:
                 failure = failure or "post-release disturbance"
                 a.notes.append(f"disturbed {', '.join(moved)}")
+            left = self.judge.left_container(a.key, a.obj)  # e.g. the retract carried it up
+            if left:
+                failure = failure or "post-release disturbance"
+                a.notes.append(left)
             ws_z = self.world.T_base_ws[2, 3]
             extra = {"contact_height": a.descent.contact_z - ws_z, "planned_tcp_height": a.descent.planned_z - ws_z}
         elif failure == "approach collision":

@@ -73,3 +73,23 @@ def test_a_part_released_close_to_one_jaw_is_let_go(printed, oracle_config):
     turn = (np.degrees(p.final_rpy[2] - p.planned_rpy[2]) + 90.0) % 180.0 - 90.0  # the plate turns onto itself by 180
     assert abs(turn) < 2.0
     assert p.final_xyz[0] < 0.042  # metres: its centre when flush against the -x wall is at 38-39 mm
+
+
+def test_a_part_carried_off_by_the_retract_is_a_recorded_failure(printed, oracle_config, monkeypatch):
+    import robot.episode
+
+    with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
+        lift = robot.episode.retract
+
+        def retract_carrying_it_off(station, *args, **kwargs):
+            lift(station, *args, **kwargs)
+            body = episode.world.objects[episode._attempt.key].body  # as if it came away with the hand
+            pos, orn = episode.world.p.getBasePositionAndOrientation(body)
+            episode.world.p.resetBasePositionAndOrientation(body, [pos[0], pos[1] - 0.4, pos[2] + 0.05], orn)
+
+        monkeypatch.setattr(robot.episode, "retract", retract_carrying_it_off)
+        result = run_order(episode, ["support"])
+    p = result.placements[0]
+    assert p.failure == "post-release disturbance"
+    assert "support ended outside the container" in p.detail and "z " in p.detail
+    assert result.summary["objects_packed"] == 0 and not result.summary["end_to_end_success"]
