@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import faulthandler
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -11,6 +14,31 @@ from core.catalog import Catalog, load_catalog
 from core.config import DensepackConfig, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
+#: pytest-timeout fails a test at 900 s by a signal, which only a thread running Python sees; a
+#: process whose threads are all stuck in C (a lock, a pipe, a frozen disk) never sees it and would
+#: hold CI until its own limit. faulthandler's watchdog is a C thread: past this it prints every
+#: thread's stack and ends the run.
+HARD_LIMIT_S = 1200
+_stderr = None  # the terminal's stderr, kept before capture redirects fd 2 during each test
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    global _stderr
+    _stderr = os.fdopen(os.dup(2), "w")
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _stderr is not None:
+        _stderr.close()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    faulthandler.dump_traceback_later(HARD_LIMIT_S, exit=True, file=_stderr)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
