@@ -161,13 +161,13 @@ def plan_one(
         }
     )
     again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress)
-    if not again.feasible:
-        return plan, objective
-    again.stability_relaxed = True
-    again.seconds += plan.seconds
-    again.generations += plan.generations
-    again.evaluations += plan.evaluations
-    return again, objective2
+    # both searches ran: whichever is returned is charged for both
+    kept, other = (again, plan) if again.feasible else (plan, again)
+    kept.stability_relaxed = again.feasible
+    kept.seconds += other.seconds
+    kept.generations += other.generations
+    kept.evaluations += other.evaluations
+    return (again, objective2) if again.feasible else (plan, objective)
 
 
 def _plan_once(

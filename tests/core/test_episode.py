@@ -89,3 +89,32 @@ def test_stability_fallback_plans_without_the_rule_only_when_nothing_passes_it(p
     # the default rule is met on an empty floor: no fallback
     plan, _ = plan_one(obj, state, config, BodyCache(config), seed=0)
     assert plan.feasible and not plan.stability_relaxed
+
+
+def test_an_object_that_fits_nowhere_is_charged_for_both_searches(printed, config):
+    obj = printed["l_1"]
+    W, D, H = config.container.inner
+    xs, ys = np.meshgrid(np.arange(0.0, W, 0.004), np.arange(0.0, D, 0.004))
+    full = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, H - 0.005)])  # filled to 5 mm below the rim
+    state = build_container_state(full, config)
+    plan, _ = plan_one(obj, state, config, BodyCache(config), seed=0)
+    assert not plan.feasible and not plan.stability_relaxed
+    first_only = config.model_copy(
+        update={"objective": config.objective.model_copy(update={"stability_fallback": False})}
+    )
+    first, _ = plan_one(obj, state, first_only, BodyCache(first_only), seed=0)
+    relaxed = first_only.model_copy(
+        update={
+            "objective": first_only.objective.model_copy(
+                update={
+                    "stability_required": False,
+                    "weights": first_only.objective.weights.model_copy(update={"stability": 0.0}),
+                }
+            )
+        }
+    )
+    second, _ = plan_one(obj, state, relaxed, BodyCache(relaxed), seed=0)
+    assert not first.feasible and not second.feasible
+    assert plan.evaluations == first.evaluations + second.evaluations
+    assert plan.generations == first.generations + second.generations
+    assert plan.seconds > first.seconds
