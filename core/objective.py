@@ -199,9 +199,13 @@ class Objective:
         The search reads the lowest point from the hull subset, which may sit up to `hull_margin`
         above the true one; a chosen pose is lifted by the difference so that it does not dip into
         what it rests on (a tilted banana went 1.3 mm into the floor and did not count as packed).
+        Under the per-cell rule the drop is taken over every point of the cloud instead.
         """
         x = x.to(device=self.device, dtype=torch.float32)
         R, t, moved = self._moving(x)
+        if self.rule == "per_cell":
+            full = ground_z(self.heightmap, R @ self.cloud, x[:, :2], self.cell, "per_cell")
+            return torch.maximum(t[:, 2], full)
         subset_low = moved[:, 2, self._hull].amin(dim=1)
         full_low = (R @ self.cloud)[:, 2].amin(dim=1) + t[:, 2]
         return t[:, 2] + (subset_low - full_low).clamp(min=0.0)

@@ -98,3 +98,22 @@ def test_a_chosen_tilted_pose_rests_on_its_lowest_point(ycb, config):
     assert np.allclose(res.T_ws_obj[:3], searched[:3] + np.c_[np.zeros((3, 3)), [0, 0, res.z - searched[2, 3]]])
     assert 0 < res.z - searched[2, 3] <= objective.hull_margin  # lifted, by no more than the subset can miss
     assert res.max_penetration == 0 and res.max_overflow == 0
+
+
+def test_under_the_per_cell_rule_a_chosen_pose_clears_every_cell_under_its_cloud(ycb, config):
+    per_cell = config.model_copy(update={"heightmap": config.heightmap.model_copy(update={"grounding": "per_cell"})})
+    obj = ycb["banana"]
+    # a 30 mm step under the left of the container: the tilted banana straddles it
+    D = config.container.inner[1]
+    xs, ys = np.meshgrid(np.arange(0.0, 0.06, 0.004), np.arange(0.0, D, 0.004))
+    step = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, 0.03)])
+    state = build_container_state(step, per_cell)
+    objective = Objective(build_body(obj, per_cell), state, per_cell)
+    h, cell = state.heightmap, per_cell.heightmap.cell
+    x = np.array([0.059, 0.2, 0.0494, -0.0741, -1.2861])
+    res = finish(objective, obj.id, "cma", x, 0.0, 1, 1)
+    p = res.T_ws_obj[:3, :3] @ obj.cloud.T + res.T_ws_obj[:3, 3:4]
+    ix = np.clip((p[0] / cell).astype(int), 0, h.shape[0] - 1)
+    iy = np.clip((p[1] / cell).astype(int), 0, h.shape[1] - 1)
+    clearance = p[2] - h[ix, iy]
+    assert clearance.min() == pytest.approx(0.0, abs=1e-4)  # rests on its lowest point, nowhere below a cell
