@@ -98,7 +98,7 @@ class Judge:
     def left_container(self, key: str, obj: CatalogObject) -> str | None:
         """How object `key` ended outside the container (above the height limit included), in ws
         millimetres; None when it lies inside."""
-        T = np.linalg.inv(self.world.T_base_ws) @ self.world.object_pose(key)
+        T = self.world.object_pose_ws(key)
         points = transform_points(T, obj.cloud)
         if inside_container(points, self.config.container):
             return None
@@ -387,8 +387,7 @@ class PhysicsEpisode:
             extra = {"contact_height": a.descent.contact_z - ws_z, "planned_tcp_height": a.descent.planned_z - ws_z}
         elif failure == "approach collision":
             self.world.step(int(0.3 / self.world.dt))
-        T_ws_base = np.linalg.inv(self.world.T_base_ws)
-        T_final = T_ws_base @ self.world.object_pose(a.key) if a.key in self.world.objects else plan.T_ws_obj
+        T_final = self.world.object_pose_ws(a.key) if a.key in self.world.objects else plan.T_ws_obj
         fault = self.world.blown_up()
         if fault:
             failure, a.notes = "physics fault", [fault]
@@ -415,12 +414,11 @@ class PhysicsEpisode:
         self.arm.stop()
 
     def scene(self) -> SceneView:
-        T_ws_base = np.linalg.inv(self.world.T_base_ws)
         view = SceneView(
             container=self.config.container.inner,
             cell=self.config.heightmap.cell,
             placed=[
-                (self.world.objects[key].obj.id, T_ws_base @ self.world.object_pose(key))
+                (self.world.objects[key].obj.id, self.world.object_pose_ws(key))
                 for key in self.placed
                 if key in self.world.objects
             ],
@@ -436,8 +434,7 @@ class PhysicsEpisode:
 
     def result(self) -> EpisodeResult:
         """The episode so far: placements, summary (as `densepack pack --json`) and final poses."""
-        T_ws_base = np.linalg.inv(self.world.T_base_ws)
-        final = {key: T_ws_base @ self.world.object_pose(key) for key in self.placed}
+        final = {key: self.world.object_pose_ws(key) for key in self.placed}
         placed = [(self.world.objects[key].obj, T) for key, T in final.items()]
         placements = self.placements
         summary = summarise(self.objects, placed, placements, self.config)

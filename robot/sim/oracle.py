@@ -44,8 +44,7 @@ class OraclePerception:
 
     def container_cloud(self, keys: list[str]) -> np.ndarray:
         """(N, 3) in ws: the surfaces of the objects `keys` where they truly lie."""
-        T_ws_base = np.linalg.inv(self.world.T_base_ws)
-        parts = [transform_points(T_ws_base @ self.world.object_pose(k), self.world.objects[k].obj.cloud) for k in keys]
+        parts = [transform_points(self.world.object_pose_ws(k), self.world.objects[k].obj.cloud) for k in keys]
         return np.concatenate(parts) if parts else np.zeros((0, 3))
 
     def object_pose(self, key: str) -> np.ndarray:

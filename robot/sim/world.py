@@ -318,6 +318,10 @@ class SimWorld:
         pos, quat = self.p.getBasePositionAndOrientation(o.body)
         return pose_to_matrix(pos, quat) @ np.linalg.inv(o.T_obj_com)
 
+    def object_pose_ws(self, key: str) -> np.ndarray:
+        """True T_ws_obj of a simulated object (in the container's frame, as plans are)."""
+        return np.linalg.inv(self.T_base_ws) @ self.object_pose(key)
+
     def set_object_pose(self, key: str, T_base_obj: np.ndarray) -> None:
         o = self.objects[key]
         pos, quat = matrix_to_pose(T_base_obj @ o.T_obj_com)
