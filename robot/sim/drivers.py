@@ -438,6 +438,7 @@ class SimGripper(Device):
         self.world = world
         self._target = world.config.gripper.max_opening
         self._holds: list[int] = []  # grasp constraints, one per held body
+        self._held: list[int] = []  # the bodies they hold
 
     def _settle(self, max_seconds: float = 1.5) -> None:
         world = self.world
@@ -462,6 +463,9 @@ class SimGripper(Device):
         self._holds = []
         self.world.hold_fingers(width, cfg.grasp_force)
         self._settle()
+        if self._held:  # the hold is over: anchors back on, so a part at rest does not creep
+            self.world.anchor_friction(self._held, True)
+            self._held = []
 
     @requires_connection
     def grasp(self, width: float, force: float) -> bool:
@@ -474,6 +478,14 @@ class SimGripper(Device):
         for body in self.world.held_bodies():
             mu = friction * self.world.p.getDynamicsInfo(body, -1)[1]
             self._holds.append(self.world.attach(body, max_force=2 * force * mu))
+            self._held.append(body)
+        # The constraint holds the part, so its pad contacts need no friction anchors. Bullet keeps
+        # an anchored point while its friction stays in the cone (the whole carry, under the rigid
+        # hold) with its normal frozen in the world: an L carried through a 174 deg turn (oracle
+        # seed 5) had its pad normals pointing out of the jaws, opening read as growing
+        # penetration, the pads pressed it with 24 N each and the retract lifted it 154 mm.
+        if self._held:
+            self.world.anchor_friction(self._held, False)
         return self.is_holding()
 
     @requires_connection

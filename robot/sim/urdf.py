@@ -68,7 +68,8 @@ def build_panda_urdf(gripper: GripperConfig, finger_friction: float, spinning_fr
     fingers = {side: hand.finger_mesh(2 * CONVEX_MARGIN, side) for side in (+1, -1)}
     for side, mesh in fingers.items():
         write_atomic(out / f"finger_{'left' if side > 0 else 'right'}.obj", mesh.export)
-    # fin-ray compliance: soft pad contacts; friction anchors keep a grasped object from creeping
+    # fin-ray compliance: soft pad contacts; friction anchors hold what the pads touch still (the
+    # gripper turns them off while its grasp constraint holds a part: see SimGripper.grasp)
     pad = (
         f'<contact><friction_anchor/><lateral_friction value="{finger_friction}"/>'
         f'<spinning_friction value="{spinning_friction}"/>'

@@ -420,6 +420,16 @@ class SimWorld:
     def detach(self, constraint: int) -> None:
         self.p.removeConstraint(constraint)
 
+    def anchor_friction(self, bodies: list[int], on: bool) -> None:
+        """Friction anchors on the finger pads and on `bodies` (Bullet anchors a contact point
+        when either body asks for it)."""
+        for link in self.finger_joints:
+            self.p.changeDynamics(self.robot, link, frictionAnchor=on)
+        live = {o.body for o in self.objects.values()}
+        for body in bodies:
+            if body in live:
+                self.p.changeDynamics(body, -1, frictionAnchor=on)
+
     def held_bodies(self) -> set[int]:
         """Object bodies touching both fingers: they ride with the tool."""
         left, right = (
