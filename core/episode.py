@@ -133,6 +133,18 @@ class BodyCache:
         return self._cache[key]
 
 
+def without_stability_rule(config: DensepackConfig) -> DensepackConfig:
+    """The paper's objective: no stability rule and no stability term."""
+    o = config.objective
+    return config.model_copy(
+        update={
+            "objective": o.model_copy(
+                update={"stability_required": False, "weights": o.weights.model_copy(update={"stability": 0.0})}
+            )
+        }
+    )
+
+
 def plan_one(
     obj: CatalogObject,
     state: ContainerState,
@@ -153,13 +165,7 @@ def plan_one(
     o = config.objective
     if plan.feasible or not o.stability_fallback or (o.weights.stability == 0 and not o.stability_required):
         return plan, objective
-    relaxed = config.model_copy(
-        update={
-            "objective": o.model_copy(
-                update={"stability_required": False, "weights": o.weights.model_copy(update={"stability": 0.0})}
-            )
-        }
-    )
+    relaxed = without_stability_rule(config)
     again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress)
     # both searches ran: whichever is returned is charged for both
     kept, other = (again, plan) if again.feasible else (plan, again)

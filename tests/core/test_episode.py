@@ -4,7 +4,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from core.episode import BodyCache, plan_one, run_episode
+from core.episode import BodyCache, plan_one, run_episode, without_stability_rule
 from core.geometry import transform_points
 from core.scene import build_container_state
 from core.sequencing import SEQUENCES, largest_first
@@ -103,16 +103,7 @@ def test_an_object_that_fits_nowhere_is_charged_for_both_searches(printed, confi
         update={"objective": config.objective.model_copy(update={"stability_fallback": False})}
     )
     first, _ = plan_one(obj, state, first_only, BodyCache(first_only), seed=0)
-    relaxed = first_only.model_copy(
-        update={
-            "objective": first_only.objective.model_copy(
-                update={
-                    "stability_required": False,
-                    "weights": first_only.objective.weights.model_copy(update={"stability": 0.0}),
-                }
-            )
-        }
-    )
+    relaxed = without_stability_rule(first_only)
     second, _ = plan_one(obj, state, relaxed, BodyCache(relaxed), seed=0)
     assert not first.feasible and not second.feasible
     assert plan.evaluations == first.evaluations + second.evaluations

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from core.episode import without_stability_rule
 from core.geometry import transform_points
 from core.push import consolidate
 from core.scene import build_body, build_container_state
@@ -88,15 +89,6 @@ def test_push_keeps_an_object_on_its_support(printed, config):
     assert 0.0 < moved <= 0.015 - config.objective.stability_margin + config.push.step
     assert T2[2, 3] == pytest.approx(top - v_lo[2], abs=1e-3)  # it rests on the support, not the floor
     # without the stability rule the same push slides it off toward the wall (the old behaviour)
-    off = config.model_copy(
-        update={
-            "objective": config.objective.model_copy(
-                update={
-                    "stability_required": False,
-                    "weights": config.objective.weights.model_copy(update={"stability": 0.0}),
-                }
-            )
-        }
-    )
+    off = without_stability_rule(config)
     T3, _ = consolidate(body, T, state, off)
     assert T[0, 3] - T3[0, 3] > 0.03
