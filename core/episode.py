@@ -168,12 +168,12 @@ def plan_one(
     relaxed = without_stability_rule(config)
     again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress)
     # both searches ran: whichever is returned is charged for both
-    kept, other = (again, plan) if again.feasible else (plan, again)
+    kept, kept_objective, other = (again, objective2, plan) if again.feasible else (plan, objective, again)
     kept.stability_relaxed = again.feasible
     kept.seconds += other.seconds
     kept.generations += other.generations
     kept.evaluations += other.evaluations
-    return (again, objective2) if again.feasible else (plan, objective)
+    return kept, kept_objective
 
 
 def _plan_once(
