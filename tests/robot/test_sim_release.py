@@ -5,15 +5,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.geometry import xyz_rpy_to_matrix
 from core.gripper import FinRayGripper
 from robot.skills import at_height, pick, release, retract
 from tests.robot.conftest import place_in_container
 
 
 def _yawed(T: np.ndarray, angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
+    """T turned by `angle` about the base's vertical through its own origin."""
     out = T.copy()
-    out[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ T[:3, :3]
+    out[:3, :3] = xyz_rpy_to_matrix((0.0, 0.0, 0.0), (0.0, 0.0, angle))[:3, :3] @ T[:3, :3]
     return out
 
 
