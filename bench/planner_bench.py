@@ -30,6 +30,21 @@ CONFIGS: tuple[tuple[str, str, str], ...] = (
 )
 #: CMA with the other z grounding rule than the config's, for comparison
 OTHER_Z = ("CMA other z*", "cma", "A0")
+#: CMA with the other restart start than the config's (scan or the paper's random means)
+OTHER_START = ("CMA other start", "cma", "A0")
+
+
+def row_config(label: str, config: DensepackConfig) -> tuple[DensepackConfig, str]:
+    """The config a row runs under and the row's label."""
+    if label == OTHER_Z[0]:
+        rule = "per_cell" if config.heightmap.grounding == "paper" else "paper"
+        return config.model_copy(
+            update={"heightmap": config.heightmap.model_copy(update={"grounding": rule})}
+        ), f"CMA {rule} z*"
+    if label == OTHER_START[0]:
+        start = "random" if config.cma.start == "scan" else "scan"
+        return config.model_copy(update={"cma": config.cma.model_copy(update={"start": start})}), f"CMA {start} start"
+    return config, label
 
 
 def peak_memory_mb() -> float:
@@ -46,12 +61,10 @@ def run_planner_bench(
     log: Callable[[str], object] = print,
 ) -> list[dict[str, Any]]:
     """One row per (sequence, configuration): means over seeds, seconds over all placements."""
-    other_rule = "per_cell" if config.heightmap.grounding == "paper" else "paper"
-    other = config.model_copy(update={"heightmap": config.heightmap.model_copy(update={"grounding": other_rule})})
     rows = []
     for seq in sequences:
         for label, planner, ablation in configs:
-            cfg = other if label == OTHER_Z[0] else config
+            cfg, name = row_config(label, config)
             t0 = time.perf_counter()
             runs = [
                 run_episode(catalog, list(SEQUENCES[seq]), cfg, planner=planner, ablation=ablation, seed=s)  # type: ignore[arg-type]
@@ -65,7 +78,7 @@ def run_planner_bench(
             utils = [r.summary["utilization"] for r in runs]
             row = {
                 "sequence": seq,
-                "config": label if label != OTHER_Z[0] else f"CMA {other_rule} z*",
+                "config": name,
                 "grounding": cfg.heightmap.grounding,
                 "planner": planner,
                 "ablation": ablation,

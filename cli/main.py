@@ -114,13 +114,13 @@ def cmd_catalog_show(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_planner(args: argparse.Namespace) -> int:
-    from bench.planner_bench import CONFIGS, HEADER, OTHER_Z, run_planner_bench
+    from bench.planner_bench import CONFIGS, HEADER, OTHER_START, OTHER_Z, run_planner_bench
 
     config = load_config(args.config)
     catalog = load_catalog(args.catalog or PRINTED, config.container, config.gripper, config.geometry.cloud_spacing)
     sequences = tuple(args.sequences.split(","))
     seeds = tuple(int(s) for s in args.seeds.split(","))
-    configs = (*CONFIGS, OTHER_Z) if args.other_z else CONFIGS
+    configs = (*CONFIGS, *((OTHER_Z,) if args.other_z else ()), *((OTHER_START,) if args.other_start else ()))
     print(HEADER)
     run_planner_bench(catalog, config, sequences, configs, seeds=seeds, json_path=args.json)
     return 0
@@ -288,6 +288,9 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("--sequences", default="optimized,random1,random2")
     planner.add_argument("--seeds", default="0,1,2", help="comma-separated seeds; rows are means over them")
     planner.add_argument("--other-z", action="store_true", help="add CMA with the other z grounding rule")
+    planner.add_argument(
+        "--other-start", action="store_true", help="add CMA with the other restart start (scan or random)"
+    )
     planner.add_argument("--json", help="write the rows here")
     planner.set_defaults(func=cmd_bench_planner)
     sim = bench_sub.add_parser("sim", help="episodes in physics: A0 against A2 (no push), per-placement seconds")

@@ -60,6 +60,9 @@ cma:
   population: 128                   # paper
   max_generations: 200              # paper
   sigma0: 1.0                       # paper, in the normalised search space
+  start: scan                       # scan: restarts begin at the best distinct poses of a grid scan of the objective; random: the paper's random means
+  scan_grid: [12, 24, 8]            # x, y, yaw points of the scan (2304 upright poses, about 6 generations' worth)
+  scan_sigma0: 0.3                  # step size of a restart begun from the scan
   patience: 50                      # paper: stop a restart after this many generations without improvement
   restarts: 3                       # paper: independent instances with distinct seeds, best kept
   improvement_tol: 1.0e-2           # an improvement smaller than this (score units) does not reset patience

@@ -16,6 +16,7 @@ DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "config" / "default.
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
+Count = Annotated[int, Field(ge=1)]
 
 
 class _Model(BaseModel):
@@ -101,8 +102,15 @@ class ObjectiveConfig(_Model):
 class CMAConfig(_Model):
     population: Annotated[int, Field(ge=4)] = 128
     max_generations: Annotated[int, Field(ge=1)] = 200
-    #: initial step size in the normalised search space
+    #: initial step size in the normalised search space (restarts from random means)
     sigma0: Positive = 1.0
+    #: where the restarts begin. scan: at the best distinct upright poses of one batched scan of
+    #: the objective over an x, y, yaw grid; random: at random means with sigma0 (the paper)
+    start: Literal["scan", "random"] = "scan"
+    #: the scan's grid points in x, y and yaw
+    scan_grid: tuple[Count, Count, Count] = (12, 24, 8)
+    #: initial step size of a restart begun from the scan
+    scan_sigma0: Positive = 0.3
     #: generations without improvement before a restart stops
     patience: Annotated[int, Field(ge=1)] = 50
     restarts: Annotated[int, Field(ge=1)] = 3

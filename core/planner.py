@@ -104,30 +104,83 @@ class _Round:
     restart_x: list[np.ndarray] = field(default_factory=list)  # each restart's best sample
 
 
+#: two scan starts are distinct when they lie this far apart in normalised x or y (about 19 and
+#: 38 mm) or in yaw (54 degrees); otherwise all restarts would begin in the best start's basin
+_SCAN_SEPARATION_XY = 0.25
+_SCAN_SEPARATION_YAW = 0.3
+
+
+def scan_starts(objective: Objective, config: DensepackConfig) -> tuple[list[np.ndarray], int]:
+    """The best `restarts` mutually distinct upright poses of a grid over x, y and yaw, scored by
+    the objective itself in generation-sized batches; and how many poses were scored.
+
+    CMA-ES from a random mean with sigma0 spanning the container settles in whichever basin its
+    first generations favour, and a tight slot is a narrow basin; the scan puts each restart in a
+    different good one. Returned in the normalised space u.
+    """
+    cfg = config.cma
+    centre, scale = search_scale(config)
+    nx, ny, nyaw = cfg.scan_grid
+    axes = (
+        np.linspace(-1, 1, nx + 2)[1:-1],  # cell centres, walls excluded
+        np.linspace(-1, 1, ny + 2)[1:-1],
+        np.arange(nyaw) * (2.0 / nyaw) - 1.0,  # yaw u in [-1, 1): one turn
+    )
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    U = np.zeros((len(grid), 5))
+    U[:, [0, 1, 4]] = grid
+    batch = cfg.population * cfg.restarts
+    scores = []
+    with torch.inference_mode():
+        for i in range(0, len(U), batch):
+            X = torch.as_tensor(centre + U[i : i + batch] * scale, dtype=torch.float32)
+            scores.append(objective.evaluate(X).total.cpu().numpy())
+    chosen: list[np.ndarray] = []
+    for i in np.argsort(np.concatenate(scores), kind="stable"):
+        u = U[i]
+        if all(
+            np.abs(u[:2] - c[:2]).max() > _SCAN_SEPARATION_XY or abs(u[4] - c[4]) > _SCAN_SEPARATION_YAW for c in chosen
+        ):
+            chosen.append(u)
+            if len(chosen) == cfg.restarts:
+                break
+    return chosen, len(U)
+
+
+def _random_starts(config: DensepackConfig, seed: int) -> list[np.ndarray]:
+    """The paper's start: a random upright mean per restart."""
+    rng = np.random.default_rng(seed)
+    return [
+        np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0, 0.0, rng.uniform(-1, 1)])
+        for _ in range(config.cma.restarts)
+    ]
+
+
 def _run_round(
     objective: Objective,
     config: DensepackConfig,
     seed: int,
     progress: Progress | None,
     generation0: int,
+    starts: list[np.ndarray],
+    sigma0: float,
 ) -> _Round:
-    """`restarts` CMA-ES instances stepped together; each generation is one batched call."""
+    """One CMA-ES instance per start, stepped together; each generation is one batched call."""
     cfg = config.cma
     centre, scale = search_scale(config)
     lo = np.array([-1.0, -1.0, -4.0, -4.0, -4.0])
     hi = -lo
-    rng = np.random.default_rng(seed)
     opts, rngs = [], []
-    for r in range(cfg.restarts):
-        u0 = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0, 0.0, rng.uniform(-1, 1)])
-        opts.append(CMA(mean=u0, sigma=cfg.sigma0, population_size=cfg.population, seed=seed * 101 + r))
+    for r, u0 in enumerate(starts):
+        opts.append(CMA(mean=u0, sigma=sigma0, population_size=cfg.population, seed=seed * 101 + r))
         rngs.append(np.random.default_rng(seed * 101 + r))
     out = _Round()
-    best_f = [math.inf] * cfg.restarts
-    best_x: list[np.ndarray | None] = [None] * cfg.restarts
-    best_ok = [False] * cfg.restarts
-    stale = [0] * cfg.restarts
-    active = list(range(cfg.restarts))
+    n = len(starts)
+    best_f = [math.inf] * n
+    best_x: list[np.ndarray | None] = [None] * n
+    best_ok = [False] * n
+    stale = [0] * n
+    active = list(range(n))
     scale_t = torch.as_tensor(scale, dtype=torch.float32)
     centre_t = torch.as_tensor(centre, dtype=torch.float32)
     while active and out.generations < cfg.max_generations:
@@ -182,23 +235,31 @@ def plan_cma(
 ) -> PlanResult:
     """Best placement from `restarts` parallel CMA-ES instances (the paper's budget).
 
-    When a round finds no feasible pose at all, up to `infeasible_retries` further rounds with
-    fresh seeds are run before giving up (0 keeps strictly to the paper).
+    With `start: scan` the first round's restarts begin at `scan_starts`; `start: random` and
+    every retry begin at random means with sigma0, as in the paper. When a round finds no feasible
+    pose at all, up to `infeasible_retries` further rounds with fresh seeds are run before giving
+    up (0 keeps strictly to the paper).
     """
     cfg = config.cma
     seed = cfg.seed if seed is None else seed
     t0 = time.perf_counter()
     rounds: list[_Round] = []
+    scanned = 0
     for n in range(1 + cfg.infeasible_retries):
         done = sum(r.generations for r in rounds)
-        rounds.append(_run_round(objective, config, seed + 7919 * n, progress, done))
+        s = seed + 7919 * n
+        if n == 0 and cfg.start == "scan":
+            starts, scanned = scan_starts(objective, config)
+            rounds.append(_run_round(objective, config, s, progress, done, starts, cfg.scan_sigma0))
+        else:
+            rounds.append(_run_round(objective, config, s, progress, done, _random_starts(config, s), cfg.sigma0))
         if rounds[-1].feasible_x is not None:
             break
     best = min(rounds, key=lambda r: r.best_f)
     x = best.best_x
     assert x is not None
     generations = sum(r.generations for r in rounds)
-    evaluations = sum(r.evaluations for r in rounds)
+    evaluations = scanned + sum(r.evaluations for r in rounds)
     history = [h for r in rounds for h in r.history]
     feasible = [r for r in rounds if r.feasible_x is not None]
     if feasible and not best.best_ok:

@@ -1,4 +1,4 @@
-from bench.planner_bench import format_row, run_planner_bench, summary_lines
+from bench.planner_bench import OTHER_START, OTHER_Z, format_row, row_config, run_planner_bench, summary_lines
 
 
 def test_bench_rows_carry_the_reported_figures(printed, config):
@@ -15,3 +15,12 @@ def test_bench_rows_carry_the_reported_figures(printed, config):
     assert format_row(rows[0]).startswith("optimized  HM_Low")
     text = summary_lines(rows)
     assert "peak memory" in text
+
+
+def test_the_comparison_rows_run_under_the_other_setting_and_say_which(config):
+    cfg, label = row_config(OTHER_START[0], config)
+    assert (config.cma.start, cfg.cma.start, label) == ("scan", "random", "CMA random start")
+    assert cfg.heightmap == config.heightmap and cfg.cma.population == config.cma.population
+    cfg, label = row_config(OTHER_Z[0], config)
+    assert (cfg.heightmap.grounding, label) == ("per_cell", "CMA per_cell z*") and cfg.cma == config.cma
+    assert row_config("HM_High", config) == (config, "HM_High")

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from core.objective import TERMS, Evaluation, Objective
-from core.planner import finish, plan_cma, search_scale
+from core.planner import finish, plan_cma, scan_starts, search_scale
 from core.scene import build_body, build_container_state
 
 
@@ -117,3 +117,48 @@ def test_under_the_per_cell_rule_a_chosen_pose_clears_every_cell_under_its_cloud
     iy = np.clip((p[1] / cell).astype(int), 0, h.shape[1] - 1)
     clearance = p[2] - h[ix, iy]
     assert clearance.min() == pytest.approx(0.0, abs=1e-4)  # rests on its lowest point, nowhere below a cell
+
+
+class SlotObjective(ToyObjective):
+    """A broad shallow basin and, off to one side, a narrow deep one: a tight slot in x, y."""
+
+    BROAD, SLOT = (-0.3, 0.3), (0.7, -0.8)
+
+    def evaluate(self, x, z=None):
+        self.calls.append(len(x))
+        centre, scale = (torch.tensor(v, dtype=torch.float32) for v in search_scale(self.config))
+        u = (x - centre) / scale
+        broad = torch.exp(-((u[:, :2] - torch.tensor(self.BROAD)) ** 2).sum(1) / (2 * 0.5**2))
+        slot = torch.exp(-((u[:, :2] - torch.tensor(self.SLOT)) ** 2).sum(1) / (2 * 0.06**2))
+        f = 2.0 - broad - 2.0 * slot + 0.1 * (u[:, 2:] ** 2).sum(1)
+        zero = torch.zeros(len(x))
+        return Evaluation(f, dict.fromkeys(TERMS, f), zero, zero, zero, zero)
+
+
+def _with_start(config, start):
+    return config.model_copy(update={"cma": config.cma.model_copy(update={"start": start})})
+
+
+def test_scan_starts_are_the_grids_best_mutually_distinct_poses(config):
+    toy = SlotObjective(config, [0.0] * 5)
+    starts, scanned = scan_starts(toy, config)
+    nx, ny, nyaw = config.cma.scan_grid
+    assert scanned == nx * ny * nyaw and len(starts) == config.cma.restarts
+    # the first start is the grid's best pose: the grid point nearest the slot
+    assert np.abs(starts[0][:2] - SlotObjective.SLOT).max() < 1.0 / min(nx, ny)
+    assert all(np.all(s[2:4] == 0) for s in starts)  # upright
+    for i, a in enumerate(starts):
+        for b in starts[i + 1 :]:
+            assert np.abs(a[:2] - b[:2]).max() > 0.25 or abs(a[4] - b[4]) > 0.3
+
+
+def test_a_scan_start_finds_the_tight_slot_that_random_starts_miss(config):
+    # the slot's basin bottoms out near 0, the broad one at 1.0
+    def scores(start):
+        cfg = _with_start(config, start)
+        return [plan_cma(SlotObjective(cfg, [0.0] * 5), "t", cfg, seed=s).score for s in range(6)]
+
+    scan, rand = scores("scan"), scores("random")
+    assert max(scan) < 0.2
+    # the paper's random means with sigma0 = 1 settle in the broad basin for most seeds
+    assert sum(r > 0.9 for r in rand) >= 4
