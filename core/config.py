@@ -83,12 +83,15 @@ class ObjectiveConfig(_Model):
     cone_half_angle: Annotated[float, Field(gt=0, lt=3.1416)] = 0.7853981633974483
     #: metres of summed penetration/overflow that score 1.0 before weighting
     feasibility_unit: Positive = 0.001
-    #: stability (beyond the paper): hull points within this of the heightmap below them support
+    #: stability (beyond the paper): support points within this of the heightmap below them carry
     #: the object; its centroid must lie this far inside their xy box; `stability_required`
     #: makes it a hard rule like collision and bounds
     stability_contact: Positive = 0.002
     stability_margin: NonNegative = 0.005
     stability_required: bool = True
+    #: which points of the object may carry it: surface samples beside the hull vertices, or
+    #: the hull alone (which misses a contact inside a face, see PlanningBody.support_points)
+    stability_support: Literal["surface", "hull"] = "surface"
     #: when no pose passes the stability rule, plan once more without it (the paper's objective)
     #: rather than leave the object out: late objects in a full container often have only
     #: poses whose heightmap support is misjudged (5 mm cells, hovering at the Eq. zground height)

@@ -79,23 +79,25 @@ def stability_directions(device: str | torch.device = "cpu") -> torch.Tensor:
 
 
 def support_shortfall(
-    hull: torch.Tensor,
+    points: torch.Tensor,
     centroid: torch.Tensor,
     heightmap: torch.Tensor,
     config: DensepackConfig,
     directions: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """(B,) metres the centroids (B, 3) fall short of lying `stability_margin` inside the support
-    points of the hull (B, 3, V coordinate planes) on `heightmap`, summed over the directions
-    (K, 2) (see Objective._unsupported)."""
+    """(B,) metres the centroids (B, 3) fall short of lying `stability_margin` inside those of the
+    support `points` (B, 3, V coordinate planes) that rest on `heightmap`, summed over the
+    directions (K, 2) (see Objective._unsupported)."""
     o = config.objective
     if directions is None:
-        directions = stability_directions(hull.device)
-    under = cell_heights_xy(heightmap, hull[:, 0], hull[:, 1], config.heightmap.cell)
-    gap = hull[:, 2] - under
+        directions = stability_directions(points.device)
+    under = cell_heights_xy(heightmap, points[:, 0], points[:, 1], config.heightmap.cell)
+    gap = points[:, 2] - under
     touching = gap < gap.amin(dim=1, keepdim=True) + o.stability_contact
-    reach = directions @ (hull[:, :2] - centroid[:, :2, None])  # (B, K, V)
-    reach.masked_fill_(~touching[:, None, :], -1.0)
+    reach = directions @ (points[:, :2] - centroid[:, :2, None])  # (B, K, V)
+    # points not touching drop out of the max (one always touches); an added float is about
+    # twice as fast as a broadcast masked_fill here
+    reach.add_(torch.where(touching, 0.0, -1e3)[:, None, :])
     return torch.relu(o.stability_margin - reach.amax(dim=2)).sum(dim=1)
 
 
@@ -145,11 +147,14 @@ class Objective:
         self.overhead = _t(state.overhead, device) if g.insertion_check and state.overhead is not None else None
         self.insertion_cell, self.insertion_tolerance = g.insertion_cell, g.insertion_tolerance
         surface = body.surface if self.overhead is not None else np.zeros((0, 3))
-        parts = [body.grip_centers, body.obj_centers, body.obj_hull, body.grip_hull, surface]
+        # the stability rule's points beyond the hull follow it, so hull + those are one slice too
+        extra = body.support_points(config)[len(body.obj_hull) :] if stability_on(config) else np.zeros((0, 3))
+        parts = [body.grip_centers, body.obj_centers, body.obj_hull, extra, body.grip_hull, surface]
         bounds = np.cumsum([0] + [len(p) for p in parts])
-        self._grip, self._obj, self._hull, self._corners, self._surface = (
+        self._grip, self._obj, self._hull, extra_part, self._corners, self._surface = (
             slice(int(bounds[i]), int(bounds[i + 1])) for i in range(len(parts))
         )
+        self._support = slice(self._hull.start, extra_part.stop)
         self._leaves = slice(self._grip.start, self._obj.stop)
         self._footprint = slice(self._obj.start, min(self._hull.start + FOOTPRINT_HULL_POINTS, self._hull.stop))
         self.points = _t(np.concatenate(parts, axis=0).T.copy(), device)  # (3, N)
@@ -285,7 +290,7 @@ class Objective:
         else:
             terms["orientation_cone"] = terms["orientation_tilt"] = zero
 
-        unsupported = self._unsupported(hull, mean_o)
+        unsupported = self._unsupported(moved[:, :, self._support], mean_o)
         terms["stability"] = unsupported / self.unit
 
         total = sum(self.weights[k] * terms[k] for k in TERMS)
@@ -294,17 +299,18 @@ class Objective:
         hard = unsupported if self.config.objective.stability_required else None
         return Evaluation(total, terms, t[:, 2], pen.amax(dim=1), over.amax(dim=1), tilt, hard)
 
-    def _unsupported(self, hull: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
+    def _unsupported(self, points: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
         """(B,) metres by which the centroid's xy falls short of lying inside the support region
         by the stability margin: not in the paper, but a pose resting on an edge tips over.
 
-        Support = hull points (B, V, 3) within `stability_contact` of the smallest gap between
-        the hull and the heightmap below it (where the object comes to rest when dropped). The
-        centroid is inside their convex hull when, in every direction, some support point lies
-        at least the margin beyond it; the shortfall is summed over STABILITY_DIRECTIONS."""
+        Support = those of the support points (B, 3, V; `PlanningBody.support_points`) within
+        `stability_contact` of the smallest gap between them and the heightmap below (where the
+        object comes to rest when dropped). The centroid is inside their convex hull when, in
+        every direction, some support point lies at least the margin beyond it; the shortfall is
+        summed over STABILITY_DIRECTIONS."""
         if not stability_on(self.config):
-            return torch.zeros(len(hull), device=hull.device)
-        return support_shortfall(hull, centroid, self.heightmap, self.config, self._directions)
+            return torch.zeros(len(points), device=points.device)
+        return support_shortfall(points, centroid, self.heightmap, self.config, self._directions)
 
     def _rim_points(self, corners: torch.Tensor) -> torch.Tensor:
         """Gripper corners (B, 3, V) plus, per edge, the point where it crosses the rim plane.

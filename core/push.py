@@ -78,10 +78,11 @@ def slide_distance(
     if stability_on(config):
         # an object resting on another one is pushed no further than it stays supported there:
         # a push past the support's edge slides it off (measured: an L pushed off a duck's back)
-        hull_t = torch.as_tensor(hull, dtype=torch.float32, device=dev)[None] + shift
+        support = transform_points(T, body.support_points(config))
+        support_t = torch.as_tensor(support, dtype=torch.float32, device=dev)[None] + shift
         centroid = torch.as_tensor(transform_points(T, body.obj_centers).mean(axis=0), dtype=torch.float32, device=dev)
         h = torch.as_tensor(state.heightmap, dtype=torch.float32, device=dev)
-        short = support_shortfall(hull_t.transpose(1, 2), centroid[None] + shift[:, 0], h, config).cpu().numpy()
+        short = support_shortfall(support_t.transpose(1, 2), centroid[None] + shift[:, 0], h, config).cpu().numpy()
         if short[0] <= tol:
             blocked |= short > tol
     first = int(np.argmax(blocked)) if blocked.any() else len(steps)

@@ -70,6 +70,9 @@ HULL_POINTS = 256  # hull vertices kept for extremes; the rest is covered by `hu
 FOOTPRINT_HULL_POINTS = 48  # of those, the ones the heightmap lookup for z grounding uses
 #: surface samples for the insertion check lie this many cloud spacings apart
 INSERTION_SPACING_FACTOR = 2.0
+#: ... and those the stability rule reads beside the hull, this many: close enough that a
+#: contact inside a face (an L's flat underside on a duck's head) is seen
+SUPPORT_SPACING_FACTOR = 3.0
 
 
 def voxel_subsample(points: np.ndarray, size: float) -> np.ndarray:
@@ -103,11 +106,22 @@ class PlanningBody:
     grip_edges: np.ndarray  # (Ne, 2) edges between those corners, as indices
     approach: np.ndarray  # (3,) gripper approach axis (tcp +z) in the object frame
     surface: np.ndarray  # (Ns, 3) object and finger surface samples for the straight-down insertion check
+    #: (Nu, 3) object surface samples that, beside the hull, may carry the object (`support_points`)
+    support_samples: np.ndarray
     gap_field: DistanceField = field(repr=False)  # distance to the nearest object leaf centre
 
     @property
     def obj_centers(self) -> np.ndarray:
         return self.obj_tree.leaf_centers
+
+    def support_points(self, config: DensepackConfig) -> np.ndarray:
+        """(Ns, 3) the points the stability rule reads: the hull, and with `stability_support:
+        surface` surface samples too. The hull alone misses a contact inside a face: an L lying
+        flat on a duck's head had every hull vertex 48 mm above the floor and its centroid inside
+        them, and tipped off the head."""
+        if config.objective.stability_support == "hull":
+            return self.obj_hull
+        return np.r_[self.obj_hull, self.support_samples]
 
 
 def build_body(
@@ -162,6 +176,7 @@ def build_body(
         grip_edges=ge,
         approach=obj.grasp.T_obj_tcp[:3, 2].copy(),
         surface=voxel_subsample(np.r_[cloud, gs], INSERTION_SPACING_FACTOR * g.cloud_spacing),
+        support_samples=voxel_subsample(cloud, SUPPORT_SPACING_FACTOR * g.cloud_spacing),
         gap_field=gap,
     )
 

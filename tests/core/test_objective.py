@@ -181,6 +181,32 @@ class TestStability:
         off2 = o2.evaluate(x_of(0.100, 0.152))
         assert off2.unsupported is None and off2.terms["stability"].item() > 10.0
 
+    def test_a_contact_inside_a_face_is_seen_by_the_surface_samples(self, printed, config, device):
+        # a slab lying flat on a block under one end of its underside: every hull vertex of that
+        # face hovers at the block's height above the floor, so the hull alone calls it held
+        # (measured in pybullet: an L planned so on a duck's head tipped off it)
+        slab = printed["support"]
+        bodies = {}
+        for rule in ("hull", "surface"):
+            c = config.model_copy(update={"objective": config.objective.model_copy(update={"stability_support": rule})})
+            bodies[rule] = (build_body(slab, c, with_gripper=False, device=device), c)
+
+        def unsupported(rule, block_y, half):
+            g = np.arange(-half, half + 1e-9, 0.002)
+            block = np.stack(np.meshgrid(0.076 + g, block_y + g, [0.0, 0.04], indexing="ij"), -1).reshape(-1, 3)
+            body, c = bodies[rule]
+            o = Objective(body, build_container_state(block, c, device=device), c, device=device)
+            ev = o.evaluate(x_of(0.076, 0.15, (0, 0, math.pi / 2)))  # footprint x 38-114, y 75-225 mm
+            assert ev.z.item() == pytest.approx(0.04, abs=1e-4)
+            return ev.unsupported.item()
+
+        off_centre = 0.105  # a 10 mm block 45 mm from the slab's centre
+        assert unsupported("hull", off_centre, 0.005) == 0.0
+        assert unsupported("surface", off_centre, 0.005) > 0.03
+        # a 40 mm block under the centre holds it under either rule
+        assert unsupported("surface", 0.15, 0.02) == 0.0
+        assert unsupported("hull", 0.15, 0.02) == 0.0
+
 
 class TestOrientation:
     def test_cone_penalty_only_past_45_degrees(self, printed, config, device):
