@@ -49,7 +49,7 @@ objective:
   stability_contact: 0.002          # support points this close to the heightmap below them carry the object
   stability_margin: 0.005           # the centroid must lie this far inside the support points' xy box
   stability_required: true          # a hard rule, like collision and bounds
-  stability_support: surface        # hull vertices and surface samples may carry the object (hull: the vertices alone)
+  stability_support: hull           # the hull vertices may carry the object (surface: surface samples too; see README)
   stability_fallback: true          # nothing passes the rule: replan without it (paper objective); measured, such late L's settle level in pybullet
   frontier_gate: 0.70               # paper: frontier term active only while floor occupancy < 70 %
   cone_half_angle: 0.7853981633974483   # paper: 45 deg hard cone on the gripper approach axis

@@ -89,9 +89,10 @@ class ObjectiveConfig(_Model):
     stability_contact: Positive = 0.002
     stability_margin: NonNegative = 0.005
     stability_required: bool = True
-    #: which points of the object may carry it: surface samples beside the hull vertices, or
-    #: the hull alone (which misses a contact inside a face, see PlanningBody.support_points)
-    stability_support: Literal["surface", "hull"] = "surface"
+    #: which points of the object may carry it: the hull vertices, or surface samples beside
+    #: them (which see a contact inside a face, see PlanningBody.support_points, but in pybullet
+    #: accepted more L's on a duck's back that then tipped)
+    stability_support: Literal["hull", "surface"] = "hull"
     #: when no pose passes the stability rule, plan once more without it (the paper's objective)
     #: rather than leave the object out: late objects in a full container often have only
     #: poses whose heightmap support is misjudged (5 mm cells, hovering at the Eq. zground height)
