@@ -16,14 +16,21 @@ FAILURES = (
 )
 
 
+#: metres a part may read below the floor and still count as in: the floor is solid, and
+#: pybullet's contacts let a loaded part rest in it (the support under a full stack, 0.89 mm
+#: over 263 final poses of a full paper run; past 1 mm in a run with a wider stability margin)
+FLOOR_PENETRATION = 0.003
+
+
 def inside_container(points_ws: np.ndarray, container: ContainerConfig, tol: float = 0.001) -> bool:
-    """Binary in/out: fully within the planform and below the height limit (the vase height)."""
+    """Binary in/out: fully within the planform and below the height limit (the vase height),
+    `tol` either way; below the floor only past FLOOR_PENETRATION (a fault, not a rest)."""
     W, D, _ = container.inner
     lo, hi = points_ws.min(axis=0), points_ws.max(axis=0)
     return bool(
         lo[0] >= -tol
         and lo[1] >= -tol
-        and lo[2] >= -tol
+        and lo[2] >= -max(tol, FLOOR_PENETRATION)
         and hi[0] <= W + tol
         and hi[1] <= D + tol
         and hi[2] <= container.height_limit + tol
