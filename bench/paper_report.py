@@ -40,6 +40,7 @@ class ConfigStats:
     placements_ok: int
     placements_total: int
     failures: dict[str, int]  # category -> placements
+    ended_outside_later: int  # objects placed with no failure that the in/out rule counts out at the end
     planner_seconds: MeanStd  # over trials, of each trial's mean planner wall seconds per object
     planner_seconds_max: float
     episode_seconds: float  # mean wall seconds of one trial (perception, planning, physics)
@@ -63,6 +64,10 @@ def config_stats(name: str, records: list[dict[str, Any]]) -> ConfigStats:
         if p["failure"]:
             failures[p["failure"]] = failures.get(p["failure"], 0) + 1
     collided = [any(p["failure"] == "approach collision" for p in r["placements"]) for r in records]
+    later = 0
+    for r in records:
+        judged = {p.get("k"): p["failure"] for p in r["placements"]}
+        later += sum(judged.get(e["k"]) is None for e in r["summary"].get("ended_outside", []))
     per_trial_planner = [statistics.mean(s["planner_seconds"]) for s in sums if s["planner_seconds"]]
     return ConfigStats(
         name=name,
@@ -75,6 +80,7 @@ def config_stats(name: str, records: list[dict[str, Any]]) -> ConfigStats:
         placements_ok=sum(p["failure"] is None for p in placements),
         placements_total=len(placements),
         failures=dict(sorted(failures.items(), key=lambda kv: -kv[1])),
+        ended_outside_later=later,
         planner_seconds=MeanStd.of(per_trial_planner),
         planner_seconds_max=max((t for s in sums for t in s["planner_seconds"]), default=0.0),
         episode_seconds=statistics.mean(r["wall_seconds"] for r in records) if records else 0.0,
@@ -125,7 +131,10 @@ def cell(s: ConfigStats, metric: str) -> str:
     if metric == "per_placement":
         return f"{s.placements_ok}/{s.placements_total}"
     if metric == "failures":
-        return ", ".join(f"{k} {v}" for k, v in s.failures.items()) or "none"
+        parts = [f"{k} {v}" for k, v in s.failures.items()]
+        if s.ended_outside_later:  # no placement failed, yet it is why "packed" falls short
+            parts.append(f"ended outside after a clean placement {s.ended_outside_later}")
+        return ", ".join(parts) or "none"
     if metric == "planner_seconds":
         return s.planner_seconds.text()
     if metric == "planner_seconds_max":

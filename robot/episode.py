@@ -452,6 +452,13 @@ class PhysicsEpisode:
                 and all(p.failure is None for p in placements)
                 and summary["objects_packed"] == len(self.objects)
             ),
+            # the in/out rule's misses among the placed, with where they ended: a part can leave
+            # after its own placement was judged (a later one nudged it, the stack pressed it down)
+            ended_outside=[
+                {"k": int(key.split(":", 1)[0]), "object_id": self.world.objects[key].obj.id, "where": d}
+                for key in self.placed
+                if (d := self.judge.left_container(key, self.world.objects[key].obj))
+            ],
             execution_seconds=execution,
             execution_seconds_median=float(np.median(execution)) if execution else 0.0,
             sim_seconds_total=float(sum(sim)),

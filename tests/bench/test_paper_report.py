@@ -122,3 +122,17 @@ class TestTables:
         assert "approach collision 2" in text  # A3's failure categories
         assert "### Table ycb: the YCB-like set\n\nnot run" in text
         assert not any(math.isnan(s.utilization.mean) for s in all_stats(full_set()).values())
+
+
+def test_a_part_that_ended_outside_after_a_clean_placement_is_counted_beside_the_failures():
+    r = record("A1 prism", 0, 0.75, 6, failures=(None,) * 6 + ("post-release disturbance",))
+    for k, p in enumerate(r["placements"]):
+        p["k"] = k
+    r["summary"]["ended_outside"] = [
+        {"k": 0, "object_id": "support", "where": "0:support ended outside the container (z -2..28 mm)"},
+        {"k": 6, "object_id": "l_2", "where": "6:l_2 ended outside the container (z 30..106 mm)"},  # its own failure
+    ]
+    s = config_stats("A1 prism", [r, record("A1 prism", 1, 1.0, 7)])
+    assert s.ended_outside_later == 1
+    cell = "post-release disturbance 1, ended outside after a clean placement 1"
+    assert markdown_tables(all_stats([r])).count(cell) == 1

@@ -22,6 +22,7 @@ def test_an_unreachable_staging_area_is_a_recorded_failure(printed, oracle_confi
     assert [p.failure for p in result.placements] == ["unreachable pose", "unreachable pose"]
     assert "no IK solution" in result.placements[0].detail
     assert result.summary["objects_packed"] == 0 and not result.summary["end_to_end_success"]
+    assert result.summary["ended_outside"] == []  # never released, so never judged at the end
 
 
 def test_a_physics_blow_up_ends_the_episode_as_a_recorded_station_fault(printed, oracle_config):
@@ -94,3 +95,5 @@ def test_a_part_carried_off_by_the_retract_is_a_recorded_failure(printed, oracle
     assert p.failure == "post-release disturbance"
     assert "support ended outside the container" in p.detail and "z " in p.detail
     assert result.summary["objects_packed"] == 0 and not result.summary["end_to_end_success"]
+    [outside] = result.summary["ended_outside"]
+    assert outside["k"] == 0 and outside["object_id"] == "support" and "y -" in outside["where"]
