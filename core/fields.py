@@ -91,7 +91,8 @@ def sphere_distance_field(
     if len(centers):
         k = min(8, len(centers))
         tree = cKDTree(centers)
-        d, j = tree.query(g, k=k, distance_upper_bound=cutoff)
+        # as many threads as torch may use: the bench's single-threaded workers stay single
+        d, j = tree.query(g, k=k, distance_upper_bound=cutoff, workers=torch.get_num_threads())
         d, j = d.reshape(len(g), k), j.reshape(len(g), k)
         valid = np.isfinite(d)
         jj = np.where(valid, j, 0)

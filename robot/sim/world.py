@@ -47,7 +47,23 @@ def pose_to_matrix(pos: tuple[float, ...], quat: tuple[float, ...]) -> np.ndarra
 
 
 def matrix_to_pose(T: np.ndarray) -> tuple[list[float], list[float]]:
-    return list(map(float, T[:3, 3])), list(map(float, Rotation.from_matrix(T[:3, :3]).as_quat()))
+    R = T[:3, :3]
+    # scipy's own test of a proper rotation (det > 0, R R^T isclose to I, atol 1e-12), here in
+    # plain numpy: scipy's array-API version costs ~0.4 ms a call, and every IK call makes one
+    eye = np.eye(3)
+    valid = bool(np.linalg.det(R) > 0) and bool(np.all(np.abs(R @ R.T - eye) <= 1e-12 + 1e-5 * eye))
+    quat = Rotation.from_matrix(R, assume_valid=valid).as_quat()
+    return list(map(float, T[:3, 3])), list(map(float, quat))
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of (..., 3) arrays, the same products without its axis handling (~3x faster on
+    the few vectors of a sensor sample, which runs every other tick)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
@@ -446,10 +462,11 @@ class SimWorld:
         friction need not be read). pybullet's joint reaction forces and its per-contact friction
         reports carry large solver artefacts under position control; normal forces do not."""
         flange = self.p.getLinkState(self.robot, self.arm_joints[-1], computeForwardKinematics=True)
-        origin = np.asarray(flange[4]) + pose_to_matrix(flange[4], flange[5])[:3, 2] * FLANGE_OFFSET
+        z_axis = np.asarray(pb.getMatrixFromQuaternion(flange[5]))[[2, 5, 8]]  # the rotation's third column
+        origin = np.asarray(flange[4]) + z_axis * FLANGE_OFFSET
         g = np.array([0.0, 0.0, -9.81])
         force = g * self.gripper_mass
-        torque = np.cross(np.asarray(self.p.getLinkState(self.robot, self.tcp_link)[0]) - origin, force)
+        torque = cross(np.asarray(self.p.getLinkState(self.robot, self.tcp_link)[0]) - origin, force)
         loads: list[tuple[np.ndarray, np.ndarray]] = []
         for link in self.gripper_links:
             for c in self.p.getContactPoints(bodyA=self.robot, linkIndexA=link):
@@ -470,7 +487,7 @@ class SimWorld:
         if loads:
             points, forces = np.array([p for p, _ in loads]), np.array([f for _, f in loads])
             force = force + forces.sum(axis=0)
-            torque = torque + np.cross(points - origin, forces).sum(axis=0)
+            torque = torque + cross(points - origin, forces).sum(axis=0)
         sim = self.config.sim
         force = force + self.rng.normal(0, sim.ft_force_noise, 3)
         torque = torque + self.rng.normal(0, sim.ft_torque_noise, 3)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
@@ -69,3 +70,19 @@ def test_a_duck_resting_on_the_support_in_the_corner_stays_put(printed, sim_conf
             assert Rotation.from_matrix(T0[:3, :3].T @ T1[:3, :3]).magnitude() < np.radians(0.3), key
     finally:
         world.close()
+
+
+def test_pose_conversion_and_cross_product_match_scipy_and_numpy_exactly():
+    # the fast paths of the sensor and IK loops: same bits as the library calls they replace
+    from robot.sim.world import cross, matrix_to_pose
+
+    rng = np.random.default_rng(3)
+    for R in Rotation.random(200, random_state=4).as_matrix():
+        for M in (R, R + rng.normal(0, 1e-6, (3, 3))):  # a proper rotation, and one scipy re-orthogonalises
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = M, rng.normal(size=3)
+            assert matrix_to_pose(T)[1] == list(Rotation.from_matrix(M).as_quat())
+    a, b = rng.normal(size=(7, 3)), rng.normal(size=3)
+    assert np.array_equal(cross(a, b), np.cross(a, b))
+    with pytest.raises(ValueError, match="determinant"):  # a reflection is no rotation
+        matrix_to_pose(np.diag([1.0, 1.0, -1.0, 1.0]))
