@@ -66,8 +66,8 @@ def config_stats(name: str, records: list[dict[str, Any]]) -> ConfigStats:
     collided = [any(p["failure"] == "approach collision" for p in r["placements"]) for r in records]
     later = 0
     for r in records:
-        judged = {p.get("k"): p["failure"] for p in r["placements"]}
-        later += sum(judged.get(e["k"]) is None for e in r["summary"].get("ended_outside", []))
+        failed = [p["failure"] for p in r["placements"]]  # placement k is the k-th record
+        later += sum(e["k"] < len(failed) and failed[e["k"]] is None for e in r["summary"].get("ended_outside", []))
     per_trial_planner = [statistics.mean(s["planner_seconds"]) for s in sums if s["planner_seconds"]]
     return ConfigStats(
         name=name,

@@ -47,7 +47,7 @@ def pose_to_matrix(pos: tuple[float, ...], quat: tuple[float, ...]) -> np.ndarra
 
 
 def matrix_to_pose(T: np.ndarray) -> tuple[list[float], list[float]]:
-    R = T[:3, :3]
+    R = np.asarray(T[:3, :3], dtype=np.float64)  # scipy tests in float64 too
     # scipy's own test of a proper rotation (det > 0, R R^T isclose to I, atol 1e-12), here in
     # plain numpy: scipy's array-API version costs ~0.4 ms a call, and every IK call makes one
     eye = np.eye(3)

@@ -126,8 +126,6 @@ class TestTables:
 
 def test_a_part_that_ended_outside_after_a_clean_placement_is_counted_beside_the_failures():
     r = record("A1 prism", 0, 0.75, 6, failures=(None,) * 6 + ("post-release disturbance",))
-    for k, p in enumerate(r["placements"]):
-        p["k"] = k
     r["summary"]["ended_outside"] = [
         {"k": 0, "object_id": "support", "where": "0:support ended outside the container (z -2..28 mm)"},
         {"k": 6, "object_id": "l_2", "where": "6:l_2 ended outside the container (z 30..106 mm)"},  # its own failure
