@@ -118,6 +118,7 @@ execution:                          # the skills (robot/skills.py), shared by th
 sim:                                # the pybullet station (robot/sim)
   time_step: 0.004166666666666667   # s (240 Hz)
   solver_iterations: 50
+  sleep_threshold: 0.0              # m^2/s^2 + rad^2/s^2: a part below it for 2 s sleeps until touched; 0 = never (see README)
   gui: false                        # true opens the pybullet window (densepack pack --gui)
   finger_friction: 1.5              # pad friction (pybullet multiplies it with the object's)
   finger_spinning_friction: 0.05

@@ -319,6 +319,13 @@ class SimWorld:
             rollingFriction=0.0005,
             frictionAnchor=True,
         )
+        if self.config.sim.sleep_threshold > 0:
+            self.p.changeDynamics(
+                body,
+                -1,
+                activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
+                sleepThreshold=self.config.sim.sleep_threshold,
+            )
         sim_obj = SimObject(obj, body, T_obj_com)
         self.revision += 1
         self.objects[key] = sim_obj
@@ -342,7 +349,14 @@ class SimWorld:
         o = self.objects[key]
         pos, quat = matrix_to_pose(T_base_obj @ o.T_obj_com)
         self.p.resetBasePositionAndOrientation(o.body, pos, quat)
-        self.p.resetBaseVelocity(o.body, [0, 0, 0], [0, 0, 0])
+        self.set_object_velocity(key, [0, 0, 0], [0, 0, 0])
+
+    def set_object_velocity(self, key: str, linear: list[float], angular: list[float]) -> None:
+        """Set a simulated object's base velocity (base frame, m/s and rad/s) and wake it: a
+        sleeping body ignores both a reset and a velocity until something wakes it."""
+        body = self.objects[key].body
+        self.p.resetBaseVelocity(body, linear, angular)
+        self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
         self.revision += 1
 
     def object_speed(self, key: str) -> float:

@@ -30,8 +30,7 @@ def test_a_physics_blow_up_ends_the_episode_as_a_recorded_station_fault(printed,
 
         def fling(p) -> None:
             if len(episode.placed) == 1:  # after the first placement, kick the placed object hard
-                body = episode.world.objects[episode.placed[0]].body
-                episode.world.p.resetBaseVelocity(body, [80.0, 0.0, 40.0], [0.0, 0.0, 0.0])
+                episode.world.set_object_velocity(episode.placed[0], [80.0, 0.0, 40.0], [0.0, 0.0, 0.0])
 
         result = run_order(episode, ["l_1", "l_2", "duck_1"], on_placement=fling)
     assert "physics blow-up" in result.summary["station_fault"]
@@ -85,9 +84,10 @@ def test_a_part_carried_off_by_the_retract_is_a_recorded_failure(printed, oracle
 
         def retract_carrying_it_off(station, *args, **kwargs):
             lift(station, *args, **kwargs)
-            body = episode.world.objects[episode._attempt.key].body  # as if it came away with the hand
-            pos, orn = episode.world.p.getBasePositionAndOrientation(body)
-            episode.world.p.resetBasePositionAndOrientation(body, [pos[0], pos[1] - 0.4, pos[2] + 0.05], orn)
+            key = episode._attempt.key  # as if it came away with the hand
+            T = episode.world.object_pose(key)
+            T[:3, 3] += (0.0, -0.4, 0.05)
+            episode.world.set_object_pose(key, T)
 
         monkeypatch.setattr(robot.episode, "retract", retract_carrying_it_off)
         result = run_order(episode, ["support"])

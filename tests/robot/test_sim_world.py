@@ -46,21 +46,31 @@ def test_the_simulated_duck_is_no_fatter_than_its_mesh(printed, sim_config):
     assert np.percentile(outside, 95) < 0.002 and outside.max() < 0.003  # metres
 
 
+def _with_sleep(sim_config, threshold: float):
+    return sim_config.model_copy(update={"sim": sim_config.sim.model_copy(update={"sleep_threshold": threshold})})
+
+
+def _place(world: SimWorld, obj, x: float, y: float, z: float, yaw: float = 0.0) -> str:
+    """Add `obj` with its lowest point at z (ws, metres, yaw in degrees); returns its key."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("z", yaw, degrees=True).as_matrix()
+    T[:3, 3] = (x, y, z - obj.bounds[0][2])
+    world.add_object(obj.id, obj, world.T_base_ws @ T)
+    return obj.id
+
+
 def test_a_duck_resting_on_the_support_in_the_corner_stays_put(printed, sim_config):
     # the pose of an episode where, without friction anchors, the stack crept 7.5 mm and 5 deg
-    # in 6 s with nothing touching it (the next object then met the duck where it no longer was)
-    world = SimWorld(sim_config)
+    # in 6 s with nothing touching it (the next object then met the duck where it no longer was);
+    # with sleeping off, which would freeze a creep this slow and hide it
+    world = SimWorld(_with_sleep(sim_config, 0.0))
     try:
         for key, x, y, z, yaw in (
             ("support", 0.0465, 0.0789, 0.0005, -83.1),
             ("duck_1", 0.0437, 0.1903, 0.0005, 43.1),
             ("duck_2", 0.0602, 0.1125, 0.029, -80.6),
         ):
-            obj = printed[key]
-            T = np.eye(4)
-            T[:3, :3] = Rotation.from_euler("z", yaw, degrees=True).as_matrix()
-            T[:3, 3] = (x, y, z - obj.bounds[0][2])
-            world.add_object(key, obj, world.T_base_ws @ T)
+            _place(world, printed[key], x, y, z, yaw)
             world.step(480)
         before = {k: world.object_pose(k) for k in world.objects}
         world.step(int(6.0 / world.dt))
@@ -68,6 +78,33 @@ def test_a_duck_resting_on_the_support_in_the_corner_stays_put(printed, sim_conf
             T1 = world.object_pose(key)
             assert np.linalg.norm(T1[:3, 3] - T0[:3, 3]) < 0.0005, key
             assert Rotation.from_matrix(T0[:3, :3].T @ T1[:3, :3]).magnitude() < np.radians(0.3), key
+    finally:
+        world.close()
+
+
+@pytest.mark.parametrize("sleeping", [True, False])
+def test_a_sleeping_part_still_falls_when_moved_and_is_pushed_when_hit(printed, sim_config, sleeping):
+    """With sim.sleep_threshold, parts at rest sleep until touched or moved; asleep, Bullet ignores a
+    reset pose or velocity, so a part lifted by set_object_pose would hang in the air and one hit
+    by a sliding part would stand like a wall. Both worlds must behave alike."""
+    world = SimWorld(_with_sleep(sim_config, 0.005 if sleeping else 0.0))
+    try:
+        support = _place(world, printed["support"], 0.076, 0.15, 0.0005, 90.0)
+        world.step(int(3.0 / world.dt))  # > Bullet's 2 s: asleep if sleeping is on
+        rest = world.object_pose(support)
+        lifted = rest.copy()
+        lifted[2, 3] += 0.03
+        world.set_object_pose(support, lifted)
+        world.step(int(1.0 / world.dt))
+        assert world.object_pose(support)[2, 3] == pytest.approx(rest[2, 3], abs=0.001)  # fell back
+
+        world.step(int(3.0 / world.dt))
+        before = world.object_pose(support)
+        vase = _place(world, printed["vase_1"], 0.076, 0.26, 0.0005)  # beyond the support's +y side
+        world.set_object_velocity(vase, list(world.T_base_ws[:3, :3] @ [0.0, -0.6, 0.0]), [0.0, 0.0, 0.0])
+        world.step(int(1.0 / world.dt))
+        moved = np.linalg.norm(world.object_pose(support)[:2, 3] - before[:2, 3])
+        assert moved > 0.002, f"the support moved {moved * 1000:.1f} mm when the vase hit it"
     finally:
         world.close()
 
