@@ -244,8 +244,8 @@ class SimConfig(_Model):
     solver_iterations: Annotated[int, Field(ge=1)] = 50
     #: objects whose squared speed (m^2/s^2 plus rad^2/s^2) stays below this for Bullet's 2 s
     #: sleep until something touches them or they are moved; 0 (default): never. At 0.005 a
-    #: packed container at rest steps in a quarter of the time and a placement executes in ~25 %
-    #: less, but settling slower than 7 cm/s freezes too: oracle seeds 0-9 went from 9/10 to
+    #: packed container at rest steps in a quarter of the time and a placement executes in 22 %
+    #: less time, but settling slower than 7 cm/s freezes too: oracle seeds 0-9 went from 9/10 to
     #: 6/10 end to end (README "The physics station"). Resting parts jitter up to 1.1e-3 (a
     #: support under an L), so at 1e-3 they never slept
     sleep_threshold: NonNegative = 0.0

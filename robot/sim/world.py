@@ -148,6 +148,7 @@ class SimWorld:
         self.revision = 0
         self.ft_samples: deque[Wrench] = deque(maxlen=1000)
         self._velocity: dict[int, np.ndarray] = {}  # held body -> last sampled velocity (inertia term)
+        self._after_wake: dict[int, tuple[list[float], list[float]]] = {}  # see set_object_velocity
         self.T_base_ws = np.eye(4)
         self.T_base_ws[:3, 3] = self.config.layout.ws_origin
         self.objects: dict[str, SimObject] = {}
@@ -332,7 +333,12 @@ class SimWorld:
         return sim_obj
 
     def remove_object(self, key: str) -> None:
-        self.p.removeBody(self.objects.pop(key).body)
+        body = self.objects.pop(key).body
+        self._after_wake.pop(body, None)
+        self.p.removeBody(body)
+        if self.config.sim.sleep_threshold > 0:  # what rested on it must not sleep on in the air
+            for o in self.objects.values():
+                self.p.changeDynamics(o.body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
         self.revision += 1
 
     def object_pose(self, key: str) -> np.ndarray:
@@ -355,8 +361,11 @@ class SimWorld:
         """Set a simulated object's base velocity (base frame, m/s and rad/s) and wake it: a
         sleeping body ignores both a reset and a velocity until something wakes it."""
         body = self.objects[key].body
-        self.p.resetBaseVelocity(body, linear, angular)
         self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
+        self.p.resetBaseVelocity(body, linear, angular)
+        if self.config.sim.sleep_threshold > 0 and (any(linear) or any(angular)):
+            # Bullet clears the velocity of a body in the step it wakes from sleep: set it again after
+            self._after_wake[body] = (list(linear), list(angular))
         self.revision += 1
 
     def object_speed(self, key: str) -> float:
@@ -402,6 +411,10 @@ class SimWorld:
     def step(self, n: int = 1) -> None:
         for _ in range(n):
             self.p.stepSimulation()
+            if self._after_wake:
+                for body, (linear, angular) in self._after_wake.items():
+                    self.p.resetBaseVelocity(body, linear, angular)
+                self._after_wake.clear()
             self.revision += 1
             self.time += self.dt
             self._step_count += 1

@@ -90,14 +90,29 @@ def test_a_sleeping_part_still_falls_when_moved_and_is_pushed_when_hit(printed, 
     world = SimWorld(_with_sleep(sim_config, 0.005 if sleeping else 0.0))
     try:
         support = _place(world, printed["support"], 0.076, 0.15, 0.0005, 90.0)
+        body = world.objects[support].body
         world.step(int(3.0 / world.dt))  # > Bullet's 2 s: asleep if sleeping is on
+        rest = world.object_pose(support)
+        # asleep, a raw velocity does nothing (this is what set_object_velocity is for); awake it slides
+        world.p.resetBaseVelocity(body, list(world.T_base_ws[:3, :3] @ [0.0, 0.0, 0.5]), [0.0, 0.0, 0.0])
+        world.step(12)
+        rose = world.object_pose(support)[2, 3] - rest[2, 3]
+        assert (rose < 1e-4) if sleeping else (rose > 0.002), f"rose {rose * 1000:.1f} mm"
+        world.step(int(3.0 / world.dt))
         rest = world.object_pose(support)
         lifted = rest.copy()
         lifted[2, 3] += 0.03
         world.set_object_pose(support, lifted)
+        world.step(12)  # 50 ms: falling, not yet down
+        assert world.object_pose(support)[2, 3] - rest[2, 3] > 0.015
         world.step(int(1.0 / world.dt))
         assert world.object_pose(support)[2, 3] == pytest.approx(rest[2, 3], abs=0.001)  # fell back
 
+        world.step(int(3.0 / world.dt))
+        before = world.object_pose(support)
+        world.set_object_velocity(support, list(world.T_base_ws[:3, :3] @ [0.0, 0.0, 0.5]), [0.0, 0.0, 0.0])
+        world.step(12)
+        assert world.object_pose(support)[2, 3] - before[2, 3] > 0.002  # woken, it moves
         world.step(int(3.0 / world.dt))
         before = world.object_pose(support)
         vase = _place(world, printed["vase_1"], 0.076, 0.26, 0.0005)  # beyond the support's +y side
