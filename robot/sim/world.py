@@ -359,7 +359,7 @@ class SimWorld:
 
     def set_object_velocity(self, key: str, linear: list[float], angular: list[float]) -> None:
         """Set a simulated object's base velocity (base frame, m/s and rad/s) and wake it: a
-        sleeping body ignores both a reset and a velocity until something wakes it."""
+        sleeping body takes a reset pose but hangs there, and ignores a velocity, until woken."""
         body = self.objects[key].body
         self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
         self.p.resetBaseVelocity(body, linear, angular)

@@ -84,9 +84,10 @@ def test_a_duck_resting_on_the_support_in_the_corner_stays_put(printed, sim_conf
 
 @pytest.mark.parametrize("sleeping", [True, False])
 def test_a_sleeping_part_still_falls_when_moved_and_is_pushed_when_hit(printed, sim_config, sleeping):
-    """With sim.sleep_threshold, parts at rest sleep until touched or moved; asleep, Bullet ignores a
-    reset pose or velocity, so a part lifted by set_object_pose would hang in the air and one hit
-    by a sliding part would stand like a wall. Both worlds must behave alike."""
+    """With sim.sleep_threshold, parts at rest sleep until touched or moved; asleep, Bullet moves a
+    part to a reset pose but leaves it hanging there and ignores a velocity, so a part lifted by
+    set_object_pose would hang in the air; and one hit by a sliding part must still be pushed.
+    Both worlds must behave alike."""
     world = SimWorld(_with_sleep(sim_config, 0.005 if sleeping else 0.0))
     try:
         support = _place(world, printed["support"], 0.076, 0.15, 0.0005, 90.0)
