@@ -8,7 +8,7 @@ robot/skills.py are written against the protocols only, so sim and real run the 
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
@@ -128,9 +128,14 @@ class Arm(Protocol):
         Raises UnreachablePoseError before moving when any point of the line is unreachable."""
         ...
 
-    def move_to(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
+    def move_to(
+        self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None, *, then: Sequence[np.ndarray] = ()
+    ) -> MotionResult:
         """Free-space move (joint interpolation, like a PTP planner) to T_base_tcp; `speed` is a
-        fraction (0-1] of the joint velocity limits. For transport above everything."""
+        fraction (0-1] of the joint velocity limits. For transport above everything.
+        `then`: the poses the caller goes on to in straight lines (a descent); a driver that
+        chooses the arm's posture chooses one from which those lines stay within the joint
+        limits, where one exists."""
         ...
 
     def home(self, speed: float) -> MotionResult:

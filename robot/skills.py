@@ -133,7 +133,9 @@ def pick(station: Station, T_base_tcp: np.ndarray, width: float) -> PickResult:
     pre = shifted(T_base_tcp, along_tcp_z=-ex.approach_offset)
     arm.move_linear(at_height(arm.tcp_pose(), max(station.transport_z, arm.tcp_pose()[2, 3])), ex.transport_speed)
     station.gripper.open(min(grip.max_opening, width + 0.03))
-    arm.move_to(at_height(pre, max(station.transport_z, pre[2, 3]), pre[:3, :3]), ex.joint_speed)
+    arm.move_to(
+        at_height(pre, max(station.transport_z, pre[2, 3]), pre[:3, :3]), ex.joint_speed, then=(pre, T_base_tcp)
+    )
     arm.move_linear(pre, ex.approach_speed)
     arm.move_linear(T_base_tcp, ex.approach_speed)
     station.gripper.grasp(width, grip.grasp_force)
@@ -152,12 +154,14 @@ def move_above(station: Station, T_base_tcp_goal: np.ndarray, hang: float) -> Mo
     reference = baseline(station.ft, ex.baseline_samples)
     guard = force_guard(station.ft, reference, ex.collision_force_threshold, (0, 1, 2))
     here = arm.tcp_pose()
+    # the approach, then the guarded descent: move_to arrives in a posture that reaches both
+    down = (shifted(T_base_tcp_goal, dz=ex.approach_offset), shifted(T_base_tcp_goal, dz=-ex.descent_overshoot))
     result = arm.move_linear(at_height(here, max(travel, here[2, 3])), ex.transport_speed, guard)
     if not result.stopped_by_guard:
         above = at_height(T_base_tcp_goal, max(travel, T_base_tcp_goal[2, 3] + ex.approach_offset))
-        result = arm.move_to(above, ex.joint_speed, guard)
+        result = arm.move_to(above, ex.joint_speed, guard, then=down)
     if not result.stopped_by_guard:
-        result = arm.move_linear(shifted(T_base_tcp_goal, dz=ex.approach_offset), ex.approach_speed, guard)
+        result = arm.move_linear(down[0], ex.approach_speed, guard)
     return result
 
 
@@ -250,7 +254,9 @@ def _push_along(station: Station, points: np.ndarray, state: ContainerState, axi
     start = station.ws_to_base(start_ws)
     if yaw_offset(start, ex.neutral_yaw) > np.pi / 2:  # the symmetric hand: keep the wrist near its neutral yaw
         start = start @ FLIP
-    arm.move_to(at_height(start, max(station.transport_z, arm.tcp_pose()[2, 3]), start[:3, :3]), ex.joint_speed)
+    arm.move_to(
+        at_height(start, max(station.transport_z, arm.tcp_pose()[2, 3]), start[:3, :3]), ex.joint_speed, then=(start,)
+    )
     reference = baseline(station.ft, ex.baseline_samples)
     down = arm.move_linear(
         start, ex.approach_speed, force_guard(station.ft, reference, ex.descent_force_threshold, (0, 1, 2))

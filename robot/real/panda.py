@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -141,9 +142,12 @@ class FrankyArm(Device):
         return self._run(motion, guard, T_base_tcp)
 
     @requires_connection
-    def move_to(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
+    def move_to(
+        self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None, *, then: Sequence[np.ndarray] = ()
+    ) -> MotionResult:
         """Free-space move at `speed` (a fraction of the joint limits, as for the simulator): franky
-        runs it as a Cartesian motion and the robot solves the posture on its way."""
+        runs it as a Cartesian motion and the robot solves the posture on its way (so `then`,
+        the lines that follow, has nothing to choose here)."""
         linear = min(speed, 1.0) * self.config.max_speed
         return self.move_linear(T_base_tcp, linear, guard)
 

@@ -7,7 +7,9 @@ known before anything moves), then tracked by velocity-limited joint position co
 
 from __future__ import annotations
 
+import itertools
 import threading
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -29,6 +31,15 @@ LINEAR_FALLBACK_SPEED = 0.25
 VIA_RISE = 0.15
 #: joint speed (fraction of the limits) of a change of IK branch before a straight line
 REBRANCH_SPEED = 0.3
+#: m/s at which move_to checks the straight lines that follow it (`then`): an IK point every 4 mm.
+#: Lines that fail there are checked again at FINE_CHECK_SPEED (0.3 mm, as fine as the descent)
+#: before the posture changes: the coarse steps can jump where a line's own steps do not
+CHECK_SPEED = 0.25
+FINE_CHECK_SPEED = 0.02
+#: a joint move that would dip is lifted: Gauss-Newton steps per configuration, and metres aimed
+#: above the floor so that they converge in a few
+LIFT_ITERATIONS = 10
+LIFT_MARGIN = 1e-3
 #: random IK seeds tried after the structured ones fail
 RANDOM_SEEDS = 12
 #: how much a turn of the last joint (the wrist) counts against an IK solution, against the arm's joints
@@ -62,6 +73,12 @@ class PandaKinematics:
         self.joints = world.arm_joints
         self.tcp = world.tcp_link
         self.lower, self.upper = world.q_lower, world.q_upper
+        #: every joint pybullet's Jacobian asks positions for (the fingers too)
+        self.movable = [
+            j
+            for j in range(self.p.getNumJoints(self.robot))
+            if self.p.getJointInfo(self.robot, j)[2] != self.p.JOINT_FIXED
+        ]
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         for j, v in zip(self.joints, q, strict=True):
@@ -118,6 +135,26 @@ class PandaKinematics:
             and rotation_angle(F[:3, :3], T[:3, :3]) < IK_ROTATION_TOL
         ):
             return np.asarray(fit.x)
+        return None
+
+    def lifted(self, q: np.ndarray, z_min: float) -> np.ndarray | None:
+        """q moved by the least joint change (Gauss-Newton on the tcp height's Jacobian row) until
+        the tcp is at least z_min high, within the joint limits; None where that does not get there."""
+        x = q.copy()
+        for _ in range(LIFT_ITERATIONS):
+            lack = z_min - self.fk(x)[2, 3]
+            if lack <= 0:
+                return x
+            dofs = [s[0] for s in self.p.getJointStates(self.robot, self.movable)]
+            linear, _ = self.p.calculateJacobian(
+                self.robot, self.tcp, [0.0, 0.0, 0.0], dofs, [0.0] * len(dofs), [0.0] * len(dofs)
+            )
+            jz = np.asarray(linear)[2, : len(self.joints)]
+            free = ~(((x <= self.lower) & (jz < 0)) | ((x >= self.upper) & (jz > 0)))  # not pushing into a limit
+            jz = jz * free
+            if jz @ jz < 1e-12:
+                return None
+            x = np.clip(x + jz * (lack + LIFT_MARGIN) / (jz @ jz), self.lower, self.upper)
         return None
 
     def wrist_turns(self, T: np.ndarray, q: np.ndarray) -> list[np.ndarray]:
@@ -303,7 +340,9 @@ class SimArm(Device):
         return None
 
     @requires_connection
-    def move_to(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
+    def move_to(
+        self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None, *, then: Sequence[np.ndarray] = ()
+    ) -> MotionResult:
         assert self.kin is not None
         if not 0 < speed <= 1:
             raise ValueError(f"speed must be a fraction of the joint limits in (0, 1], got {speed}")
@@ -315,23 +354,96 @@ class SimArm(Device):
                 f"{self.name}: tcp pose at {np.round(T_base_tcp[:3, 3], 3).tolist()} has no IK solution within the "
                 "joint limits"
             )
-        path = self._joint_path(goal, speed)
         # a joint move between distant branches can swing the hand low: then go in a straight line,
         # and where the line has no IK (the wrist turning far), through the home configuration
         low = min(world.tcp_pose()[2, 3], T_base_tcp[2, 3]) - MAX_JOINT_MOVE_DIP
+        path: list[np.ndarray] | None = None
+        if (
+            then
+            and not self._continues(goal, T_base_tcp, then)
+            and not self._continues(goal, T_base_tcp, then, fine=True)
+        ):
+            # e.g. near the base the elbow folds to its limit part-way down a descent that another
+            # posture makes: take that posture up here, in free space, rather than fail down there
+            path = self._serving_path(T_base_tcp, then, speed, low)
         result: MotionResult | None = None
-        if self._dips(path, low):
-            try:
-                result = self.move_linear(T_base_tcp, LINEAR_FALLBACK_SPEED, guard)
-            except UnreachablePoseError:
-                via = self._via_home(T_base_tcp, speed, low)
-                if via is None:
-                    raise
-                path = via
+        if path is None:
+            path = self._joint_path(goal, speed)
+            if self._dips(path, low):
+                try:
+                    result = self.move_linear(T_base_tcp, LINEAR_FALLBACK_SPEED, guard)
+                except UnreachablePoseError:
+                    via = self._via_home(T_base_tcp, speed, low)
+                    if via is None:
+                        raise
+                    path = via
         if result is None:
             result = self._track(path, T_base_tcp, guard, start_time)
         self._free_pose = T_base_tcp if result.reached else None
         return result
+
+    def _continues(self, q: np.ndarray, T_base_tcp: np.ndarray, then: Sequence[np.ndarray], fine: bool = False) -> bool:
+        """Whether the straight lines from T_base_tcp through `then` stay within the joint limits
+        from posture q (at T_base_tcp), tracked as move_linear tracks them."""
+        poses = [T_base_tcp, *then]
+        speed = FINE_CHECK_SPEED if fine else CHECK_SPEED
+        for a, b in itertools.pairwise(poses):
+            try:
+                q = self._line_path(self._line(a, b, speed), q, b)[-1]
+            except UnreachablePoseError:
+                return False
+        return True
+
+    def _serving_path(
+        self, T_base_tcp: np.ndarray, then: Sequence[np.ndarray], speed: float, low: float
+    ) -> list[np.ndarray] | None:
+        """Joint targets to a posture at T_base_tcp from which the lines through `then` continue:
+        found by walking the lines back from each IK solution at their end, reached by a joint
+        move lifted where it would dip below `low`; None where no posture serves."""
+        assert self.kin is not None
+        poses = [T_base_tcp, *then]
+        whole = [T for a, b in itertools.pairwise(poses) for T in self._line(a, b, CHECK_SPEED)]
+        back = [whole[i] for i in range(len(whole) - 1, -1, -IK_STRIDE)] + [T_base_tcp]
+        for seed in self.kin.seeds(poses[-1], self._q_cmd):
+            q = self.kin.ik(poses[-1], seed)
+            for T in back[1:]:
+                if q is None:
+                    break
+                prev, q = q, self.kin.ik(T, q, bounded=True)
+                q = q if q is not None and np.abs(q - prev).max() < MAX_JOINT_STEP else None
+            if q is None or not self._continues(q, T_base_tcp, then, fine=True):
+                continue
+            path = self._joint_path(q, speed)
+            if not self._dips(path, low):
+                return path
+            lifted = self._lifted(path, low)
+            if lifted is not None:
+                return lifted
+        return None
+
+    def _lifted(self, path: list[np.ndarray], low: float) -> list[np.ndarray] | None:
+        """`path` with each configuration whose hand would dip below `low` moved to the nearest
+        one that keeps it at `low` + MAX_JOINT_MOVE_DIP / 2, timed within LINE_JOINT_SPEED of the
+        limits; None where a configuration cannot be lifted or the lifted path jumps."""
+        assert self.kin is not None
+        floor = low + MAX_JOINT_MOVE_DIP / 2
+        solutions: list[np.ndarray] = []
+        ticks: list[int] = []
+        prev = self._q_cmd
+        done = 0
+        for i in range(IK_STRIDE - 1, len(path) + IK_STRIDE - 1, IK_STRIDE):
+            q = path[min(i, len(path) - 1)]
+            if self.kin.fk(q)[2, 3] < floor:
+                up = self.kin.lifted(q, floor)
+                if up is None or np.abs(up - prev).max() > MAX_JOINT_STEP:
+                    return None
+                q = up
+            solutions.append(q)
+            ticks.append(min(i, len(path) - 1) + 1 - done)
+            done += ticks[-1]
+            prev = q
+        out = self._timed(self._q_cmd, solutions, np.asarray(ticks))
+        return None if self._dips(out, low) else out
 
     def _dips(self, path: list[np.ndarray], low: float) -> bool:
         assert self.kin is not None

@@ -105,6 +105,21 @@ def test_a_linear_move_reaches_its_goal_and_keeps_the_rotation(drivers):
     assert result.duration > 0.04 / 0.05 * 0.8  # it went at about the speed asked, not faster
 
 
+def test_a_free_move_told_the_line_after_it_arrives_where_that_line_goes_on(drivers):
+    """`then` is the same call on every driver (the skills pass it at pick, place and push);
+    what each does with it differs (the simulator picks its posture, the robot solves its own)."""
+    arm, _ = drivers
+    start = arm.tcp_pose()
+    above = start.copy()
+    above[:3, 3] += [0.03, 0.03, 0.0]
+    down = above.copy()
+    down[2, 3] -= 0.05
+    assert arm.move_to(above, 0.3, then=(down,)).reached
+    assert arm.move_linear(down, 0.05).reached
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - down[:3, 3]) < 0.002
+    assert arm.move_linear(start, 0.05).reached
+
+
 def test_the_guard_stops_a_descent_at_contact(drivers):
     arm, _ = drivers
     start = arm.tcp_pose()

@@ -12,6 +12,7 @@ from robot.base import Arm, ForceTorqueSensor, Gripper, NotConnectedError, Unrea
 from robot.episode import PhysicsEpisode
 from robot.sim.drivers import PandaKinematics, SimArm
 from robot.skills import (
+    at_height,
     baseline,
     choose_flip,
     consolidation_push,
@@ -151,6 +152,48 @@ class TestDrivers:
         assert arm.move_linear(nudged, 0.05).reached
         with pytest.raises(UnreachablePoseError, match="no IK solution"):
             arm.move_linear(down, 0.05)
+
+    def test_a_free_move_takes_a_posture_from_which_the_descent_after_it_stays_in_reach(self, station):
+        """Seen in the oracle bench (l_1 of seed 5 with sleeping on, the same kind in seed 7
+        without): a goal tilted 22 degrees close to the base, where the posture a plain free move
+        arrives in folds the elbow to its limit part-way down the descent. Told the lines that
+        follow (`then`), the free move arrives in a posture that serves them, lifting its joint
+        path where it would swing the hand low, and the descent reaches its end."""
+        from robot.sim.drivers import MAX_JOINT_MOVE_DIP
+
+        arm, ex = station.arm, station.config.execution
+        goal = np.array(
+            [
+                [0.8498284, 0.3954045, 0.3484923, 0.4535848],
+                [0.3711725, -0.9184151, 0.1369113, 0.1050766],
+                [0.3741959, 0.0129997, -0.9272586, 0.0874289],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        q0 = np.array([0.4507645, 0.2744118, 0.2471408, -2.0829304, -0.0930085, 2.3466015, -0.6273047])
+        arm._track(arm._joint_path(q0, 0.5), arm.kin.fk(q0), None, station.world.time)  # where l_1 was picked
+        assert arm.move_linear(at_height(arm.tcp_pose(), 0.268), ex.transport_speed).reached
+        above = at_height(goal, 0.268)
+        down = (shifted(goal, dz=ex.approach_offset), shifted(goal, dz=-ex.descent_overshoot))
+        plain = arm.kin.ik_anywhere(above, arm._q_cmd)
+        q = arm._line_path(arm._line(above, down[0], ex.approach_speed), plain, down[0])[-1]
+        with pytest.raises(UnreachablePoseError, match="no IK solution"):  # the descent from the plain posture
+            arm._line_path(arm._line(down[0], down[1], ex.descent_speed), q, down[1])
+        lowest = []
+
+        def watch() -> bool:
+            lowest.append(station.world.tcp_pose()[2, 3])
+            return False
+
+        start = arm._q_cmd.copy()
+        assert arm.move_to(above, ex.joint_speed, watch, then=down).reached
+        assert min(lowest) > 0.268 - MAX_JOINT_MOVE_DIP
+        assert np.abs(arm._q_cmd - plain)[:6].max() > 1.0  # rad: another posture than the plain one
+        straight = arm._joint_path(arm._q_cmd, ex.joint_speed, q0=start)
+        assert min(arm.kin.fk(q)[2, 3] for q in straight) < 0.1  # m: unlifted, that turn swings the hand low
+        assert arm.move_linear(down[0], ex.approach_speed).reached
+        assert arm.move_linear(down[1], ex.descent_speed).reached
+        assert np.linalg.norm(station.world.tcp_pose()[:3, 3] - down[1][:3, 3]) < 0.002
 
     def test_retract_goes_on_by_a_joint_move_where_the_line_up_leaves_the_joint_range(self, station, monkeypatch):
         """Seen in an episode near the robot's base: the straight line up had no IK past some
