@@ -155,7 +155,7 @@ def move_above(station: Station, T_base_tcp_goal: np.ndarray, hang: float) -> Mo
     guard = force_guard(station.ft, reference, ex.collision_force_threshold, (0, 1, 2))
     here = arm.tcp_pose()
     # the approach, then the guarded descent: move_to arrives in a posture that reaches both
-    down = (shifted(T_base_tcp_goal, dz=ex.approach_offset), shifted(T_base_tcp_goal, dz=-ex.descent_overshoot))
+    down = (shifted(T_base_tcp_goal, dz=ex.approach_offset), descent_end(station, T_base_tcp_goal))
     result = arm.move_linear(at_height(here, max(travel, here[2, 3])), ex.transport_speed, guard)
     if not result.stopped_by_guard:
         above = at_height(T_base_tcp_goal, max(travel, T_base_tcp_goal[2, 3] + ex.approach_offset))
@@ -163,6 +163,11 @@ def move_above(station: Station, T_base_tcp_goal: np.ndarray, hang: float) -> Mo
     if not result.stopped_by_guard:
         result = arm.move_linear(down[0], ex.approach_speed, guard)
     return result
+
+
+def descent_end(station: Station, T_base_tcp_goal: np.ndarray) -> np.ndarray:
+    """Where the guarded descent to T_base_tcp_goal ends at the latest: `descent_overshoot` below it."""
+    return shifted(T_base_tcp_goal, dz=-station.config.execution.descent_overshoot)
 
 
 def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray) -> DescentResult:
@@ -173,7 +178,7 @@ def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray) -> DescentRes
     ex = station.config.execution
     reference = baseline(station.ft, ex.baseline_samples)
     guard = force_guard(station.ft, reference, ex.descent_force_threshold, (2,))
-    result = station.arm.move_linear(shifted(T_base_tcp_goal, dz=-ex.descent_overshoot), ex.descent_speed, guard)
+    result = station.arm.move_linear(descent_end(station, T_base_tcp_goal), ex.descent_speed, guard)
     return DescentResult(
         result.stopped_by_guard, float(result.T_base_tcp[2, 3]), float(T_base_tcp_goal[2, 3]), result.duration
     )

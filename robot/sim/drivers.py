@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -62,6 +62,13 @@ SETTLE_SECONDS = 1.0
 ROTATION_WEIGHT = 0.1
 SEED_PULL = 1e-3
 LSQ_EVALS = 400
+
+
+def _strided(n: int) -> list[tuple[int, int]]:
+    """The ticks of an n-tick path at which IK is solved (every IK_STRIDE-th, and the last), each
+    with the ticks since the one before."""
+    ends = [min(i, n - 1) + 1 for i in range(IK_STRIDE - 1, n + IK_STRIDE - 1, IK_STRIDE)]
+    return [(end - 1, end - start) for start, end in itertools.pairwise([0, *ends])]
 
 
 class PandaKinematics:
@@ -278,9 +285,8 @@ class SimArm(Device):
         q0 = q
         solutions: list[np.ndarray] = []
         ticks: list[int] = []  # the line's ticks from the previous IK point to this one
-        done = 0
-        for i in range(IK_STRIDE - 1, len(line) + IK_STRIDE - 1, IK_STRIDE):
-            T = line[min(i, len(line) - 1)]
+        for i, n in _strided(len(line)):
+            T = line[i]
             sol = self.kin.ik(T, q, bounded=True)
             if sol is None:  # other seeds, but only a solution that keeps the motion continuous
                 sol = self.kin.ik_anywhere(T, q)
@@ -291,8 +297,7 @@ class SimArm(Device):
                     f"{np.round(T_goal[:3, 3], 3).tolist()} has no IK solution within the joint limits"
                 )
             solutions.append(sol)
-            ticks.append(min(i, len(line) - 1) + 1 - done)
-            done += ticks[-1]
+            ticks.append(n)
             q = sol
         return self._timed(q0, solutions, np.asarray(ticks))
 
@@ -318,18 +323,8 @@ class SimArm(Device):
         """The line from another IK branch: walked back from each solution at its end to the start,
         then joined by a joint move at the start (where the last free-space move arrived, so
         still in free space) that keeps the hand from dipping; None where no branch serves."""
-        assert self.kin is not None
         here = self.world.tcp_pose()
-        back = [line[i] for i in range(len(line) - 1, -1, -IK_STRIDE)] + [here]
-        for seed in self.kin.seeds(T_goal, self._q_cmd):
-            q = self.kin.ik(T_goal, seed)
-            for T in back[1:]:
-                if q is None:
-                    break
-                prev, q = q, self.kin.ik(T, q, bounded=True)
-                q = q if q is not None and np.abs(q - prev).max() < MAX_JOINT_STEP else None
-            if q is None:
-                continue
+        for q in self._walked_back(line, T_goal, here):
             turn = self._joint_path(q, REBRANCH_SPEED)
             if self._dips(turn, here[2, 3] - MAX_JOINT_MOVE_DIP):
                 continue
@@ -338,6 +333,22 @@ class SimArm(Device):
             except UnreachablePoseError:
                 continue
         return None
+
+    def _walked_back(self, line: list[np.ndarray], T_end: np.ndarray, start: np.ndarray) -> Iterator[np.ndarray]:
+        """Configurations at `start` from which `line` (the poses after start, ending at T_end) has
+        continuous IK: one per IK solution at T_end, walked back every IK_STRIDE ticks, where no
+        step jumps more than MAX_JOINT_STEP."""
+        assert self.kin is not None
+        back = [line[i] for i in range(len(line) - 1, -1, -IK_STRIDE)][1:] + [start]
+        for seed in self.kin.seeds(T_end, self._q_cmd):
+            q = self.kin.ik(T_end, seed)
+            for T in back:
+                if q is None:
+                    break
+                prev, q = q, self.kin.ik(T, q, bounded=True)
+                q = q if q is not None and np.abs(q - prev).max() < MAX_JOINT_STEP else None
+            if q is not None:
+                yield q
 
     @requires_connection
     def move_to(
@@ -400,18 +411,10 @@ class SimArm(Device):
         """Joint targets to a posture at T_base_tcp from which the lines through `then` continue:
         found by walking the lines back from each IK solution at their end, reached by a joint
         move lifted where it would dip below `low`; None where no posture serves."""
-        assert self.kin is not None
         poses = [T_base_tcp, *then]
         whole = [T for a, b in itertools.pairwise(poses) for T in self._line(a, b, CHECK_SPEED)]
-        back = [whole[i] for i in range(len(whole) - 1, -1, -IK_STRIDE)] + [T_base_tcp]
-        for seed in self.kin.seeds(poses[-1], self._q_cmd):
-            q = self.kin.ik(poses[-1], seed)
-            for T in back[1:]:
-                if q is None:
-                    break
-                prev, q = q, self.kin.ik(T, q, bounded=True)
-                q = q if q is not None and np.abs(q - prev).max() < MAX_JOINT_STEP else None
-            if q is None or not self._continues(q, T_base_tcp, then, fine=True):
+        for q in self._walked_back(whole, poses[-1], T_base_tcp):
+            if not self._continues(q, T_base_tcp, then, fine=True):
                 continue
             path = self._joint_path(q, speed)
             if not self._dips(path, low):
@@ -430,17 +433,15 @@ class SimArm(Device):
         solutions: list[np.ndarray] = []
         ticks: list[int] = []
         prev = self._q_cmd
-        done = 0
-        for i in range(IK_STRIDE - 1, len(path) + IK_STRIDE - 1, IK_STRIDE):
-            q = path[min(i, len(path) - 1)]
+        for i, n in _strided(len(path)):
+            q = path[i]
             if self.kin.fk(q)[2, 3] < floor:
                 up = self.kin.lifted(q, floor)
                 if up is None or np.abs(up - prev).max() > MAX_JOINT_STEP:
                     return None
                 q = up
             solutions.append(q)
-            ticks.append(min(i, len(path) - 1) + 1 - done)
-            done += ticks[-1]
+            ticks.append(n)
             prev = q
         out = self._timed(self._q_cmd, solutions, np.asarray(ticks))
         return None if self._dips(out, low) else out
