@@ -5,15 +5,81 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from core.catalog import CatalogError, catalog_summary, load_catalog
+from core.choices import ABLATIONS, PLANNERS
 from core.config import ConfigError, DensepackConfig, load_config
 from core.sequencing import SEQUENCES
 
 OBJECTS = Path(__file__).resolve().parents[1] / "core" / "objects"
 PRINTED = OBJECTS / "printed" / "catalog.yaml"
 YCB = OBJECTS / "ycb" / "catalog.yaml"
+
+
+# -- argument types: a bad value stops argparse with a message naming the option and the value ----
+
+
+def _int_at_least(minimum: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is below the least allowed, {minimum}")
+        return value
+
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"{text} is not positive")
+    return value
+
+
+def _port(text: str) -> int:
+    value = _int_at_least(0)(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a TCP port (0-65535)")
+    return value
+
+
+#: seeds are any non-negative integers (the planner folds its derived seeds into 32 bits)
+_seed = _int_at_least(0)
+
+
+def _seed_list(text: str) -> tuple[int, ...]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError("no seeds given")
+    seeds = []
+    for t in items:
+        try:
+            seeds.append(_seed(t))
+        except argparse.ArgumentTypeError as err:
+            raise argparse.ArgumentTypeError(f"seed {t!r}: {err}") from None
+    return tuple(seeds)
+
+
+def _names_from(allowed: Iterable[str], what: str) -> Callable[[str], tuple[str, ...]]:
+    known = tuple(allowed)
+
+    def parse(text: str) -> tuple[str, ...]:
+        names = tuple(t.strip() for t in text.split(",") if t.strip())
+        unknown = [n for n in names if n not in known]
+        if unknown or not names:
+            given = ", ".join(unknown) if unknown else "none"
+            raise argparse.ArgumentTypeError(f"unknown {what} {given}; choose from {', '.join(known)}")
+        return names
+
+    return parse
 
 
 def _catalog(args: argparse.Namespace, config):
@@ -118,8 +184,7 @@ def cmd_bench_planner(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     catalog = load_catalog(args.catalog or PRINTED, config.container, config.gripper, config.geometry.cloud_spacing)
-    sequences = tuple(args.sequences.split(","))
-    seeds = tuple(int(s) for s in args.seeds.split(","))
+    sequences, seeds = args.sequences, args.seeds
     configs = (*CONFIGS, *((OTHER_Z,) if args.other_z else ()), *((OTHER_START,) if args.other_start else ()))
     print(HEADER)
     run_planner_bench(catalog, config, sequences, configs, seeds=seeds, json_path=args.json)
@@ -136,8 +201,8 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
         catalog,
         config,
         sequence=args.sequence,
-        ablations=tuple(args.ablations.split(",")),
-        seeds=tuple(int(s) for s in args.seeds.split(",")),
+        ablations=args.ablations,
+        seeds=args.seeds,
         json_path=args.json,
     )
     return 0
@@ -244,9 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     which = pack.add_mutually_exclusive_group(required=True)
     which.add_argument("--sequence", choices=sorted(SEQUENCES))
     which.add_argument("--order", help="comma-separated catalog ids")
-    pack.add_argument("--planner", choices=["cma", "hm-low", "hm-high"], default="cma")
-    pack.add_argument("--ablation", choices=["A0", "A1", "A2", "A3"], default="A0")
-    pack.add_argument("--seed", type=int, default=0)
+    pack.add_argument("--planner", choices=PLANNERS, default="cma")
+    pack.add_argument("--ablation", choices=ABLATIONS, default="A0")
+    pack.add_argument("--seed", type=_seed, default=0)
     pack.add_argument(
         "--mode",
         choices=["kinematic", "sim"],
@@ -271,8 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     srv = sub.add_parser("serve", help="the station with its REST API (and the console), sim driver by default")
     srv.add_argument("--host", help="bind address (default 127.0.0.1)")
-    srv.add_argument("--port", type=int, help="API port (default 8000)")
-    srv.add_argument("--viewer-port", type=int, help="3D view port (default 8080; 0: any free port)")
+    srv.add_argument("--port", type=_port, help="API port (default 8000)")
+    srv.add_argument("--viewer-port", type=_port, help="3D view port (default 8080; 0: any free port)")
     srv.add_argument("--config", default=argparse.SUPPRESS, help="YAML config (also accepted before `serve`)")
     srv.set_defaults(func=cmd_serve)
 
@@ -285,8 +350,15 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     planner = bench_sub.add_parser("planner", help="planners and ablations on the paper's sequences")
     planner.add_argument("--catalog")
-    planner.add_argument("--sequences", default="optimized,random1,random2")
-    planner.add_argument("--seeds", default="0,1,2", help="comma-separated seeds; rows are means over them")
+    planner.add_argument(
+        "--sequences",
+        type=_names_from(SEQUENCES, "sequence"),
+        default=("optimized", "random1", "random2"),
+        help="comma-separated sequences",
+    )
+    planner.add_argument(
+        "--seeds", type=_seed_list, default=(0, 1, 2), help="comma-separated seeds; rows are means over them"
+    )
     planner.add_argument("--other-z", action="store_true", help="add CMA with the other z grounding rule")
     planner.add_argument(
         "--other-start", action="store_true", help="add CMA with the other restart start (scan or random)"
@@ -296,8 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim = bench_sub.add_parser("sim", help="episodes in physics: A0 against A2 (no push), per-placement seconds")
     sim.add_argument("--catalog")
     sim.add_argument("--sequence", default="optimized", choices=sorted(SEQUENCES))
-    sim.add_argument("--ablations", default="A0,A2")
-    sim.add_argument("--seeds", default="0,1,2,3,4")
+    sim.add_argument("--ablations", type=_names_from(ABLATIONS, "ablation"), default=("A0", "A2"))
+    sim.add_argument("--seeds", type=_seed_list, default=(0, 1, 2, 3, 4))
     sim.add_argument("--json", help="write the runs and the summary here")
     sim.add_argument("--perception", choices=["cameras", "oracle"], help="override perception.source")
     sim.set_defaults(func=cmd_bench_sim)
@@ -305,12 +377,12 @@ def build_parser() -> argparse.ArgumentParser:
         "paper",
         help="the paper's experiments in physics: sequences, YCB, ablations A0-A3, HM baselines -> tables, figures",
     )
-    paper.add_argument("--trials", type=int, default=5, help="trials (seeds 0..N-1) per configuration")
+    paper.add_argument("--trials", type=_int_at_least(1), default=5, help="trials (seeds 0..N-1) per configuration")
     paper.add_argument(
         "--catalog", help="your catalog.yaml in place of the printed-like set (its largest-first order; no YCB table)"
     )
     paper.add_argument("--out", default="reports/paper", help="JSON lines, REPORT.md and figures go here")
-    paper.add_argument("--workers", type=int, help="local worker processes (default: one per CPU)")
+    paper.add_argument("--workers", type=_int_at_least(1), help="local worker processes (default: one per CPU)")
     paper.add_argument("--ray", metavar="ADDRESS", help="run the trials on this Ray cluster ('local': start one here)")
     paper.add_argument("--quick", action="store_true", help="one trial each of Optimized A0, A3 and HM_High")
     paper.add_argument(
@@ -321,17 +393,19 @@ def build_parser() -> argparse.ArgumentParser:
     perception = bench_sub.add_parser(
         "perception", help="the camera pipeline against ground truth: calibration, identification, pose, C_k, seconds"
     )
-    perception.add_argument("--trials", type=int, default=40, help="staged objects, split over both object sets")
-    perception.add_argument("--seed", type=int, default=0)
+    perception.add_argument(
+        "--trials", type=_int_at_least(2), default=40, help="staged objects, split over both object sets"
+    )
+    perception.add_argument("--seed", type=_seed, default=0)
     perception.add_argument("--json", help="write the medians, calibrations and trials here")
     perception.set_defaults(func=cmd_bench_perception)
     console = bench_sub.add_parser(
         "console", help="the console under load while the station packs: API latency, WebSocket clients, errors"
     )
-    console.add_argument("--api-clients", type=int, default=50)
-    console.add_argument("--ws-clients", type=int, default=20)
-    console.add_argument("--interval", type=float, default=0.5, help="seconds between one client's requests")
-    console.add_argument("--max-seconds", type=float, default=90.0, help="stop the load after this long")
+    console.add_argument("--api-clients", type=_int_at_least(0), default=50)
+    console.add_argument("--ws-clients", type=_int_at_least(0), default=20)
+    console.add_argument("--interval", type=_positive_float, default=0.5, help="seconds between one client's requests")
+    console.add_argument("--max-seconds", type=_positive_float, default=90.0, help="stop the load after this long")
     console.add_argument("--json", help="write the figures here")
     console.set_defaults(func=cmd_bench_console)
     return p

@@ -124,7 +124,7 @@ class CMAConfig(_Model):
     tol_fun: NonNegative = 1e-3
     #: extra rounds of `restarts` instances, fresh seeds, when a round finds nothing feasible
     infeasible_retries: Annotated[int, Field(ge=0)] = 1
-    seed: int = 0
+    seed: Annotated[int, Field(ge=0)] = 0
     device: Literal["cpu", "cuda"] = "cpu"
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from core.baseline_hm import plan_hm
 from core.catalog import Catalog, CatalogObject
+from core.choices import ABLATIONS, PLANNERS, Ablation, Planner
 from core.config import DensepackConfig
 from core.geometry import matrix_to_xyz_rpy, transform_points
 from core.metrics import fill_density, inside_container, utilisation
@@ -25,11 +26,6 @@ from core.objective import Objective
 from core.planner import PlanResult, Progress, plan_cma
 from core.push import PushOutcome, consolidate
 from core.scene import ContainerState, PlanningBody, build_body, build_container_state
-
-Planner = Literal["cma", "hm-low", "hm-high"]
-Ablation = Literal["A0", "A1", "A2", "A3"]
-ABLATIONS = ("A0", "A1", "A2", "A3")
-PLANNERS = ("cma", "hm-low", "hm-high")
 
 
 @dataclass

@@ -156,6 +156,12 @@ def _random_starts(config: DensepackConfig, seed: int) -> list[np.ndarray]:
     ]
 
 
+def _restart_seed(seed: int, r: int) -> int:
+    """Restart r's seed in a round seeded `seed`: seed * 101 + r, folded into the 32 bits that
+    cmaes' numpy generator takes, so that any non-negative seed runs and small ones are unchanged."""
+    return (seed * 101 + r) % 2**32
+
+
 def _run_round(
     objective: Objective,
     config: DensepackConfig,
@@ -172,8 +178,8 @@ def _run_round(
     hi = -lo
     opts, rngs = [], []
     for r, u0 in enumerate(starts):
-        opts.append(CMA(mean=u0, sigma=sigma0, population_size=cfg.population, seed=seed * 101 + r))
-        rngs.append(np.random.default_rng(seed * 101 + r))
+        opts.append(CMA(mean=u0, sigma=sigma0, population_size=cfg.population, seed=_restart_seed(seed, r)))
+        rngs.append(np.random.default_rng(_restart_seed(seed, r)))
     out = _Round()
     n = len(starts)
     best_f = [math.inf] * n

@@ -15,18 +15,9 @@ from typing import Any
 import numpy as np
 
 from core.catalog import Catalog, CatalogObject, load_catalog
+from core.choices import Ablation, Planner
 from core.config import DensepackConfig
-from core.episode import (
-    Ablation,
-    BodyCache,
-    EpisodeResult,
-    Placement,
-    Planner,
-    check_choices,
-    make_placement,
-    plan_one,
-    summarise,
-)
+from core.episode import BodyCache, EpisodeResult, Placement, check_choices, make_placement, plan_one, summarise
 from core.geometry import transform_points
 from core.metrics import inside_container
 from core.perception.errors import CalibrationError, NoObjectFound, UnrecognisedObject

@@ -7,8 +7,9 @@ from collections.abc import Callable
 from typing import Any
 
 from core.catalog import Catalog
+from core.choices import Ablation, Planner
 from core.config import DensepackConfig
-from core.episode import Ablation, EpisodeResult, Placement, Planner
+from core.episode import EpisodeResult, Placement
 from robot.episode import PhysicsEpisode
 from server.station import Mode, Station
 

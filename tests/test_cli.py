@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from cli.main import main
 
 
@@ -61,3 +63,36 @@ def test_check_hardware_names_every_device_that_does_not_answer(tmp_path, capsys
     assert "wrist F/T      UNREACHABLE" in out and "127.0.0.1:49152 is unreachable" in out
     assert "camera d415    UNREACHABLE" in out and "serial 111111111111 is not connected" in out
     assert "0 of 4 devices answer; check panda, gripper, wrist F/T, camera d415" in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["pack", "--sequence", "optimized", "--seed", "-1"], "argument --seed: -1 is below the least allowed, 0"),
+        (["pack", "--sequence", "optimized", "--seed", "1.5"], "argument --seed: '1.5' is not a whole number"),
+        (["bench", "sim", "--seeds", "0,a"], "argument --seeds: seed 'a': 'a' is not a whole number"),
+        (["bench", "planner", "--seeds", ","], "argument --seeds: no seeds given"),
+        (
+            ["bench", "sim", "--ablations", "A0,A9"],
+            "argument --ablations: unknown ablation A9; choose from A0, A1, A2, A3",
+        ),
+        (["bench", "planner", "--sequences", "optimized,zigzag"], "unknown sequence zigzag; choose from optimized"),
+        (["bench", "paper", "--trials", "0"], "argument --trials: 0 is below the least allowed, 1"),
+        (["bench", "paper", "--workers", "0"], "argument --workers: 0 is below the least allowed, 1"),
+        (["bench", "perception", "--trials", "1"], "argument --trials: 1 is below the least allowed, 2"),
+        (["bench", "console", "--interval", "nan"], "argument --interval: nan is not positive"),
+        (["serve", "--port", "70000"], "argument --port: 70000 is not a TCP port (0-65535)"),
+    ],
+)
+def test_a_bad_argument_stops_the_command_before_it_starts_and_names_the_option(argv, message, capsys):
+    with pytest.raises(SystemExit) as stopped:
+        main(argv)
+    assert stopped.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_seed_past_32_bits_plans_and_is_refused_nowhere(capsys):
+    # cmaes' generator takes seeds below 2**32 and the planner derives seed * 1000 * 101 from it
+    assert main(["pack", "--order", "support", "--seed", str(2**40)]) == 0
+    out = capsys.readouterr().out
+    assert "support          placed" in out and "objects packed 1/1" in out

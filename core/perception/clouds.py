@@ -70,7 +70,7 @@ def fit_plane(points: np.ndarray, distance: float, iterations: int, seed: int = 
     """(a, b, c, d) of the dominant plane (RANSAC), normal facing +z: a x + b y + c z + d = 0."""
     if len(points) < 3:
         raise ValueError("too few points to fit a plane")
-    o3d.utility.random.seed(seed)
+    o3d.utility.random.seed(seed % 2**31)  # open3d takes a C int; any non-negative seed runs
     plane, _ = _cloud(points).segment_plane(distance, 3, iterations)
     plane = np.asarray(plane, np.float64)
     plane /= np.linalg.norm(plane[:3])

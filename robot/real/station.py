@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 
 from core.catalog import Catalog, load_catalog
+from core.choices import Ablation, Planner
 from core.config import DensepackConfig
-from core.episode import Ablation, BodyCache, Placement, Planner, check_choices, make_placement, plan_one, summarise
+from core.episode import BodyCache, Placement, check_choices, make_placement, plan_one, summarise
 from core.geometry import transform_points
 from core.perception.errors import CalibrationError, NoObjectFound, PerceptionError, UnrecognisedObject
 from core.planner import PlanResult

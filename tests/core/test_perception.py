@@ -79,6 +79,13 @@ def test_the_table_plane_is_found_and_only_what_stands_on_it_remains():
     assert len(kept) == pytest.approx(800, abs=10) and kept[:, 2].min() > 0.013
 
 
+def test_a_seed_beyond_a_c_int_fits_the_plane_of_its_32_bit_fold():
+    rng = np.random.default_rng(4)
+    table = np.column_stack([rng.uniform(0, 0.6, 3000), rng.uniform(-0.3, 0.3, 3000), rng.normal(0.01, 0.0008, 3000)])
+    # open3d's seed is a C int; an episode's perception seed is its own seed + 7, which may be larger
+    assert np.array_equal(fit_plane(table, 0.003, 50, seed=2**40 + 5), fit_plane(table, 0.003, 50, seed=5))
+
+
 def test_dbscan_separates_two_objects_largest_first():
     rng = np.random.default_rng(3)
     a = rng.uniform([0, 0, 0], [0.05, 0.05, 0.05], (900, 3))
