@@ -33,7 +33,7 @@ from robot.sim.world import ContactWatch, SimWorld
 from robot.skills import (
     DescentResult,
     Station,
-    choose_flip,
+    choose_grasp,
     consolidation_push,
     guarded_descent,
     move_above,
@@ -296,11 +296,7 @@ class PhysicsEpisode:
         a.before = {p: self.world.object_pose(p) for p in self.placed}
         T_seen = a.percept.target.T_base_obj
         T_base_plan = self.world.T_base_ws @ a.plan.T_ws_obj
-        # the grasp must serve at the pick, after the lift, above the goal and at the goal
-        lifted = [T.copy() for T in (T_seen, T_base_plan)]
-        lifted[0][2, 3] += ex.lift_height
-        lifted[1][2, 3] = self.station.transport_z + ex.approach_offset
-        grasp = choose_flip(a.obj.grasp.T_obj_tcp, [T_seen, T_base_plan, *lifted], ex.neutral_yaw, self.arm.reachable)
+        grasp = choose_grasp(self.station, a.obj.grasp.T_obj_tcp, T_seen, T_base_plan, self.arm.reachable)
         staged_z = self.world.object_pose(a.key)[2, 3]
         picked = pick(self.station, T_seen @ grasp, a.obj.grasp.width)
         rose = self.world.object_pose(a.key)[2, 3] - staged_z

@@ -95,6 +95,26 @@ def choose_flip(
     return flipped if cost(flipped) < cost(T_obj_tcp) else T_obj_tcp
 
 
+def choose_grasp(
+    station: Station,
+    T_obj_tcp: np.ndarray,
+    T_base_seen: np.ndarray,
+    T_base_goal: np.ndarray,
+    reachable: Callable[[np.ndarray], bool] | None,
+) -> np.ndarray:
+    """choose_flip over every object pose the placement passes through: at the pick, lifted, at
+    travel height above the pick (where the pick's approach starts: a YCB banana seen rolled was
+    reachable at the pick but not 20 cm above it), above the goal and at the goal."""
+    ex = station.config.execution
+    lifted, above_pick, above_goal = (T.copy() for T in (T_base_seen, T_base_seen, T_base_goal))
+    lifted[2, 3] += ex.lift_height
+    # both twins put the tcp at the same point (the flip turns about the tcp axis)
+    above_pick[2, 3] += max(station.transport_z - (T_base_seen @ T_obj_tcp)[2, 3], 0.0)
+    above_goal[2, 3] = station.transport_z + ex.approach_offset
+    poses = [T_base_seen, T_base_goal, lifted, above_goal, above_pick]
+    return choose_flip(T_obj_tcp, poses, ex.neutral_yaw, reachable)
+
+
 def shifted(T: np.ndarray, dz: float = 0.0, along_tcp_z: float = 0.0) -> np.ndarray:
     """T moved by dz along base z and by `along_tcp_z` along its own approach axis."""
     out = T.copy()

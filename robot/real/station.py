@@ -44,7 +44,7 @@ from robot.perception import CameraPerception, Percept
 from robot.skills import (
     DescentResult,
     Station,
-    choose_flip,
+    choose_grasp,
     consolidation_push,
     guarded_descent,
     move_above,
@@ -256,10 +256,7 @@ class RealStation:
         self.arm.home(ex.joint_speed)
         T_seen = self._percept.target.T_base_obj
         T_base_plan = self.T_base_ws @ self._plan.T_ws_obj
-        lifted = [T.copy() for T in (T_seen, T_base_plan)]
-        lifted[0][2, 3] += ex.lift_height
-        lifted[1][2, 3] = self.station.transport_z + ex.approach_offset
-        grasp = choose_flip(obj.grasp.T_obj_tcp, [T_seen, T_base_plan, *lifted], ex.neutral_yaw, self.arm.reachable)
+        grasp = choose_grasp(self.station, obj.grasp.T_obj_tcp, T_seen, T_base_plan, self.arm.reachable)
         picked = pick(self.station, T_seen @ grasp, obj.grasp.width)
         if not picked.holding:
             self._detail = "the hand closed on nothing"

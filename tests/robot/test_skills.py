@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -12,9 +14,11 @@ from robot.base import Arm, ForceTorqueSensor, Gripper, NotConnectedError, Unrea
 from robot.episode import PhysicsEpisode
 from robot.sim.drivers import PandaKinematics, SimArm
 from robot.skills import (
+    FLIP,
     at_height,
     baseline,
     choose_flip,
+    choose_grasp,
     consolidation_push,
     guarded_descent,
     move_above,
@@ -349,3 +353,32 @@ def _body(episode: PhysicsEpisode, obj):
     from core.episode import BodyCache
 
     return BodyCache(episode.config).get(obj, with_gripper=False)
+
+
+class TestGraspChoice:
+    def test_the_twin_is_chosen_where_the_grasp_is_unreachable_above_the_pick(self, sim_config):
+        # a tcp pointing down, 2 cm above the object origin; the object staged at y 0.35 m, the goal at y 0
+        G = np.eye(4)
+        G[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        G[2, 3] = 0.02
+        seen, goal = np.eye(4), np.eye(4)
+        seen[:3, 3] = (0.45, 0.35, -0.03)
+        goal[:3, 3] = (0.5, 0.0, 0.05)
+        station = SimpleNamespace(config=sim_config, transport_z=0.2)
+
+        def reachable(T: np.ndarray) -> bool:
+            # with its fingers along base +x the wrist runs out high over the staging area only
+            return not (T[1, 3] > 0.3 and T[2, 3] > 0.15 and T[0, 0] > 0)
+
+        ex = sim_config.execution
+        old = [seen, goal, seen.copy(), goal.copy()]  # pick, goal, lifted, above the goal
+        old[2][2, 3] += ex.lift_height
+        old[3][2, 3] = station.transport_z + ex.approach_offset
+        assert all(reachable(T @ G) for T in old)  # those poses alone do not see it
+        chosen = choose_grasp(station, G, seen, goal, reachable)
+        assert np.allclose(chosen, G @ FLIP)
+        high = seen @ G
+        high[2, 3] = station.transport_z  # where the pick's approach starts
+        assert not reachable(high) and reachable(high @ FLIP)
+        # where both twins reach everywhere, the choice is choose_flip's over the same poses
+        assert np.allclose(choose_grasp(station, G, seen, goal, lambda T: True), choose_flip(G, old, ex.neutral_yaw))
