@@ -184,10 +184,9 @@ def cmd_bench_planner(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     catalog = load_catalog(args.catalog or PRINTED, config.container, config.gripper, config.geometry.cloud_spacing)
-    sequences, seeds = args.sequences, args.seeds
     configs = (*CONFIGS, *((OTHER_Z,) if args.other_z else ()), *((OTHER_START,) if args.other_start else ()))
     print(HEADER)
-    run_planner_bench(catalog, config, sequences, configs, seeds=seeds, json_path=args.json)
+    run_planner_bench(catalog, config, args.sequences, configs, seeds=args.seeds, json_path=args.json)
     return 0
 
 

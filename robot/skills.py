@@ -103,8 +103,8 @@ def choose_grasp(
     reachable: Callable[[np.ndarray], bool] | None,
 ) -> np.ndarray:
     """choose_flip over every object pose the placement passes through: at the pick, lifted, at
-    travel height above the pick (where the pick's approach starts: a YCB banana seen rolled was
-    reachable at the pick but not 20 cm above it), above the goal and at the goal."""
+    travel height above the pick (where the pick's approach starts, which the pick's own pose does
+    not show: the pose there can lack IK while the pick has it), above the goal and at the goal."""
     ex = station.config.execution
     lifted, above_pick, above_goal = (T.copy() for T in (T_base_seen, T_base_seen, T_base_goal))
     lifted[2, 3] += ex.lift_height
