@@ -32,6 +32,10 @@ COARSE_MODEL_STRIDE = 4
 #: stable rests this likely and within this tilt of upright are starting orientations too
 REST_PROBABILITY = 0.1
 REST_TILT = np.radians(30.0)
+#: a staged object lies near one of its rests: a registration that tilts it further than this from
+#: every one has slid into a look-alike (a banana upside down fits its visible side as well as the
+#: banana does) and ranks behind every registration that does not
+RESTING_FIT_TILT = np.radians(45.0)
 
 
 @dataclass
@@ -107,6 +111,11 @@ def _tilt_between(R: np.ndarray, Q: np.ndarray) -> float:
     return float(np.arccos(np.clip(R[2] @ Q[2], -1.0, 1.0)))
 
 
+def near_a_rest(model: ModelCloud, T_base_obj: np.ndarray) -> bool:
+    """Whether the pose tilts the object within RESTING_FIT_TILT of one of its resting orientations."""
+    return min(_tilt_between(T_base_obj[:3, :3], R) for R in model.rests) <= RESTING_FIT_TILT
+
+
 def visible_points(model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float) -> np.ndarray:
     """Model points (base) that face at least one viewpoint and are not under the object."""
     p = transform_points(T_base_obj, model.points)
@@ -145,7 +154,9 @@ def match_model(
     """(Chamfer, T_base_obj) of the best registration of `cluster` onto `model` over `yaws` starts.
 
     Each start stands the model upright on the table at the cluster's xy centre, turned by one
-    yaw; a coarse ICP runs from every start and the best two are refined at a tighter distance."""
+    yaw; a coarse ICP runs from every start and the best two are refined at a tighter distance.
+    Registrations near one of the model's rests rank before those that are not (`near_a_rest`),
+    whatever their Chamfer; the best of the others is returned only when no registration is."""
     # the coarse stage works on a thinned cluster: a few hundred points settle the yaw
     sparse = cluster[:: max(len(cluster) // COARSE_POINTS, 1)]
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cluster))
@@ -172,15 +183,15 @@ def match_model(
             T[2, 3] = table_z - float((model.points @ T[:3, :3].T)[:, 2].min())
             T_obj_base = _icp(sparse_source, rough, np.linalg.inv(T), max_distance, max(iterations // 3, 5))
             T_base_obj = np.linalg.inv(T_obj_base)
-            coarse.append((score(rough, T_base_obj, sparse), T_base_obj))
-    coarse.sort(key=lambda c: c[0])  # stable: ties keep the order of the starts
-    best = (np.inf, np.eye(4))
-    for _, T_base_obj in coarse[:2]:
+            coarse.append((not near_a_rest(model, T_base_obj), score(rough, T_base_obj, sparse), T_base_obj))
+    coarse.sort(key=lambda c: c[:2])  # stable: ties keep the order of the starts
+    best = (True, np.inf, np.eye(4))
+    for _, _, T_base_obj in coarse[:2]:
         T_fine = np.linalg.inv(_icp(source, model, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
-        s = score(model, T_fine, cluster)
-        if s < best[0]:
-            best = (s, T_fine)
-    return best
+        fine = (not near_a_rest(model, T_fine), score(model, T_fine, cluster), T_fine)
+        if fine[:2] < best[:2]:
+            best = fine
+    return best[1], best[2]
 
 
 def refine_pose(

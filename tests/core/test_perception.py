@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from core.perception.calibration import camera_extrinsics, detect_marker, marker_frame, mean_pose
 from core.perception.clouds import above_plane, average_depth, clusters, depth_to_points, fit_plane, limit_threads
 from core.perception.errors import CalibrationError, UnrecognisedObject
-from core.perception.identify import identify, model_library, refine_pose, visible_points
+from core.perception.identify import identify, model_library, near_a_rest, refine_pose, visible_points
 from core.perception.metrics import pose_error, symmetries
 from tests.synthetic import K, marker_image, pose
 
@@ -172,6 +172,17 @@ def test_a_shape_unlike_every_model_is_unrecognised_with_its_score(library):
     ) as err:
         _identify(cluster, library)
     assert err.value.chamfer > 0.004
+
+
+def test_a_pose_is_near_a_rest_at_any_yaw_up_to_45_degrees_of_tilt_and_never_upside_down(library):
+    box = library[0]
+    assert [np.round(R[2], 6).tolist() for R in box.rests] == [[0.0, 0.0, 1.0]]  # a box rests flat as modelled
+    for yaw in (0.0, 1.3, -2.9):
+        turned = pose([0, 0, yaw], [0.4, 0.3, 0.0])
+        assert near_a_rest(box, turned)
+        assert near_a_rest(box, turned @ pose([np.radians(44), 0, 0], [0, 0, 0]))
+        assert not near_a_rest(box, turned @ pose([0, np.radians(46), 0], [0, 0, 0]))
+        assert not near_a_rest(box, turned @ pose([np.pi, 0, 0], [0, 0, 0]))
 
 
 def test_symmetries_of_a_box_a_cylinder_a_sphere_and_an_l():

@@ -125,3 +125,34 @@ def test_an_unrecognised_object_is_a_recorded_failure_and_the_episode_goes_on(pr
     assert "best match 'l_1' at Chamfer" in result.placements[0].detail
     assert result.summary["objects_packed"] == 0 and result.summary["station_fault"] is None
     assert all(key not in episode.placed for key in ("0:l_1", "1:duck_1"))
+
+
+#: T_base_obj where the banana settled in the staging area in `pack --order mug,tomato_soup_can,banana
+#: --seed 1` on the YCB-like set, on one of its rests (tilted 12 deg from the mesh's upright)
+BANANA_AT_REST = np.array(
+    [
+        [-0.46263, -0.863528, -0.20073, 0.531932],
+        [0.884477, -0.465042, -0.037905, 0.269481],
+        [-0.060615, -0.195077, 0.978913, 0.010711],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+
+
+def test_a_banana_that_fits_as_well_upside_down_is_seen_the_way_it_rests(ycb, sim_config):
+    # from these cameras (seed 2) the banana turned upside down explains the visible side as well as
+    # the banana does (Chamfer 1.41 against 1.42 mm): the upside-down registration won, and its
+    # top-down grasp pointed up, so the pick was unreachable. A staged object lies on a rest.
+    world = SimWorld(sim_config, seed=0)
+    try:
+        perception = CameraPerception(sim_cameras(world, sim_config, seed=2), ycb, sim_config, world.T_base_ws, seed=2)
+        perception.calibrate()
+        world.add_object("s:banana", ycb["banana"], BANANA_AT_REST)
+        world.step(60)
+        target = perception.perceive().target
+        truth = world.object_pose("s:banana")
+        assert target.object_id == "banana" and target.chamfer < 0.002
+        assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 5.0
+        assert np.linalg.norm(target.T_base_obj[:3, 3] - truth[:3, 3]) < 0.005
+    finally:
+        world.close()
