@@ -21,6 +21,11 @@ YCB = OBJECTS / "ycb" / "catalog.yaml"
 # -- argument types: a bad value stops argparse with a message naming the option and the value ----
 
 
+def _comma_separated(text: str) -> list[str]:
+    """The non-empty items of a comma-separated list, stripped."""
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
 def _int_at_least(minimum: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
@@ -56,7 +61,7 @@ _seed = _int_at_least(0)
 
 
 def _seed_list(text: str) -> tuple[int, ...]:
-    items = [t.strip() for t in text.split(",") if t.strip()]
+    items = _comma_separated(text)
     if not items:
         raise argparse.ArgumentTypeError("no seeds given")
     seeds = []
@@ -72,7 +77,7 @@ def _names_from(allowed: Iterable[str], what: str) -> Callable[[str], tuple[str,
     known = tuple(allowed)
 
     def parse(text: str) -> tuple[str, ...]:
-        names = tuple(t.strip() for t in text.split(",") if t.strip())
+        names = tuple(_comma_separated(text))
         unknown = [n for n in names if n not in known]
         if unknown or not names:
             given = ", ".join(unknown) if unknown else "none"
@@ -102,7 +107,7 @@ def cmd_pack(args: argparse.Namespace) -> int:
     if args.gui:
         config = config.model_copy(update={"sim": config.sim.model_copy(update={"gui": True})})
     catalog = _catalog(args, config)
-    order = list(SEQUENCES[args.sequence]) if args.sequence else [s.strip() for s in args.order.split(",") if s.strip()]
+    order = list(SEQUENCES[args.sequence]) if args.sequence else _comma_separated(args.order)
     try:
         catalog.resolve(order)
     except KeyError as err:
