@@ -191,6 +191,7 @@ perception:                         # the camera pipeline (core/perception, robo
   plane_iterations: 300
   fill_sides: true                  # C_k's unseen sides filled down to the lower neighbouring column
   fill_cell: 0.004                  # m, grid of that fill
+  remember_placed: true             # columns no camera sees take the placed objects' models, re-located each step
   container_inset: 0.003            # m, C_k crop inside the walls
   container_floor_clearance: 0.003  # m, ... and above the container floor
   staging_margin: 0.11              # m, the staging crop: the staging area grown by this (a banana is 19 cm long)

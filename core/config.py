@@ -353,6 +353,9 @@ class PerceptionConfig(_Model):
     #: a grid of this cell (m): what the cameras cannot see is taken as occupied, as the heightmap does
     fill_sides: bool = True
     fill_cell: Positive = 0.004
+    #: columns of the container neither camera sees at all (a low object behind the wall that
+    #: faces them) take the placed objects' model surfaces, each re-located at every step
+    remember_placed: bool = True
     #: container crop: this far inside the walls and above the floor, metres
     container_inset: NonNegative = 0.003
     container_floor_clearance: NonNegative = 0.003

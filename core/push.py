@@ -28,6 +28,14 @@ class PushOutcome:
     distance: float  # metres moved
 
 
+def pushed(T_ws_obj: np.ndarray, pushes: list[PushOutcome]) -> np.ndarray:
+    """Where the pushes moved an object that lay at T_ws_obj: each toward its origin wall."""
+    T = np.array(T_ws_obj, dtype=np.float64)
+    for push in pushes:
+        T["xy".index(push.axis), 3] -= push.distance
+    return T
+
+
 def corridor_region(points: np.ndarray, state: ContainerState, axis: int, config: DensepackConfig) -> np.ndarray:
     """Heightmap cells (metres) of the corridor behind the object: the +axis side, where the
     pusher stands, `pusher_width` deep and as wide as the object."""

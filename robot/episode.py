@@ -22,7 +22,7 @@ from core.geometry import transform_points
 from core.metrics import inside_container
 from core.perception.errors import CalibrationError, NoObjectFound, UnrecognisedObject
 from core.planner import PlanResult
-from core.push import PushOutcome
+from core.push import PushOutcome, pushed
 from core.scene import ContainerState, PlanningBody, build_container_state
 from robot.base import CameraFault, DeviceError, UnreachablePoseError
 from robot.loop import PlanOutcome, SceneView, StationFault
@@ -214,6 +214,7 @@ class PhysicsEpisode:
                 T_base = self.world.T_base_ws @ np.asarray(placement.T_ws_obj)
                 self.world.add_object(key, self.catalog[placement.object_id], T_base)
                 self.placed.append(key)
+                self.perception.remember(self.catalog[placement.object_id], T_base)
         self.world.step(int(0.5 / self.world.dt))
 
     def perceive(self, k: int) -> str | None:
@@ -338,13 +339,14 @@ class PhysicsEpisode:
 
     def _push(self, a: _Attempt) -> str | None:
         assert a.plan is not None and a.descent is not None and a.state is not None
+        believed = a.plan.T_ws_obj.copy()
+        believed[2, 3] += a.descent.contact_z - a.descent.planned_z
         if self.config.push.enabled and self.ablation != "A2":
-            believed = a.plan.T_ws_obj.copy()
-            believed[2, 3] += a.descent.contact_z - a.descent.planned_z
             if self.config.push.perceive_released:  # release drift must not become a shove
                 T_ws_base = np.linalg.inv(self.world.T_base_ws)
                 believed = T_ws_base @ self.perception.locate(a.obj, self.world.T_base_ws @ believed)
             a.pushes = consolidation_push(self.station, self.bodies.get(a.obj, with_gripper=False), believed, a.state)
+        self.perception.remember(a.obj, self.world.T_base_ws @ pushed(believed, a.pushes))
         return None
 
     def verify(self, k: int, failure: str | None) -> dict[str, Any]:

@@ -4,6 +4,10 @@
 RealSense): calibrate each camera on the table marker once, then per step average depth over
 captures, merge both views in `base`, remove the table (RANSAC), crop the container (C_k, in ws)
 and the staging area, cluster it (DBSCAN) and identify the largest cluster (ICP + Chamfer).
+
+Both cameras look over the same container wall, so a low object just behind it can be hidden from
+both. C_k takes the models of the objects placed so far (`remember`) in the columns that no camera
+sees at all, each re-located on the fresh view first (core/perception/tracking).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from core.perception.clouds import (
 )
 from core.perception.errors import CalibrationError, NoObjectFound
 from core.perception.identify import Identification, ModelCloud, identify, model_library, refine_pose
+from core.perception.tracking import View, track
 from robot.base import Camera, CameraFault
 
 #: the table plane is fitted on a cloud thinned to this voxel (metres): plenty for a plane
@@ -64,6 +69,10 @@ class Perception(Protocol):
 
     def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
         """T_base_obj of a known object near a close guess (one just released)."""
+        ...
+
+    def remember(self, obj: CatalogObject, T_base_obj: np.ndarray) -> None:
+        """`obj` now lies in the container at about T_base_obj: C_k holds it where no camera sees."""
         ...
 
 
@@ -98,6 +107,7 @@ class CameraPerception:
         )
         self.extrinsics: dict[str, np.ndarray] = {}
         self.T_base_marker = marker_frame(config.perception.marker.position, config.perception.marker.yaw)
+        self.placed: list[tuple[ModelCloud, np.ndarray]] = []  # in the container: shape, T_ws_obj as last located
 
     def calibrate(self) -> dict[str, np.ndarray]:
         """T_base_cam of every camera from the marker; CalibrationError names a camera that fails."""
@@ -128,11 +138,29 @@ class CameraPerception:
         """The released object's pose: ICP of its model onto a fresh view, from the guess. When too
         little of it is seen or the fit is poor, the guess stands (nothing better is known)."""
         p = self.config.perception
-        model = next(m for m in self.models if obj.id in m.ids)
+        model = self._model(obj)
         T, residual = refine_pose(
             merge_views(self._views()), model, T_base_guess, max_distance=LOCATE_DISTANCE, iterations=p.icp_iterations
         )
         return rounded(T) if residual < LOCATE_RESIDUAL else T_base_guess
+
+    def _model(self, obj: CatalogObject) -> ModelCloud:
+        return next(m for m in self.models if obj.id in m.ids)
+
+    def remember(self, obj: CatalogObject, T_base_obj: np.ndarray) -> None:
+        self.placed.append((self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_obj))
+
+    def _hidden_placed(self, view: View) -> np.ndarray:
+        """(N, 3) ws: the placed objects' model surfaces in the columns no camera sees at all, each
+        re-located on this view first. One that no registration agrees with is left out: it
+        moved or cannot be told, and a wrong fill would be worse than none."""
+        parts = []
+        for n, (model, T_last) in enumerate(self.placed):
+            T = track(view, model, T_last, self.config.perception.icp_iterations)
+            if T is not None:
+                self.placed[n] = (model, rounded(T))
+                parts.append(view.unseen(transform_points(self.placed[n][1], model.points)))
+        return np.concatenate(parts) if parts else np.zeros((0, 3))
 
     def perceive(self) -> Percept:
         p = self.config.perception
@@ -150,7 +178,15 @@ class CameraPerception:
         t2 = time.perf_counter()
         in_ws = transform_points(np.linalg.inv(self.T_base_ws), above)
         observed = voxel_down(crop_box(in_ws, clo, chi), p.voxel)
-        container = extrude_to_floor(observed, p.fill_cell) if p.fill_sides else observed
+        container, tracked = observed, time.perf_counter()
+        if p.remember_placed and self.placed:
+            seen = crop_box(transform_points(np.linalg.inv(self.T_base_ws), cloud), np.r_[clo[:2], -np.inf], chi)
+            view = View.of(observed, seen, self.config.container.inner[:2], p.fill_cell)
+            hidden = crop_box(self._hidden_placed(view), clo, chi)
+            container = np.concatenate([observed, voxel_down(hidden, p.voxel)])
+        tracked = time.perf_counter() - tracked
+        if p.fill_sides:
+            container = extrude_to_floor(container, p.fill_cell)
         staged = voxel_down(crop_box(above, np.r_[slo, -np.inf], np.r_[shi, np.inf]), p.voxel)
         found = [c for c in clusters(staged, p.dbscan_eps, p.dbscan_min_points) if len(c) >= p.min_cluster_points]
         if not found:
@@ -172,6 +208,12 @@ class CameraPerception:
             unrecognised=p.unrecognised_chamfer,
         )
         t4 = time.perf_counter()
-        timings = {"capture": t1 - t0, "table": t2 - t1, "crop_cluster": t3 - t2, "identify": t4 - t3}
+        timings = {
+            "capture": t1 - t0,
+            "table": t2 - t1,
+            "crop_cluster": t3 - t2 - tracked,
+            "placed": tracked,
+            "identify": t4 - t3,
+        }
         target.T_base_obj = rounded(target.T_base_obj)
         return Percept(container, target, t4 - t0, timings, observed)

@@ -124,7 +124,8 @@ def visible_points(model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.nda
     return p[facing.any(axis=0) & (p[:, 2] > table_z + HIDDEN_BOTTOM)]
 
 
-def _yaw(a: float) -> np.ndarray:
+def yaw_pose(a: float) -> np.ndarray:
+    """(4, 4): a turn by `a` about z."""
     R = np.eye(4)
     R[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
     return R
@@ -177,7 +178,7 @@ def match_model(
     coarse = []
     for R_rest in model.rests:
         for a in np.arange(yaws) * 2 * np.pi / yaws:
-            T = _yaw(a)
+            T = yaw_pose(a)
             T[:3, :3] = T[:3, :3] @ R_rest
             T[:2, 3] = centre - (T[:3, :3] @ np.r_[model_centre, 0.0])[:2]
             T[2, 3] = table_z - float((model.points @ T[:3, :3].T)[:, 2].min())

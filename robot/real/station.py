@@ -26,7 +26,7 @@ from core.episode import BodyCache, Placement, check_choices, make_placement, pl
 from core.geometry import transform_points
 from core.perception.errors import CalibrationError, NoObjectFound, PerceptionError, UnrecognisedObject
 from core.planner import PlanResult
-from core.push import PushOutcome
+from core.push import PushOutcome, pushed
 from core.scene import ContainerState, build_container_state
 from robot.base import (
     Arm,
@@ -186,6 +186,7 @@ class RealStation:
             self.placements.append(placement)
             if placement.placed:
                 self.final.append((placement.object_id, np.asarray(placement.T_ws_obj)))
+                self.perception.remember(self.catalog[placement.object_id], self.T_base_ws @ self.final[-1][1])
 
     def _reset(self) -> None:
         self._percept: Percept | None = None
@@ -289,9 +290,7 @@ class RealStation:
         T = self._plan.T_ws_obj.copy()
         if self._descent is not None:
             T[2, 3] += self._descent.contact_z - self._descent.planned_z
-        for push in self._pushes:
-            T["xy".index(push.axis), 3] -= push.distance  # pushes go towards the origin walls
-        return T
+        return pushed(T, self._pushes)
 
     def _push(self, k: int) -> str | None:
         assert self._state is not None
@@ -321,6 +320,7 @@ class RealStation:
                 self._detail = f"descent stopped {self._descent.above_plan * 1000:.0f} mm above the plan"
             T_final = self._located(k)
             self.final.append((obj.id, T_final))
+            self.perception.remember(obj, self.T_base_ws @ T_final)
             ws_z = self.T_base_ws[2, 3]
             extra = {
                 "contact_height": self._descent.contact_z - ws_z,

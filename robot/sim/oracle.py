@@ -78,3 +78,6 @@ class OraclePerception:
             raise NoObjectFound(f"no {obj.id!r} in the world")
         key = min(candidates, key=lambda k: np.linalg.norm(self.world.object_pose(k)[:3, 3] - T_base_guess[:3, 3]))
         return self.object_pose(key)
+
+    def remember(self, obj: CatalogObject, T_base_obj: np.ndarray) -> None:
+        """Nothing to keep: the oracle's C_k is every placed object where it truly lies."""

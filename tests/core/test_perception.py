@@ -7,11 +7,13 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from core.geometry import transform_points
 from core.perception.calibration import camera_extrinsics, detect_marker, marker_frame, mean_pose
 from core.perception.clouds import above_plane, average_depth, clusters, depth_to_points, fit_plane, limit_threads
 from core.perception.errors import CalibrationError, UnrecognisedObject
 from core.perception.identify import identify, model_library, near_a_rest, refine_pose, visible_points
 from core.perception.metrics import pose_error, symmetries
+from core.perception.tracking import TRACK_DISTANCE, View, track
 from tests.synthetic import K, marker_image, pose
 
 
@@ -225,3 +227,35 @@ def test_unseen_sides_are_filled_down_to_the_lower_neighbour():
     rim_x = np.isclose(walls[:, 0], 0.05 + 0.002, atol=0.0025) | np.isclose(walls[:, 0], 0.09 - 0.002, atol=0.0025)
     rim_y = np.isclose(walls[:, 1], 0.05 + 0.002, atol=0.0025) | np.isclose(walls[:, 1], 0.09 - 0.002, atol=0.0025)
     assert np.all(rim_x | rim_y)
+
+
+def _scene(library, rng, poses) -> View:
+    """A container view (ws, 0.3 m square) of models at poses, seen from VIEWPOINTS: their
+    camera-facing points, and the floor wherever no model stands on it."""
+    observed = np.concatenate([_observe(model, T, VIEWPOINTS, rng) for model, T in poses])
+    g = np.arange(0.001, 0.3, 0.002)
+    floor = np.column_stack([np.repeat(g, len(g)), np.tile(g, len(g)), np.zeros(len(g) ** 2)])
+    under = np.zeros(len(floor), bool)
+    for model, T in poses:
+        local = transform_points(np.linalg.inv(T), floor)
+        lo, hi = model.points.min(axis=0), model.points.max(axis=0)
+        under |= np.all((local[:, :2] >= lo[:2] - 0.002) & (local[:, :2] <= hi[:2] + 0.002), axis=1)
+    return View.of(observed, np.concatenate([observed, floor[~under]]), (0.3, 0.3), 0.004)
+
+
+def test_a_placed_object_believed_far_off_is_found_and_one_that_is_gone_is_not(library):
+    box, flat = library[0], library[2]
+    truth = pose([0, 0, 0.4], [0.12, 0.10, 0.0])
+    view = _scene(library, np.random.default_rng(5), [(box, truth), (flat, pose([0, 0, 0], [0.12, 0.21, 0.0]))])
+    off = pose([0, 0, 0.4 + np.radians(35)], [0.14, 0.125, 0.0])  # ICP from here alone slides off
+    slid, _ = refine_pose(view.observed, box, off, max_distance=TRACK_DISTANCE, iterations=40)
+    assert not view.trusts(transform_points(slid, box.points))
+    found = track(view, box, off, iterations=40)
+    assert found is not None
+    centroid, angle, _ = pose_error(found, truth, box.points, symmetries(box.points, 0.0003))
+    assert centroid < 0.003 and np.degrees(angle) < 2.0
+    # nothing but floor where it was believed: no registration agrees, so nothing is filled in
+    assert track(view, box, pose([0, 0, 0.4], [0.22, 0.06, 0.0]), iterations=40) is None
+    # and a model put where the cameras see the floor is seen through
+    through, explained = view.agreement(transform_points(pose([0, 0, 0], [0.22, 0.06, 0.0]), box.points))
+    assert through > 0.3 and explained == 0.0

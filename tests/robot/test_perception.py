@@ -83,7 +83,7 @@ def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, print
         # the sides nobody sees are filled in below what was seen, never above it
         assert len(percept.container_cloud) > len(percept.observed)
         assert percept.container_cloud[:, 2].max() <= percept.observed[:, 2].max() + 1e-9
-        assert set(percept.timings) == {"capture", "table", "crop_cluster", "identify"}
+        assert set(percept.timings) == {"capture", "table", "crop_cluster", "placed", "identify"}
     finally:
         world.remove_object("c:duck")
         world.remove_object("s:l_1")
@@ -154,5 +154,69 @@ def test_a_banana_that_fits_as_well_upside_down_is_seen_the_way_it_rests(ycb, si
         assert target.object_id == "banana" and target.chamfer < 0.002
         assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 5.0
         assert np.linalg.norm(target.T_base_obj[:3, 3] - truth[:3, 3]) < 0.005
+    finally:
+        world.close()
+
+
+#: T_base_obj where the banana ended in the container in that episode: along the ws x = 152 mm
+#: wall, the wall both cameras look over, with its top 39 mm above the floor
+BANANA_BY_THE_NEAR_WALL = np.array(
+    [
+        [0.50806, -0.84375, 0.17311, 0.43162],
+        [0.85685, 0.47465, -0.20126, -0.05358],
+        [0.08765, 0.25058, 0.96412, -0.00405],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+
+
+def _columns_missed(surface: np.ndarray, cloud: np.ndarray, cell: float = 0.005) -> tuple[int, int]:
+    """(columns of `surface`, those where `cloud` tops out more than a cell below it): what the
+    heightmap would get wrong."""
+
+    def tops(points: np.ndarray) -> dict[tuple[int, int], float]:
+        top: dict[tuple[int, int], float] = {}
+        for i, j, z in zip(*np.floor(points[:, :2] / cell).astype(int).T, points[:, 2], strict=True):
+            top[(i, j)] = max(top.get((i, j), 0.0), z)
+        return top
+
+    want, have = tops(surface), tops(cloud)
+    return len(want), sum(have.get(c, 0.0) < z - cell for c, z in want.items())
+
+
+def test_what_no_camera_sees_of_a_placed_object_is_filled_in_from_its_model_and_nothing_else(ycb, sim_config):
+    # both cameras stand beyond the ws x = 152 mm wall: the half of the banana right behind it is
+    # in both shadows, and without the banana's model those columns read as empty floor
+    world = SimWorld(sim_config, seed=0)
+    try:
+        world.add_object("0:banana", ycb["banana"], BANANA_BY_THE_NEAR_WALL)
+        stage_object(world, "s:can", ycb["tomato_soup_can"], np.random.default_rng(0))
+        world.step(60)
+        truth = world.object_pose_ws("0:banana")
+        surface = transform_points(truth, ycb["banana"].cloud)
+        blind = CameraPerception(sim_cameras(world, sim_config, seed=2), ycb, sim_config, world.T_base_ws, seed=2)
+        blind.calibrate()
+        columns, missed = _columns_missed(surface, blind.perceive().container_cloud)
+        assert missed > 0.3 * columns
+
+        # remembered 4 mm and 3 deg off, as a placement's belief can be: re-located on the view
+        off = np.eye(4)
+        off[:3, :3] = [[np.cos(0.05), -np.sin(0.05), 0], [np.sin(0.05), np.cos(0.05), 0], [0, 0, 1]]
+        off[:3, 3] = [0.004, -0.002, 0.0]
+        ghost_can = np.eye(4)  # its footprint centred on open floor that both cameras see; no can lies there
+        ghost_can[:2, 3] = np.array([0.036, 0.075]) - ycb["tomato_soup_can"].mesh.bounds.mean(axis=0)[:2]
+        perception = CameraPerception(sim_cameras(world, sim_config, seed=2), ycb, sim_config, world.T_base_ws, seed=2)
+        perception.calibrate()
+        perception.remember(ycb["banana"], world.T_base_ws @ truth @ off)
+        perception.remember(ycb["tomato_soup_can"], world.T_base_ws @ ghost_can)
+        percept = perception.perceive()
+        assert _columns_missed(surface, percept.container_cloud) == (columns, 0)
+        (_, located), _ = perception.placed  # from half a banana: within a few mm
+        assert np.linalg.norm(located[:3, 3] - truth[:3, 3]) < 0.003
+        assert np.degrees(rotation_angle(located[:3, :3], truth[:3, :3])) < 2.0
+        # a remembered object that the cameras see is not there stays out of C_k: every column empty
+        ghost = transform_points(ghost_can, ycb["tomato_soup_can"].cloud)
+        footprint = {tuple(c) for c in np.floor(ghost[:, :2] / 0.005)}
+        assert not any(tuple(c) in footprint for c in np.floor(percept.container_cloud[:, :2] / 0.005))
     finally:
         world.close()

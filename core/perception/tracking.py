@@ -1,0 +1,112 @@
+"""Keeping the objects already in the container located, so that C_k can hold what no camera sees.
+
+A placed object is re-registered on every fresh view from where it was last believed to be. A
+registration is trusted only when it agrees with what the cameras see: its surface explains
+observed points, and almost none of it stands above what a camera sees in the same column (a
+camera that sees the floor there sees through where the object is claimed to be). ICP from a
+belief far off (an object planned tilted that settled flat) can slide onto a neighbour with a low
+residual; the free-space test is what rejects that.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from core.geometry import transform_points
+from core.perception.identify import ModelCloud, refine_pose, yaw_pose
+
+#: model points this close to an observed point are explained by it (m)
+EXPLAINED_DISTANCE = 0.003
+#: a model point this far above what a camera sees in its column is seen through (m)
+SEEN_THROUGH = 0.006
+#: a pose is trusted when at most this share of its points in seen columns is seen through, and
+#: at least EXPLAINED_SHARE of them are explained
+MAX_SEEN_THROUGH = 0.05
+EXPLAINED_SHARE = 0.2
+#: ICP correspondence distance from the last belief (m), and from the wider search's starts
+TRACK_DISTANCE = 0.008
+SEARCH_DISTANCE = 0.024
+#: the wider search turns each starting orientation by these yaws (rad)
+SEARCH_YAWS = np.radians([-20.0, 0.0, 20.0])
+
+
+@dataclass
+class View:
+    """One fresh view of the container, in ws: what is seen and the highest point per column."""
+
+    observed: np.ndarray  # (N, 3) the container's points as seen
+    tops: np.ndarray  # (nx, ny) highest seen z per `cell` column, -inf where nothing is seen
+    cell: float
+    tree: cKDTree | None  # of `observed`
+
+    @classmethod
+    def of(cls, observed: np.ndarray, seen: np.ndarray, size: tuple[float, float], cell: float) -> View:
+        """seen: every point over the container, its floor included (a floor point shows a column empty)."""
+        shape = (int(np.ceil(size[0] / cell)), int(np.ceil(size[1] / cell)))
+        tops = np.full(shape, -np.inf)
+        ij = np.floor(seen[:, :2] / cell).astype(np.int64)
+        inside = np.all((ij >= 0) & (ij < shape), axis=1)
+        np.maximum.at(tops, (ij[inside, 0], ij[inside, 1]), seen[inside, 2])
+        return cls(observed, tops, cell, cKDTree(observed) if len(observed) else None)
+
+    def columns(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(inside, top): which points lie over the grid, and the seen top of each one's column."""
+        ij = np.floor(points[:, :2] / self.cell).astype(np.int64)
+        inside = np.all((ij >= 0) & (ij < self.tops.shape), axis=1)
+        top = np.full(len(points), -np.inf)
+        top[inside] = self.tops[ij[inside, 0], ij[inside, 1]]
+        return inside, top
+
+    def unseen(self, points: np.ndarray) -> np.ndarray:
+        """The points over the grid whose column no camera sees at all."""
+        inside, top = self.columns(points)
+        return points[inside & ~np.isfinite(top)]
+
+    def agreement(self, points: np.ndarray) -> tuple[float, float]:
+        """(seen-through share, explained share) of surface `points` in the columns a camera sees."""
+        _, top = self.columns(points)
+        seen = np.isfinite(top)
+        if not seen.any() or self.tree is None:
+            return 0.0, 0.0
+        through = float(np.mean(points[seen, 2] > top[seen] + SEEN_THROUGH))
+        explained = float(np.mean(self.tree.query(points[seen], distance_upper_bound=EXPLAINED_DISTANCE)[0] < np.inf))
+        return through, explained
+
+    def trusts(self, points: np.ndarray) -> bool:
+        through, explained = self.agreement(points)
+        return through <= MAX_SEEN_THROUGH and explained >= EXPLAINED_SHARE
+
+
+def _starts(model: ModelCloud, T_belief: np.ndarray) -> list[np.ndarray]:
+    """The wider search's starting poses: the belief and each rest at the belief's yaw, each turned
+    by SEARCH_YAWS about the model's centroid, the centroid kept where the belief has it."""
+    centroid = model.points.mean(axis=0)
+    at = T_belief[:3, :3] @ centroid + T_belief[:3, 3]
+    starts = []
+    for R in [T_belief[:3, :3], *model.rests]:
+        turn = T_belief[:3, :3] @ R.T  # the rest turned to the belief's heading
+        R0 = yaw_pose(float(np.arctan2(turn[1, 0], turn[0, 0])))[:3, :3] @ R
+        for yaw in SEARCH_YAWS:
+            T = np.eye(4)
+            T[:3, :3] = yaw_pose(float(yaw))[:3, :3] @ R0
+            T[:3, 3] = at - T[:3, :3] @ centroid
+            starts.append(T)
+    return starts
+
+
+def track(view: View, model: ModelCloud, T_belief: np.ndarray, iterations: int) -> np.ndarray | None:
+    """T_ws_obj of a placed object on this view, starting from where it was believed to be; None
+    when no registration agrees with the view (too little of it shows, or it moved away)."""
+    T, _ = refine_pose(view.observed, model, T_belief, max_distance=TRACK_DISTANCE, iterations=iterations)
+    if view.trusts(transform_points(T, model.points)):
+        return T
+    best, best_explained = None, -1.0
+    for start in _starts(model, T_belief):
+        T, _ = refine_pose(view.observed, model, start, max_distance=SEARCH_DISTANCE, iterations=iterations)
+        through, explained = view.agreement(transform_points(T, model.points))
+        if through <= MAX_SEEN_THROUGH and explained >= EXPLAINED_SHARE and explained > best_explained:
+            best, best_explained = T, explained
+    return best
