@@ -340,7 +340,7 @@ class PhysicsEpisode:
     def _push(self, a: _Attempt) -> str | None:
         assert a.plan is not None and a.descent is not None and a.state is not None
         believed = a.plan.T_ws_obj.copy()
-        believed[2, 3] += a.descent.contact_z - a.descent.planned_z
+        believed[2, 3] += a.descent.above_plan
         if self.config.push.enabled and self.ablation != "A2":
             if self.config.push.perceive_released:  # release drift must not become a shove
                 T_ws_base = np.linalg.inv(self.world.T_base_ws)

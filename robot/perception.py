@@ -158,8 +158,9 @@ class CameraPerception:
         for n, (model, T_last) in enumerate(self.placed):
             T = track(view, model, T_last, self.config.perception.icp_iterations)
             if T is not None:
-                self.placed[n] = (model, rounded(T))
-                parts.append(view.unseen(transform_points(self.placed[n][1], model.points)))
+                T = rounded(T)
+                self.placed[n] = (model, T)
+                parts.append(view.unseen(transform_points(T, model.points)))
         return np.concatenate(parts) if parts else np.zeros((0, 3))
 
     def perceive(self) -> Percept:
@@ -176,11 +177,12 @@ class CameraPerception:
         plane = fit_plane(voxel_down(cloud, PLANE_VOXEL), p.plane_distance, p.plane_iterations, seed=self.seed)
         above = above_plane(cloud, plane, p.plane_distance)
         t2 = time.perf_counter()
-        in_ws = transform_points(np.linalg.inv(self.T_base_ws), above)
+        T_ws_base = np.linalg.inv(self.T_base_ws)
+        in_ws = transform_points(T_ws_base, above)
         observed = voxel_down(crop_box(in_ws, clo, chi), p.voxel)
         container, tracked = observed, time.perf_counter()
         if p.remember_placed and self.placed:
-            seen = crop_box(transform_points(np.linalg.inv(self.T_base_ws), cloud), np.r_[clo[:2], -np.inf], chi)
+            seen = crop_box(transform_points(T_ws_base, cloud), np.r_[clo[:2], -np.inf], chi)
             view = View.of(observed, seen, self.config.container.inner[:2], p.fill_cell)
             hidden = crop_box(self._hidden_placed(view), clo, chi)
             container = np.concatenate([observed, voxel_down(hidden, p.voxel)])

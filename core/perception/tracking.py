@@ -47,15 +47,13 @@ class View:
         """seen: every point over the container, its floor included (a floor point shows a column empty)."""
         shape = (int(np.ceil(size[0] / cell)), int(np.ceil(size[1] / cell)))
         tops = np.full(shape, -np.inf)
-        ij = np.floor(seen[:, :2] / cell).astype(np.int64)
-        inside = np.all((ij >= 0) & (ij < shape), axis=1)
+        ij, inside = _cells(seen, cell, shape)
         np.maximum.at(tops, (ij[inside, 0], ij[inside, 1]), seen[inside, 2])
         return cls(observed, tops, cell, cKDTree(observed) if len(observed) else None)
 
     def columns(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(inside, top): which points lie over the grid, and the seen top of each one's column."""
-        ij = np.floor(points[:, :2] / self.cell).astype(np.int64)
-        inside = np.all((ij >= 0) & (ij < self.tops.shape), axis=1)
+        ij, inside = _cells(points, self.cell, self.tops.shape)
         top = np.full(len(points), -np.inf)
         top[inside] = self.tops[ij[inside, 0], ij[inside, 1]]
         return inside, top
@@ -76,8 +74,17 @@ class View:
         return through, explained
 
     def trusts(self, points: np.ndarray) -> bool:
-        through, explained = self.agreement(points)
-        return through <= MAX_SEEN_THROUGH and explained >= EXPLAINED_SHARE
+        return _agrees(*self.agreement(points))
+
+
+def _cells(points: np.ndarray, cell: float, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(ij, inside): each point's `cell` column, and whether it lies on a grid of that shape."""
+    ij = np.floor(points[:, :2] / cell).astype(np.int64)
+    return ij, np.all((ij >= 0) & (ij < shape), axis=1)
+
+
+def _agrees(through: float, explained: float) -> bool:
+    return through <= MAX_SEEN_THROUGH and explained >= EXPLAINED_SHARE
 
 
 def _starts(model: ModelCloud, T_belief: np.ndarray) -> list[np.ndarray]:
@@ -107,6 +114,6 @@ def track(view: View, model: ModelCloud, T_belief: np.ndarray, iterations: int) 
     for start in _starts(model, T_belief):
         T, _ = refine_pose(view.observed, model, start, max_distance=SEARCH_DISTANCE, iterations=iterations)
         through, explained = view.agreement(transform_points(T, model.points))
-        if through <= MAX_SEEN_THROUGH and explained >= EXPLAINED_SHARE and explained > best_explained:
+        if _agrees(through, explained) and explained > best_explained:
             best, best_explained = T, explained
     return best

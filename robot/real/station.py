@@ -289,7 +289,7 @@ class RealStation:
         assert self._plan is not None
         T = self._plan.T_ws_obj.copy()
         if self._descent is not None:
-            T[2, 3] += self._descent.contact_z - self._descent.planned_z
+            T[2, 3] += self._descent.above_plan
         return pushed(T, self._pushes)
 
     def _push(self, k: int) -> str | None:
