@@ -37,7 +37,7 @@ from core.perception.clouds import (
     voxel_down,
 )
 from core.perception.errors import CalibrationError, NoObjectFound
-from core.perception.identify import Identification, ModelCloud, identify, model_library, refine_pose
+from core.perception.identify import Identification, ModelCloud, identify, model_library
 from core.perception.tracking import View, track
 from robot.base import Camera, CameraFault
 
@@ -45,10 +45,6 @@ from robot.base import Camera, CameraFault
 PLANE_VOXEL = 0.01
 #: at most this many cluster points go into identification
 MAX_MATCH_POINTS = 1500
-#: locating a released object: points this close to its model at the guess are its own (m), and a
-#: fit whose median residual is above LOCATE_RESIDUAL is not trusted
-LOCATE_DISTANCE = 0.008
-LOCATE_RESIDUAL = 0.002
 
 
 @dataclass
@@ -135,14 +131,15 @@ class CameraPerception:
         return views
 
     def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
-        """The released object's pose: ICP of its model onto a fresh view, from the guess. When too
-        little of it is seen or the fit is poor, the guess stands (nothing better is known)."""
-        p = self.config.perception
-        model = self._model(obj)
-        T, residual = refine_pose(
-            merge_views(self._views()), model, T_base_guess, max_distance=LOCATE_DISTANCE, iterations=p.icp_iterations
+        """The released object's pose on a fresh view: the guess or its ICP re-fit, whichever agrees
+        better with the view, else the wider search (core/perception/tracking). When nothing agrees
+        (too little of it is seen), the guess stands: nothing better is known."""
+        cloud, _, above = self._table(merge_views(self._views()))
+        T_ws_base = np.linalg.inv(self.T_base_ws)
+        T = track(
+            self._view(cloud, above), self._model(obj), T_ws_base @ T_base_guess, self.config.perception.icp_iterations
         )
-        return rounded(T) if residual < LOCATE_RESIDUAL else T_base_guess
+        return T_base_guess if T is None else rounded(self.T_base_ws @ T)
 
     def _model(self, obj: CatalogObject) -> ModelCloud:
         return next(m for m in self.models if obj.id in m.ids)
@@ -163,32 +160,46 @@ class CameraPerception:
                 parts.append(view.unseen(transform_points(T, model.points)))
         return np.concatenate(parts) if parts else np.zeros((0, 3))
 
-    def perceive(self) -> Percept:
+    def _table(self, cloud: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cloud, plane, above) base: the merged cloud cropped to a box around the container and
+        the staging area, the table plane fitted on it, and what stands above that plane."""
         p = self.config.perception
-        t0 = time.perf_counter()
-        cloud = merge_views(self._views())
-        t1 = time.perf_counter()
-        # the table and what stands on it: a box around container and staging area
         (slo, shi), (clo, chi) = staging_box(self.config), container_box(self.config)
         ws_lo, ws_hi = transform_points(self.T_base_ws, clo[None])[0], transform_points(self.T_base_ws, chi[None])[0]
         lo = np.minimum(np.r_[slo, -0.05], ws_lo) - [0.03, 0.03, 0.0]
         hi = np.maximum(np.r_[shi, ws_hi[2]], ws_hi) + [0.03, 0.03, 0.0]
         cloud = crop_box(cloud, lo, hi)
         plane = fit_plane(voxel_down(cloud, PLANE_VOXEL), p.plane_distance, p.plane_iterations, seed=self.seed)
-        above = above_plane(cloud, plane, p.plane_distance)
-        t2 = time.perf_counter()
+        return cloud, plane, above_plane(cloud, plane, p.plane_distance)
+
+    def _view(self, cloud: np.ndarray, above: np.ndarray) -> View:
+        """The container as seen (ws): the points above the table in it, thinned, and the highest
+        point of every column of the whole cloud there, its floor included."""
+        p = self.config.perception
+        clo, chi = container_box(self.config)
         T_ws_base = np.linalg.inv(self.T_base_ws)
-        in_ws = transform_points(T_ws_base, above)
-        observed = voxel_down(crop_box(in_ws, clo, chi), p.voxel)
-        container, tracked = observed, time.perf_counter()
+        observed = voxel_down(crop_box(transform_points(T_ws_base, above), clo, chi), p.voxel)
+        seen = crop_box(transform_points(T_ws_base, cloud), np.r_[clo[:2], -np.inf], chi)
+        return View.of(observed, seen, self.config.container.inner[:2], p.fill_cell)
+
+    def perceive(self) -> Percept:
+        p = self.config.perception
+        t0 = time.perf_counter()
+        cloud = merge_views(self._views())
+        t1 = time.perf_counter()
+        cloud, plane, above = self._table(cloud)
+        t2 = time.perf_counter()
+        view = self._view(cloud, above)
+        observed = container = view.observed
+        tracked = time.perf_counter()
         if p.remember_placed and self.placed:
-            seen = crop_box(transform_points(T_ws_base, cloud), np.r_[clo[:2], -np.inf], chi)
-            view = View.of(observed, seen, self.config.container.inner[:2], p.fill_cell)
+            clo, chi = container_box(self.config)
             hidden = crop_box(self._hidden_placed(view), clo, chi)
             container = np.concatenate([observed, voxel_down(hidden, p.voxel)])
         tracked = time.perf_counter() - tracked
         if p.fill_sides:
             container = extrude_to_floor(container, p.fill_cell)
+        slo, shi = staging_box(self.config)
         staged = voxel_down(crop_box(above, np.r_[slo, -np.inf], np.r_[shi, np.inf]), p.voxel)
         found = [c for c in clusters(staged, p.dbscan_eps, p.dbscan_min_points) if len(c) >= p.min_cluster_points]
         if not found:

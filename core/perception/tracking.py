@@ -5,7 +5,9 @@ registration is trusted only when it agrees with what the cameras see: its surfa
 observed points, and almost none of it stands above what a camera sees in the same column (a
 camera that sees the floor there sees through where the object is claimed to be). ICP from a
 belief far off (an object planned tilted that settled flat) can slide onto a neighbour with a low
-residual; the free-space test is what rejects that.
+residual; the free-space test is what rejects that. ICP from a belief that is right can slide too,
+along a shape seen in part (a half-hidden banana along its own arc), so the belief competes with
+its re-fit on the same view and the one that agrees better stays.
 """
 
 from __future__ import annotations
@@ -76,6 +78,12 @@ class View:
     def trusts(self, points: np.ndarray) -> bool:
         return _agrees(*self.agreement(points))
 
+    def score(self, points: np.ndarray) -> float | None:
+        """How well surface `points` agree with the view (explained share less seen-through
+        share), None when they do not agree at all."""
+        through, explained = self.agreement(points)
+        return explained - through if _agrees(through, explained) else None
+
 
 def _cells(points: np.ndarray, cell: float, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """(ij, inside): each point's `cell` column, and whether it lies on a grid of that shape."""
@@ -89,31 +97,44 @@ def _agrees(through: float, explained: float) -> bool:
 
 def _starts(model: ModelCloud, T_belief: np.ndarray) -> list[np.ndarray]:
     """The wider search's starting poses: the belief and each rest at the belief's yaw, each turned
-    by SEARCH_YAWS about the model's centroid, the centroid kept where the belief has it."""
+    by SEARCH_YAWS about the model's centroid, the centroid kept where the belief has it; each
+    rest also lying on the floor there (an object planned leaning that fell flat lies lower than
+    the search reaches)."""
     centroid = model.points.mean(axis=0)
     at = T_belief[:3, :3] @ centroid + T_belief[:3, 3]
     starts = []
-    for R in [T_belief[:3, :3], *model.rests]:
+    for n, R in enumerate([T_belief[:3, :3], *model.rests]):
         turn = T_belief[:3, :3] @ R.T  # the rest turned to the belief's heading
         R0 = yaw_pose(float(np.arctan2(turn[1, 0], turn[0, 0])))[:3, :3] @ R
-        for yaw in SEARCH_YAWS:
-            T = np.eye(4)
-            T[:3, :3] = yaw_pose(float(yaw))[:3, :3] @ R0
-            T[:3, 3] = at - T[:3, :3] @ centroid
-            starts.append(T)
+        heights = [at[2]]
+        on_floor = float((R0 @ centroid)[2] - (model.points @ R0.T)[:, 2].min())
+        if n > 0 and abs(on_floor - at[2]) > SEARCH_DISTANCE / 2:
+            heights.append(on_floor)
+        for z in heights:
+            for yaw in SEARCH_YAWS:
+                T = np.eye(4)
+                T[:3, :3] = yaw_pose(float(yaw))[:3, :3] @ R0
+                T[:3, 3] = np.r_[at[:2], z] - T[:3, :3] @ centroid
+                starts.append(T)
     return starts
 
 
 def track(view: View, model: ModelCloud, T_belief: np.ndarray, iterations: int) -> np.ndarray | None:
     """T_ws_obj of a placed object on this view, starting from where it was believed to be; None
     when no registration agrees with the view (too little of it shows, or it moved away)."""
-    T, _ = refine_pose(view.observed, model, T_belief, max_distance=TRACK_DISTANCE, iterations=iterations)
-    if view.trusts(transform_points(T, model.points)):
-        return T
-    best, best_explained = None, -1.0
-    for start in _starts(model, T_belief):
-        T, _ = refine_pose(view.observed, model, start, max_distance=SEARCH_DISTANCE, iterations=iterations)
-        through, explained = view.agreement(transform_points(T, model.points))
-        if _agrees(through, explained) and explained > best_explained:
-            best, best_explained = T, explained
-    return best
+    T_fit, _ = refine_pose(view.observed, model, T_belief, max_distance=TRACK_DISTANCE, iterations=iterations)
+    best = _best(view, model, [T_belief, T_fit])
+    if best is not None:
+        return best
+    wider = [
+        refine_pose(view.observed, model, s, max_distance=SEARCH_DISTANCE, iterations=iterations)[0]
+        for s in _starts(model, T_belief)
+    ]
+    return _best(view, model, wider)
+
+
+def _best(view: View, model: ModelCloud, poses: list[np.ndarray]) -> np.ndarray | None:
+    """The pose that agrees best with the view (the first on a tie); None when none agrees."""
+    scored = [(view.score(transform_points(T, model.points)), T) for T in poses]
+    agreeing = [(score, T) for score, T in scored if score is not None]
+    return max(agreeing, key=lambda st: st[0])[1] if agreeing else None

@@ -259,3 +259,20 @@ def test_a_placed_object_believed_far_off_is_found_and_one_that_is_gone_is_not(l
     # and a model put where the cameras see the floor is seen through
     through, explained = view.agreement(transform_points(pose([0, 0, 0], [0.22, 0.06, 0.0]), box.points))
     assert through > 0.3 and explained == 0.0
+
+
+def test_an_object_planned_leaning_that_fell_flat_is_found_lower_than_it_was_believed(library):
+    # the belief of a placement is its plan: tilted 25 deg on a neighbour's edge, 50 mm up; it fell flat
+    box, flat = library[0], library[2]
+    truth = pose([0, 0, 0.4], [0.12, 0.10, 0.0])
+    view = _scene(library, np.random.default_rng(6), [(box, truth), (flat, pose([0, 0, 0], [0.12, 0.21, 0.0]))])
+    centroid = transform_points(truth, box.points).mean(axis=0)
+    lean = pose([np.radians(25), 0, 0], [0.0, 0.0, 0.0])
+    to_centroid, back = pose([0, 0, 0], centroid), pose([0, 0, 0], -centroid + [0.0, 0.0, 0.050])
+    believed = to_centroid @ lean @ back @ truth
+    fit, _ = refine_pose(view.observed, box, believed, max_distance=TRACK_DISTANCE, iterations=40)
+    assert not view.trusts(transform_points(fit, box.points))  # too far up for ICP from the belief
+    found = track(view, box, believed, iterations=40)
+    assert found is not None
+    error, angle, _ = pose_error(found, truth, box.points, symmetries(box.points, 0.0003))
+    assert error < 0.003 and np.degrees(angle) < 2.0

@@ -214,6 +214,16 @@ def test_what_no_camera_sees_of_a_placed_object_is_filled_in_from_its_model_and_
         (_, located), _ = perception.placed  # from half a banana: within a few mm
         assert np.linalg.norm(located[:3, 3] - truth[:3, 3]) < 0.003
         assert np.degrees(rotation_angle(located[:3, :3], truth[:3, :3])) < 2.0
+        perception.perceive()  # a pose the view agrees with is not slid off by a later re-fit
+        (_, kept), _ = perception.placed
+        assert np.linalg.norm(kept[:3, 3] - truth[:3, 3]) < 0.003
+        assert np.degrees(rotation_angle(kept[:3, :3], truth[:3, :3])) < 2.0
+        # a released object is located by the same rule; where nothing agrees, the guess stands
+        T_base = perception.locate(ycb["banana"], world.T_base_ws @ truth @ off)
+        assert np.linalg.norm(T_base[:3, 3] - world.object_pose("0:banana")[:3, 3]) < 0.003
+        assert np.array_equal(
+            perception.locate(ycb["tomato_soup_can"], world.T_base_ws @ ghost_can), world.T_base_ws @ ghost_can
+        )
         # a remembered object that the cameras see is not there stays out of C_k: every column empty
         ghost = transform_points(ghost_can, ycb["tomato_soup_can"].cloud)
         footprint = {tuple(c) for c in np.floor(ghost[:, :2] / 0.005)}
