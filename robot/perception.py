@@ -135,9 +135,9 @@ class CameraPerception:
         better with the view, else the wider search (core/perception/tracking). When nothing agrees
         (too little of it is seen), the guess stands: nothing better is known."""
         cloud, _, above = self._table(merge_views(self._views()))
-        T_ws_base = np.linalg.inv(self.T_base_ws)
+        view = self._view(cloud, self._observed(above))
         T = track(
-            self._view(cloud, above), self._model(obj), T_ws_base @ T_base_guess, self.config.perception.icp_iterations
+            view, self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_guess, self.config.perception.icp_iterations
         )
         return T_base_guess if T is None else rounded(self.T_base_ws @ T)
 
@@ -172,15 +172,18 @@ class CameraPerception:
         plane = fit_plane(voxel_down(cloud, PLANE_VOXEL), p.plane_distance, p.plane_iterations, seed=self.seed)
         return cloud, plane, above_plane(cloud, plane, p.plane_distance)
 
-    def _view(self, cloud: np.ndarray, above: np.ndarray) -> View:
-        """The container as seen (ws): the points above the table in it, thinned, and the highest
-        point of every column of the whole cloud there, its floor included."""
-        p = self.config.perception
+    def _observed(self, above: np.ndarray) -> np.ndarray:
+        """(N, 3) ws: the container as seen, the points above the table in it, thinned."""
         clo, chi = container_box(self.config)
-        T_ws_base = np.linalg.inv(self.T_base_ws)
-        observed = voxel_down(crop_box(transform_points(T_ws_base, above), clo, chi), p.voxel)
-        seen = crop_box(transform_points(T_ws_base, cloud), np.r_[clo[:2], -np.inf], chi)
-        return View.of(observed, seen, self.config.container.inner[:2], p.fill_cell)
+        in_ws = transform_points(np.linalg.inv(self.T_base_ws), above)
+        return voxel_down(crop_box(in_ws, clo, chi), self.config.perception.voxel)
+
+    def _view(self, cloud: np.ndarray, observed: np.ndarray) -> View:
+        """The View of `observed`, with the highest point of every column of the whole cloud over
+        the container, its floor included."""
+        clo, chi = container_box(self.config)
+        seen = crop_box(transform_points(np.linalg.inv(self.T_base_ws), cloud), np.r_[clo[:2], -np.inf], chi)
+        return View.of(observed, seen, self.config.container.inner[:2], self.config.perception.fill_cell)
 
     def perceive(self) -> Percept:
         p = self.config.perception
@@ -189,12 +192,11 @@ class CameraPerception:
         t1 = time.perf_counter()
         cloud, plane, above = self._table(cloud)
         t2 = time.perf_counter()
-        view = self._view(cloud, above)
-        observed = container = view.observed
+        observed = container = self._observed(above)
         tracked = time.perf_counter()
-        if p.remember_placed and self.placed:
+        if p.remember_placed and self.placed:  # the column tops are wanted only to track placed objects
             clo, chi = container_box(self.config)
-            hidden = crop_box(self._hidden_placed(view), clo, chi)
+            hidden = crop_box(self._hidden_placed(self._view(cloud, observed)), clo, chi)
             container = np.concatenate([observed, voxel_down(hidden, p.voxel)])
         tracked = time.perf_counter() - tracked
         if p.fill_sides:

@@ -75,24 +75,21 @@ class View:
         explained = float(np.mean(self.tree.query(points[seen], distance_upper_bound=EXPLAINED_DISTANCE)[0] < np.inf))
         return through, explained
 
-    def trusts(self, points: np.ndarray) -> bool:
-        return _agrees(*self.agreement(points))
-
     def score(self, points: np.ndarray) -> float | None:
         """How well surface `points` agree with the view (explained share less seen-through
         share), None when they do not agree at all."""
         through, explained = self.agreement(points)
-        return explained - through if _agrees(through, explained) else None
+        agrees = through <= MAX_SEEN_THROUGH and explained >= EXPLAINED_SHARE
+        return explained - through if agrees else None
+
+    def trusts(self, points: np.ndarray) -> bool:
+        return self.score(points) is not None
 
 
 def _cells(points: np.ndarray, cell: float, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """(ij, inside): each point's `cell` column, and whether it lies on a grid of that shape."""
     ij = np.floor(points[:, :2] / cell).astype(np.int64)
     return ij, np.all((ij >= 0) & (ij < shape), axis=1)
-
-
-def _agrees(through: float, explained: float) -> bool:
-    return through <= MAX_SEEN_THROUGH and explained >= EXPLAINED_SHARE
 
 
 def _starts(model: ModelCloud, T_belief: np.ndarray) -> list[np.ndarray]:
