@@ -183,6 +183,7 @@ perception:                         # the camera pipeline (core/perception, robo
     position: [0.72, 0.13, 0.0005]  # base, marker centre (z: the printed sheet's surface)
     yaw: 0.0
   calibration_captures: 10          # colour frames per camera, their SE(3) mean
+  level_on_table: true              # ... then each camera turned about the marker until the table in its depth is level
   captures: 10                      # depth frames per camera averaged in each perceive step
   min_valid_fraction: 0.5           # a pixel keeps its depth when half the captures returned one
   min_depth_coverage: 0.2           # a camera with depth on fewer pixels than this is faulted

@@ -339,6 +339,8 @@ class PerceptionConfig(_Model):
     marker: MarkerConfig = MarkerConfig()
     #: frames per camera averaged for calibration and for each perceive step
     calibration_captures: Annotated[int, Field(ge=1)] = 10
+    #: after the marker, each camera is turned about it until the table its depth shows is level
+    level_on_table: bool = True
     captures: Annotated[int, Field(ge=1)] = 10
     #: a pixel keeps its depth when at least this fraction of the captures returned one
     min_valid_fraction: Annotated[float, Field(gt=0, le=1)] = 0.5

@@ -293,7 +293,11 @@ class PhysicsEpisode:
         assert a.plan is not None and a.percept is not None
         ex = self.config.execution
         a.t_exec, a.sim0 = time.perf_counter(), self.world.time
-        self.arm.home(ex.joint_speed)  # a known arm configuration for every placement
+        # a known arm configuration for every placement; each placement also ends there (_push),
+        # so the next perceive step sees past the arm: with cameras on opposite sides of the
+        # container, the arm where the push left it hid the staging area from one of them (a YCB
+        # can unrecognised at Chamfer 7.5 mm; 2.2 mm with the arm home)
+        self.arm.home(ex.joint_speed)
         a.before = {p: self.world.object_pose(p) for p in self.placed}
         T_seen = a.percept.target.T_base_obj
         T_base_plan = self.world.T_base_ws @ a.plan.T_ws_obj
@@ -347,6 +351,7 @@ class PhysicsEpisode:
                 believed = T_ws_base @ self.perception.locate(a.obj, self.world.T_base_ws @ believed)
             a.pushes = consolidation_push(self.station, self.bodies.get(a.obj, with_gripper=False), believed, a.state)
         self.perception.remember(a.obj, self.world.T_base_ws @ pushed(believed, a.pushes))
+        self.arm.home(self.config.execution.joint_speed)  # out of the cameras' view: see _pick
         return None
 
     def verify(self, k: int, failure: str | None) -> dict[str, Any]:

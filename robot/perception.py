@@ -22,7 +22,7 @@ import numpy as np
 from core.catalog import Catalog, CatalogObject
 from core.config import DensepackConfig
 from core.geometry import transform_points
-from core.perception.calibration import camera_extrinsics, marker_frame
+from core.perception.calibration import camera_extrinsics, level_on_table, marker_frame
 from core.perception.clouds import (
     above_plane,
     average_depth,
@@ -43,6 +43,9 @@ from robot.base import Camera, CameraFault
 
 #: the table plane is fitted on a cloud thinned to this voxel (metres): plenty for a plane
 PLANE_VOXEL = 0.01
+#: calibration levels each camera on the depth points this close to the table (metres, as first
+#: calibrated) outside the container's footprint: the table, the marker, nothing standing on them
+LEVEL_BAND = 0.02
 #: at most this many cluster points go into identification
 MAX_MATCH_POINTS = 1500
 
@@ -106,28 +109,54 @@ class CameraPerception:
         self.placed: list[tuple[ModelCloud, np.ndarray]] = []  # in the container: shape, T_ws_obj as last located
 
     def calibrate(self) -> dict[str, np.ndarray]:
-        """T_base_cam of every camera from the marker; CalibrationError names a camera that fails."""
+        """T_base_cam of every camera from the marker, levelled on the table its depth shows
+        (`perception.level_on_table`); CalibrationError names a camera that fails."""
         m, p = self.config.perception.marker, self.config.perception
         for cam in self.cameras:
             colors = [f.color for f in cam.captures(p.calibration_captures, depth=False) if f.color is not None]
             K = cam.capture(color=False, depth=False).K
-            self.extrinsics[cam.name] = camera_extrinsics(
+            T = camera_extrinsics(
                 cam.name, colors, K, self.T_base_marker, dictionary=m.dictionary, marker_id=m.id, length=m.length
             )
+            if p.level_on_table:
+                T = level_on_table(
+                    T,
+                    self._off_the_container(T, self._depth_points(cam)),
+                    self.T_base_marker[:3, 3],
+                    band=LEVEL_BAND,
+                    distance=p.plane_distance,
+                    iterations=p.plane_iterations,
+                    table_z=m.position[2],  # the marker lies on the table (to a sheet's thickness)
+                    seed=self.seed,
+                )
+            self.extrinsics[cam.name] = T
         return dict(self.extrinsics)
 
-    def _views(self) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _off_the_container(self, T_base_cam: np.ndarray, points_cam: np.ndarray) -> np.ndarray:
+        """The camera-frame points that fall outside the container's footprint, walls included."""
+        lo, hi = container_box(self.config)
+        wall = self.config.layout.wall_thickness + self.config.perception.container_inset
+        ws = transform_points(np.linalg.inv(self.T_base_ws) @ T_base_cam, points_cam)
+        inside = np.all((ws[:, :2] > lo[:2] - wall) & (ws[:, :2] < hi[:2] + wall), axis=1)
+        return points_cam[~inside]
+
+    def _depth_points(self, cam: Camera) -> np.ndarray:
+        """(N, 3) camera frame: the averaged depth of `perception.captures` frames, back-projected;
+        CameraFault when too little of the image has depth."""
         p = self.config.perception
+        frames = list(cam.captures(p.captures, color=False))
+        depth = average_depth(np.stack([f.depth for f in frames if f.depth is not None]), p.min_valid_fraction)
+        coverage = float(np.mean(depth > 0))
+        if coverage < p.min_depth_coverage:
+            raise CameraFault(f"camera {cam.name!r} returned no depth ({coverage:.0%} of its pixels)")
+        return depth_to_points(depth, frames[0].K)
+
+    def _views(self) -> list[tuple[np.ndarray, np.ndarray]]:
         views = []
         for cam in self.cameras:
             if cam.name not in self.extrinsics:
                 raise CalibrationError(cam.name, "not calibrated; run calibrate() first")
-            frames = list(cam.captures(p.captures, color=False))
-            depth = average_depth(np.stack([f.depth for f in frames if f.depth is not None]), p.min_valid_fraction)
-            coverage = float(np.mean(depth > 0))
-            if coverage < p.min_depth_coverage:
-                raise CameraFault(f"camera {cam.name!r} returned no depth ({coverage:.0%} of its pixels)")
-            views.append((self.extrinsics[cam.name], depth_to_points(depth, frames[0].K)))
+            views.append((self.extrinsics[cam.name], self._depth_points(cam)))
         return views
 
     def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Camera extrinsics from one ArUco marker of known pose: detect, solve (SQPnP), average in SE(3)."""
+"""Camera extrinsics from one ArUco marker of known pose: detect, solve (SQPnP), average in SE(3);
+then levelled on the table the camera sees in depth."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from core.geometry import transform_points
+from core.perception.clouds import fit_plane
 from core.perception.errors import CalibrationError
 
 
@@ -95,3 +98,41 @@ def camera_extrinsics(
     if not estimates:
         raise CalibrationError(camera, f"marker {dictionary} #{marker_id} not visible in any of {seen} captures")
     return T_base_marker @ np.linalg.inv(mean_pose(estimates))
+
+
+def level_on_table(
+    T_base_cam: np.ndarray,
+    points_cam: np.ndarray,
+    pivot: np.ndarray,
+    *,
+    band: float,
+    distance: float,
+    iterations: int,
+    table_z: float | None = None,
+    seed: int = 0,
+) -> np.ndarray:
+    """T_base_cam turned about the table point under `pivot` (base; the marker centre) so the
+    table plane its depth shows is level, as the marker frame already assumes (z out of the table).
+
+    Four corners of one marker leave the camera's tilt uncertain by tenths of a degree, which
+    tilts a 30 cm container floor by a millimetre or more; the table plane is fitted on thousands
+    of depth points. Turning about the marker keeps what the marker fixes best: where it is, and
+    the camera's heading. `band`: only points this close to z = 0
+    (as first calibrated) are the table's candidates. `table_z`: where the table is known to be;
+    the camera is then also moved along base z until its depth puts the table there."""
+    P = transform_points(T_base_cam, points_cam)
+    near = P[np.abs(P[:, 2]) < band]
+    if len(near) < 3:
+        return T_base_cam
+    plane = fit_plane(near, distance, iterations, seed=seed)
+    n = plane[:3]
+    axis = np.cross(n, [0.0, 0.0, 1.0])
+    s = float(np.linalg.norm(axis))
+    R = Rotation.from_rotvec(axis / s * np.arcsin(min(s, 1.0))).as_matrix() if s > 1e-12 else np.eye(3)
+    under = pivot - n * (pivot @ n + plane[3])  # the table under the pivot: turning about it keeps it
+    C = np.eye(4)
+    C[:3, :3] = R
+    C[:3, 3] = under - R @ under
+    if table_z is not None:
+        C[2, 3] += table_z - under[2]
+    return C @ T_base_cam

@@ -297,6 +297,7 @@ class RealStation:
         if self.config.push.enabled and self.ablation != "A2":
             body = self.bodies.get(self.objects[k], with_gripper=False)
             self._pushes = consolidation_push(self.station, body, self._located(k), self._state)
+        self.arm.home(self.config.execution.joint_speed)  # out of the cameras' view (robot/episode.py _pick)
         return None
 
     def _located(self, k: int) -> np.ndarray:

@@ -8,7 +8,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from core.geometry import transform_points
-from core.perception.calibration import camera_extrinsics, detect_marker, marker_frame, mean_pose
+from core.perception.calibration import camera_extrinsics, detect_marker, level_on_table, marker_frame, mean_pose
 from core.perception.clouds import above_plane, average_depth, clusters, depth_to_points, fit_plane, limit_threads
 from core.perception.errors import CalibrationError, UnrecognisedObject
 from core.perception.identify import identify, model_library, near_a_rest, refine_pose, visible_points
@@ -48,6 +48,41 @@ def test_a_marker_that_no_capture_shows_is_a_calibration_error_naming_the_camera
     other = marker_image(pose([2.4, 0.3, 0.2], [0.0, 0.0, 0.75]), 0.16, marker_id=3)
     with pytest.raises(CalibrationError, match=r"camera 'left'.*DICT_4X4_50 #7 not visible in any of 2 captures"):
         camera_extrinsics("left", [blank, other], K, np.eye(4), dictionary="DICT_4X4_50", marker_id=7, length=0.16)
+
+
+def test_a_camera_tilted_off_by_the_marker_is_levelled_on_the_table_and_keeps_its_heading():
+    # a camera a metre from the marker, its marker calibration 0.4 deg off in tilt and 0.1 deg in
+    # heading: one side of a 30 cm container floor reads 2 mm high. The table it sees in depth
+    # (noisy, with a box standing on it) levels it; the heading, which the table cannot tell, stays.
+    rng = np.random.default_rng(3)
+    pivot = np.array([0.66, 0.0, 0.0])
+    truth = pose([-2.3, 0.0, 0.0], [0.48, -0.65, 0.65])  # looking down at the table from one side
+    off = pose([np.radians(0.3), np.radians(-0.25), np.radians(0.1)], [0.0, 0.0, 0.0])
+    believed = np.eye(4)
+    believed[:3, :3] = off[:3, :3]
+    believed[:3, 3] = pivot - off[:3, :3] @ pivot  # the error turns about the marker
+    believed = believed @ truth
+    table = np.c_[rng.uniform(0.2, 0.9, 20000), rng.uniform(-0.5, 0.5, 20000), rng.normal(0.0, 0.0007, 20000)]
+    box = np.c_[rng.uniform(0.3, 0.4, 3000), rng.uniform(0.2, 0.3, 3000), rng.uniform(0.0, 0.015, 3000)]
+    points_cam = transform_points(np.linalg.inv(truth), np.r_[table, box])
+    levelled = level_on_table(believed, points_cam, pivot, band=0.02, distance=0.003, iterations=300)
+
+    def tilt_deg(T: np.ndarray) -> float:  # the angle between where it believes base z and where it is
+        z = (T[:3, :3] @ truth[:3, :3].T)[:, 2]
+        return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
+
+    assert tilt_deg(believed) > 0.35 and tilt_deg(levelled) < 0.03
+    heading = Rotation.from_matrix(levelled[:3, :3] @ truth[:3, :3].T).as_rotvec()[2]
+    assert np.degrees(heading) == pytest.approx(0.1, abs=0.02)
+    assert np.allclose(transform_points(levelled @ np.linalg.inv(believed), pivot[None])[0], pivot, atol=1e-6)
+    assert np.linalg.norm(levelled[:3, 3] - truth[:3, 3]) < 0.35 * np.linalg.norm(believed[:3, 3] - truth[:3, 3])
+    # believed 1.5 mm high as well: where the table is known to be, the depth puts it there
+    high = believed.copy()
+    high[2, 3] += 0.0015
+    lowered = level_on_table(high, points_cam, pivot, band=0.02, distance=0.003, iterations=300, table_z=0.0)
+    assert tilt_deg(lowered) < 0.03 and abs(lowered[2, 3] - truth[2, 3]) < 0.0002
+    kept = level_on_table(high, points_cam, pivot, band=0.02, distance=0.003, iterations=300)
+    assert kept[2, 3] - truth[2, 3] > 0.001  # without it, the height stays the marker's
 
 
 def test_depth_averaging_keeps_steady_pixels_and_drops_flickering_ones():

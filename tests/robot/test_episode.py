@@ -37,6 +37,17 @@ def test_a_physics_blow_up_ends_the_episode_as_a_recorded_station_fault(printed,
     assert len(result.placements) == 1 and not result.summary["end_to_end_success"]  # it stopped there
 
 
+def test_a_placement_ends_with_the_arm_home_out_of_the_cameras_view(printed, oracle_config):
+    # where the push leaves it, over the container, the arm hides the staging area from the camera
+    # across the container: the YCB seed-0 can was unrecognised there (Chamfer 7.5 mm)
+    with PhysicsEpisode(printed, oracle_config, seed=2) as episode:
+        home = episode.world.tcp_pose()
+        ends: list[np.ndarray] = []
+        result = run_order(episode, ["l_1"], on_placement=lambda p: ends.append(episode.world.tcp_pose()))
+    assert result.placements[0].failure is None and len(result.placements[0].pushes) == 2
+    assert np.linalg.norm(ends[0][:3, 3] - home[:3, 3]) < 0.002
+
+
 @pytest.mark.slow
 def test_optimized_episode_in_physics_succeeds_end_to_end(printed, oracle_config):
     """The whole loop in physics: plan, pick, carry, guarded descent, release, push, judge.

@@ -57,6 +57,10 @@ def test_both_cameras_calibrate_on_the_marker_within_3_mm_and_half_a_degree(rig)
         T = perception.extrinsics[cam.name]
         assert np.linalg.norm(T[:3, 3] - cam.T_base_cam[:3, 3]) < 0.003
         assert np.degrees(rotation_angle(T[:3, :3], cam.T_base_cam[:3, :3])) < 0.5
+        # levelled on the table: base z as the camera believes it within 0.1 deg of the truth (the
+        # marker alone left the d415 0.15 deg off)
+        z = (T[:3, :3] @ cam.T_base_cam[:3, :3].T)[:, 2]
+        assert np.degrees(np.arccos(min(z[2], 1.0))) < 0.1
 
 
 def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, printed):

@@ -42,11 +42,13 @@ def test_the_real_loop_packs_what_the_operator_stages(cell, printed):
 
     stage_object(world, "support", printed["support"], np.random.default_rng(0))  # the operator's part
     assert station.perceive(0) is None
+    home = station.arm.tcp_pose()
     progress: list[dict] = []
     outcome = station.plan(0, 0, progress.append)
     assert outcome.feasible and progress[-1]["generation"] == len(progress) == outcome.summary["generations"]
     for phase in PHASES:
         assert station.execute(0, phase) is None, station._detail
+    assert np.linalg.norm(station.arm.tcp_pose()[:3, 3] - home[:3, 3]) < 0.002  # out of the cameras' view
     record = station.verify(0, None)
     assert record["failure"] is None and record["placed"]
     # the achieved pose is what the cameras saw after the release: close to the physics' truth
