@@ -10,6 +10,7 @@ as a hard filter, so a comparison with CMA-ES isolates search and scoring.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import torch
@@ -18,7 +19,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from core.config import DensepackConfig, HMGrid
 from core.heightmap import heightmap_from_points
 from core.objective import Objective
-from core.planner import PlanResult, finish
+from core.planner import Accept, PlanResult, finish, first_accepted
 from core.scene import ContainerState
 
 
@@ -86,6 +87,19 @@ def hm_candidates(
     return np.concatenate(xs), np.concatenate(zs), np.concatenate(scores)
 
 
+def _passing(
+    objective: Objective, x: np.ndarray, z: np.ndarray, order: np.ndarray, start: int, first: np.ndarray, batch: int
+) -> Iterator[tuple[np.ndarray, float]]:
+    """(x, z) of the candidates after `first` (those of the batch at `start` that passed) that pass
+    the hard filter, in HM's order, filtered lazily batch by batch."""
+    yield from ((x[k], float(z[k])) for k in first)
+    for s in range(start + batch, len(order), batch):
+        idx = order[s : s + batch]
+        with torch.inference_mode():
+            ev = objective.evaluate(torch.as_tensor(x[idx], dtype=torch.float32), torch.as_tensor(z[idx]))
+        yield from ((x[k], float(z[k])) for k in idx[objective.is_feasible(ev).cpu().numpy()])
+
+
 def plan_hm(
     objective: Objective,
     object_id: str,
@@ -94,8 +108,10 @@ def plan_hm(
     config: DensepackConfig,
     grid: HMGrid,
     name: str,
+    accept: Accept | None = None,
 ) -> PlanResult:
-    """HM's best candidate that passes the composite-body hard filter."""
+    """HM's best candidate that passes the composite-body hard filter (and `accept`, where given:
+    the next ones that pass the filter are its fallbacks, as in `first_accepted`)."""
     t0 = time.perf_counter()
     x, z, score = hm_candidates(cloud, state, config, grid)
     order = np.argsort(score, kind="stable")
@@ -108,8 +124,13 @@ def plan_hm(
         checked += len(idx)
         ok = objective.is_feasible(ev).cpu().numpy()
         if ok.any():
-            k = idx[int(np.argmax(ok))]
-            return finish(objective, object_id, name, x[k], time.perf_counter() - t0, 1, checked, z=float(z[k]))
+            passed = idx[ok]
+            k = passed[0]
+            plan = finish(objective, object_id, name, x[k], time.perf_counter() - t0, 1, checked, z=float(z[k]))
+            if accept is None:
+                return plan
+            # the fallbacks: the rest of the order that passes the filter, this batch first
+            return first_accepted(objective, plan, _passing(objective, x, z, order, s, passed[1:], batch), accept)
     # nothing passes: report HM's own best so the failure can be inspected
     k = order[0] if len(order) else None
     if k is None:

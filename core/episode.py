@@ -23,7 +23,7 @@ from core.config import DensepackConfig
 from core.geometry import matrix_to_xyz_rpy, transform_points
 from core.metrics import fill_density, inside_container, utilisation
 from core.objective import Objective
-from core.planner import PlanResult, Progress, plan_cma
+from core.planner import Accept, PlanResult, Progress, plan_cma
 from core.push import PushOutcome, consolidate
 from core.scene import ContainerState, PlanningBody, build_body, build_container_state
 
@@ -58,6 +58,8 @@ class Placement:
     perceived_id: str | None = None  # what perception identified in the staging area
     perception_seconds: float = 0.0  # wall seconds of the perceive step (part of scene_seconds)
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
+    rejected_unreachable: int = 0  # feasible poses the station refused (the arm cannot make them) before this one
+    accept_seconds: float = 0.0  # wall seconds of the station's reach checks of the plan (not in planner_seconds)
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> Placement:
@@ -99,6 +101,8 @@ def make_placement(
         pushes=[asdict(o) for o in pushes],
         T_ws_obj=T_final.tolist(),
         stability_relaxed=plan.stability_relaxed,
+        rejected_unreachable=plan.rejected,
+        accept_seconds=plan.accept_seconds,
         **extra,
     )
 
@@ -151,18 +155,20 @@ def plan_one(
     ablation: Ablation = "A0",
     seed: int = 0,
     progress: Progress | None = None,
+    accept: Accept | None = None,
 ) -> tuple[PlanResult, Objective]:
-    """Plan one placement against C_k with the chosen planner and ablation.
+    """Plan one placement against C_k with the chosen planner and ablation; `accept`: the
+    station's check that the arm can carry a feasible pose out (see `first_accepted`).
 
     With `objective.stability_fallback`, a search that finds no pose passing the stability rule
     is run once more without it (the paper's objective); the plan then says `stability_relaxed`.
     """
-    plan, objective = _plan_once(obj, state, config, bodies, planner, ablation, seed, progress)
+    plan, objective = _plan_once(obj, state, config, bodies, planner, ablation, seed, progress, accept)
     o = config.objective
     if plan.feasible or not o.stability_fallback or (o.weights.stability == 0 and not o.stability_required):
         return plan, objective
     relaxed = without_stability_rule(config)
-    again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress)
+    again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress, accept)
     # both searches ran: whichever is returned is charged for both
     kept, kept_objective, other = (again, objective2, plan) if again.feasible else (plan, objective, again)
     kept.stability_relaxed = again.feasible
@@ -181,14 +187,15 @@ def _plan_once(
     ablation: Ablation,
     seed: int,
     progress: Progress | None,
+    accept: Accept | None,
 ) -> tuple[PlanResult, Objective]:
     no_gripper = ablation == "A3"
     body = bodies.get(obj, prism=ablation == "A1", with_gripper=not no_gripper)
     objective = Objective(body, state, config, use_orientation=not no_gripper, device=config.cma.device)
     if planner == "cma":
-        return plan_cma(objective, obj.id, config, seed=seed, progress=progress), objective
+        return plan_cma(objective, obj.id, config, seed=seed, progress=progress, accept=accept), objective
     grid = config.hm.low if planner == "hm-low" else config.hm.high
-    return plan_hm(objective, obj.id, obj.cloud, state, config, grid, planner), objective
+    return plan_hm(objective, obj.id, obj.cloud, state, config, grid, planner, accept), objective
 
 
 def gripper_collides(

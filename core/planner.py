@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,6 +23,15 @@ from core.objective import Objective
 
 #: progress callback: (generation, best score so far, mean sigma over running restarts)
 Progress = Callable[[int, float, float], None]
+#: the station's say on a feasible pose (T_ws_obj, 4 x 4): whether the arm can carry it out
+Accept = Callable[[np.ndarray], bool]
+
+#: most feasible candidates offered to `Accept` before a plan is given up as unreachable, and how
+#: far apart two must lie to both be offered (metres in x or y, or radians of rotation vector):
+#: the samples around a refused pose are refused for the same reason (a wrist at its limit)
+MAX_OFFERED = 12
+_OFFER_SEPARATION_XY = 0.01
+_OFFER_SEPARATION_ANGLE = 0.25
 
 
 @dataclass
@@ -45,6 +54,10 @@ class PlanResult:
     evaluations: int
     history: list[float] = field(default_factory=list)  # best score after each generation
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
+    #: feasible poses the station's `Accept` turned down before this one (0: the search's best)
+    rejected: int = 0
+    reachable: bool = True  # False: no feasible candidate offered was accepted
+    accept_seconds: float = 0.0  # spent in the station's `Accept` checks, not counted in `seconds`
     #: (R, 4, 4) T_ws_obj of each CMA-ES restart's best sample (what the 3D view shows)
     candidates: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
 
@@ -63,6 +76,9 @@ class PlanResult:
             "generations": self.generations,
             "evaluations": self.evaluations,
             "history": self.history,  # best score after each generation: the convergence chart
+            "rejected_unreachable": self.rejected,
+            "reachable": self.reachable,
+            "accept_seconds": self.accept_seconds,
         }
 
     @classmethod
@@ -102,6 +118,9 @@ class _Round:
     evaluations: int = 0
     history: list[float] = field(default_factory=list)
     restart_x: list[np.ndarray] = field(default_factory=list)  # each restart's best sample
+    #: (score, x) of each restart's best feasible sample in every generation: the fallbacks
+    #: offered when the chosen pose is not accepted
+    pool: list[tuple[float, np.ndarray]] = field(default_factory=list)
 
 
 #: two scan starts are distinct when they lie this far apart in normalised x or y (about 19 and
@@ -210,6 +229,10 @@ def _run_round(
             fr = f[k * cfg.population : (k + 1) * cfg.population]
             ur = U[k * cfg.population : (k + 1) * cfg.population]
             opts[r].tell(list(zip(ur, fr, strict=True)))
+            okr = ok[k * cfg.population : (k + 1) * cfg.population]
+            if okr.any():
+                j = int(np.argmin(np.where(okr, fr, np.inf)))
+                out.pool.append((float(fr[j]), Xn[k * cfg.population + j].copy()))
             i = int(np.argmin(fr))
             stale[r] = 0 if fr[i] < best_f[r] - cfg.improvement_tol else stale[r] + 1
             if fr[i] < best_f[r]:
@@ -238,13 +261,15 @@ def plan_cma(
     *,
     seed: int | None = None,
     progress: Progress | None = None,
+    accept: Accept | None = None,
 ) -> PlanResult:
     """Best placement from `restarts` parallel CMA-ES instances (the paper's budget).
 
     With `start: scan` the first round's restarts begin at `scan_starts`; `start: random` and
     every retry begin at random means with sigma0, as in the paper. When a round finds no feasible
     pose at all, up to `infeasible_retries` further rounds with fresh seeds are run before giving
-    up (0 keeps strictly to the paper).
+    up (0 keeps strictly to the paper). `accept`: see `first_accepted`; the fallbacks are the
+    best feasible samples of the search, in score order.
     """
     cfg = config.cma
     seed = cfg.seed if seed is None else seed
@@ -274,7 +299,60 @@ def plan_cma(
     result = finish(objective, object_id, "cma", x, time.perf_counter() - t0, generations, evaluations, history)
     with torch.inference_mode():
         result.candidates = objective.pose_matrices(torch.as_tensor(np.stack(best.restart_x), dtype=torch.float32))
+    if accept is not None:
+        pool = sorted((c for r in rounds for c in r.pool), key=lambda c: c[0])
+        result = first_accepted(objective, result, ((x, None) for _, x in pool), accept)
     return result
+
+
+def _distinct(x: np.ndarray, others: list[np.ndarray]) -> bool:
+    return all(
+        np.abs(x[:2] - o[:2]).max() > _OFFER_SEPARATION_XY or np.linalg.norm(x[2:] - o[2:]) > _OFFER_SEPARATION_ANGLE
+        for o in others
+    )
+
+
+def first_accepted(
+    objective: Objective,
+    chosen: PlanResult,
+    fallbacks: Iterable[tuple[np.ndarray, float | None]],
+    accept: Accept,
+) -> PlanResult:
+    """The chosen plan when `accept` takes its pose (the arm reaches it); otherwise the first of
+    `fallbacks` ((x, fixed z or None), best first) that is feasible once re-scored, distinct from
+    every pose offered so far, and taken. After MAX_OFFERED refusals, or with no fallback left, the
+    chosen plan marked unreachable. An infeasible plan is returned as it is. The checks' seconds
+    are kept apart (`accept_seconds`): `seconds` stays the search's, as the paper times it."""
+    if not chosen.feasible:
+        return chosen
+    t0 = time.perf_counter()
+    offered: list[np.ndarray] = [chosen.x]
+    candidate: PlanResult | None = chosen
+    rejected = 0
+    remaining = iter(fallbacks)
+    while True:
+        if candidate is not None:
+            if accept(candidate.T_ws_obj):
+                break
+            rejected += 1
+            if rejected >= MAX_OFFERED:
+                candidate = None
+                break
+        x, z = next(((x, z) for x, z in remaining if _distinct(np.asarray(x, np.float64), offered)), (None, None))
+        if x is None:
+            candidate = None
+            break
+        offered.append(np.asarray(x, np.float64))
+        candidate = finish(objective, chosen.object_id, chosen.planner, x, 0.0, 0, 0, z=z)
+        candidate = candidate if candidate.feasible else None
+    out = candidate or chosen
+    if candidate is not None and candidate is not chosen:
+        # the search's effort and record, the taken pose
+        for name in ("generations", "evaluations", "history", "stability_relaxed", "candidates"):
+            setattr(out, name, getattr(chosen, name))
+    out.seconds, out.accept_seconds = chosen.seconds, time.perf_counter() - t0
+    out.rejected, out.reachable = rejected, candidate is not None
+    return out
 
 
 def finish(

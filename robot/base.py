@@ -147,6 +147,12 @@ class Arm(Protocol):
         """Whether the arm can put its tcp at T_base_tcp (inverse kinematics within joint limits)."""
         ...
 
+    def reaches(self, poses: Sequence[np.ndarray]) -> bool:
+        """Whether the arm can stand at poses[0] in a posture from which straight lines through the
+        rest stay within the joint limits: what `move_to(poses[0], then=poses[1:])` and the
+        move_linear calls after it ask. Checked before anything moves (a plan's descent)."""
+        ...
+
     def stop(self) -> None:
         """Abort: stop the motion in progress at once (callable from any thread) and refuse every
         further motion with MotionStopped until `clear_stop()`."""

@@ -25,7 +25,7 @@ from core.planner import PlanResult
 from core.push import PushOutcome, pushed
 from core.scene import ContainerState, PlanningBody, build_container_state
 from robot.base import CameraFault, DeviceError, UnreachablePoseError
-from robot.loop import PlanOutcome, SceneView, StationFault
+from robot.loop import PlanOutcome, SceneView, StationFault, plan_detail, plan_failure
 from robot.perception import Percept, Perception
 from robot.sim.drivers import SimArm, SimForceTorqueSensor, SimGripper
 from robot.sim.rig import sim_perception
@@ -36,10 +36,13 @@ from robot.skills import (
     choose_grasp,
     consolidation_push,
     guarded_descent,
+    hang_of,
     move_above,
     pick,
+    placement_reachable,
     release,
     retract,
+    why_unreachable,
 )
 
 #: the staged object is settled when it moves slower than this (m/s, see SimWorld.object_speed)
@@ -258,6 +261,13 @@ class PhysicsEpisode:
             generations += 1
             progress({"generation": generations, "best": best, "sigma": sigma})
 
+        assert a.percept is not None
+        T_seen, grasp = a.percept.target.T_base_obj, a.obj.grasp.T_obj_tcp
+        a.hang = hang_of(grasp, a.obj.cloud)
+
+        def accept(T_ws_obj: np.ndarray) -> bool:  # the arm makes every pose and line of it
+            return placement_reachable(self.station, grasp, T_seen, self.world.T_base_ws @ T_ws_obj, a.hang)
+
         t0 = time.perf_counter()
         a.plan, objective = plan_one(
             a.obj,
@@ -268,13 +278,17 @@ class PhysicsEpisode:
             ablation=self.ablation,
             seed=seed,
             progress=report,
+            accept=accept,
         )
         a.scene_seconds += time.perf_counter() - t0 - a.plan.seconds
         a.body = objective.body
-        if not a.plan.feasible:
+        failure = plan_failure(a.plan)
+        if failure is not None:
             self._discard(a.key)
-            a.detail = "no feasible pose found"
-        return PlanOutcome(a.plan.feasible, a.plan.summary())
+            a.detail = plan_detail(
+                a.plan, lambda T: why_unreachable(self.station, grasp, T_seen, self.world.T_base_ws @ T, a.hang)
+            )
+        return PlanOutcome(failure is None, a.plan.summary(), failure)
 
     def execute(self, k: int, phase: str) -> str | None:
         """One execution phase of the planned placement (pick, descend, release, push); a failure
@@ -301,7 +315,7 @@ class PhysicsEpisode:
         a.before = {p: self.world.object_pose(p) for p in self.placed}
         T_seen = a.percept.target.T_base_obj
         T_base_plan = self.world.T_base_ws @ a.plan.T_ws_obj
-        grasp = choose_grasp(self.station, a.obj.grasp.T_obj_tcp, T_seen, T_base_plan, self.arm.reachable)
+        grasp = choose_grasp(self.station, a.obj.grasp.T_obj_tcp, T_seen, T_base_plan, self.arm.reachable, a.hang)
         staged_z = self.world.object_pose(a.key)[2, 3]
         picked = pick(self.station, T_seen @ grasp, a.obj.grasp.width)
         rose = self.world.object_pose(a.key)[2, 3] - staged_z
@@ -314,7 +328,6 @@ class PhysicsEpisode:
             )
             return "grasp failure"
         a.goal = T_base_plan @ grasp
-        a.hang = float(np.linalg.norm(transform_points(np.linalg.inv(grasp), a.obj.cloud), axis=1).max())
         return None
 
     def _descend(self, a: _Attempt) -> str | None:

@@ -29,6 +29,9 @@ class StationFault(Exception):
 class PlanOutcome:
     feasible: bool
     summary: dict[str, Any]  # what the console shows: pose, score, per-term breakdown
+    #: the failure category of a plan that cannot be carried out (None: optimizer-infeasible
+    #: when not feasible); "unreachable pose": feasible poses exist, the arm reaches none offered
+    failure: str | None = None
 
 
 @dataclass
@@ -55,6 +58,24 @@ class SceneView:
         self.plan, self.candidates = plan.T_ws_obj, list(plan.candidates)
         self.object_spheres = np.column_stack([body.obj_centers, body.obj_radii])
         self.gripper_spheres = np.column_stack([body.grip_centers, body.grip_radii])
+
+
+def plan_failure(plan: PlanResult) -> str | None:
+    """A plan's failure category: optimizer-infeasible, unreachable pose (feasible poses, none of
+    those offered within the arm's reach), or None."""
+    if not plan.feasible:
+        return "optimizer-infeasible"
+    return None if plan.reachable else "unreachable pose"
+
+
+def plan_detail(plan: PlanResult, why: Callable[[np.ndarray], str]) -> str:
+    """What a failed plan's record says; why(T_ws_obj): what of the search's choice the arm cannot make."""
+    if not plan.feasible:
+        return "no feasible pose found"
+    return (
+        f"the arm reaches none of the {plan.rejected} feasible poses offered (the search's choice and its "
+        f"next best distinct ones); the choice: {why(plan.T_ws_obj)}"
+    )
 
 
 class PlacementLoop(Protocol):

@@ -81,18 +81,37 @@ def choose_flip(
     poses_base_obj: list[np.ndarray],
     neutral_yaw: float,
     reachable: Callable[[np.ndarray], bool] | None = None,
+    lines: Callable[[np.ndarray], bool] | None = None,
 ) -> np.ndarray:
     """The grasp or its finger-swapped twin: the one the arm reaches at every listed object pose
-    (pick and place), then the one keeping the wrist nearer its neutral yaw. The hand is
-    symmetric, the wrist joint is not."""
+    (pick and place) and, where `lines` is given, whose straight stretches it makes (lines(G)),
+    then the one keeping the wrist nearer its neutral yaw. The hand is symmetric, the wrist joint
+    is not."""
+    return _flip(T_obj_tcp, poses_base_obj, neutral_yaw, reachable, lines)[0]
+
+
+def _flip(
+    T_obj_tcp: np.ndarray,
+    poses_base_obj: list[np.ndarray],
+    neutral_yaw: float,
+    reachable: Callable[[np.ndarray], bool] | None,
+    lines: Callable[[np.ndarray], bool] | None,
+) -> tuple[np.ndarray, bool]:
+    """choose_flip's choice, and whether the arm reaches it. The lines (the costly check) are
+    asked of the twin the poses prefer first, and of the other only where that one fails them."""
 
     def cost(G: np.ndarray) -> tuple[bool, float]:
         tcp = [T @ G for T in poses_base_obj]
-        unreachable = reachable is not None and not all(reachable(T) for T in tcp)
-        return unreachable, max(yaw_offset(T, neutral_yaw) for T in tcp)
+        off_pose = reachable is not None and not all(reachable(T) for T in tcp)
+        return off_pose, max(yaw_offset(T, neutral_yaw) for T in tcp)
 
-    flipped = T_obj_tcp @ FLIP
-    return flipped if cost(flipped) < cost(T_obj_tcp) else T_obj_tcp
+    twins = (T_obj_tcp, T_obj_tcp @ FLIP)
+    costs = [cost(G) for G in twins]
+    order = (1, 0) if costs[1] < costs[0] else (0, 1)
+    for i in order:
+        if not costs[i][0] and (lines is None or lines(twins[i])):
+            return twins[i], True
+    return twins[order[0]], False
 
 
 def choose_grasp(
@@ -101,10 +120,53 @@ def choose_grasp(
     T_base_seen: np.ndarray,
     T_base_goal: np.ndarray,
     reachable: Callable[[np.ndarray], bool] | None,
+    hang: float | None = None,
 ) -> np.ndarray:
     """choose_flip over every object pose the placement passes through: at the pick, lifted, at
     travel height above the pick (where the pick's approach starts, which the pick's own pose does
-    not show: the pose there can lack IK while the pick has it), above the goal and at the goal."""
+    not show: the pose there can lack IK while the pick has it), above the goal and at the goal;
+    with `hang` (see move_above), also over the approach's and the descent's lines
+    (`placement_lines`, Arm.reaches)."""
+    return _grasp(station, T_obj_tcp, T_base_seen, T_base_goal, reachable, hang)[0]
+
+
+def placement_reachable(
+    station: Station, T_obj_tcp: np.ndarray, T_base_seen: np.ndarray, T_base_goal: np.ndarray, hang: float
+) -> bool:
+    """Whether the arm can make the placement, every pose and line of it, with the grasp
+    choose_grasp takes: asked of a plan before anything moves."""
+    return _grasp(station, T_obj_tcp, T_base_seen, T_base_goal, station.arm.reachable, hang)[1]
+
+
+def why_unreachable(
+    station: Station, T_obj_tcp: np.ndarray, T_base_seen: np.ndarray, T_base_goal: np.ndarray, hang: float
+) -> str:
+    """For the record of a refused placement: the first pose or line of it, with the grasp
+    choose_grasp takes, that the arm cannot make."""
+    arm = station.arm
+    G = choose_grasp(station, T_obj_tcp, T_base_seen, T_base_goal, arm.reachable, hang)
+    lifted = shifted(T_base_seen @ G, dz=station.config.execution.lift_height)
+    approach, descent = placement_lines(station, T_base_seen @ G, T_base_goal @ G, hang)
+    for name, line in (("pick", (*approach, lifted)), ("descent", descent)):
+        for T in line:
+            if not arm.reachable(T):
+                at = np.round(T[:3, 3], 3).tolist()
+                return f"the {name}'s tcp pose at {at} has no IK solution within the joint limits"
+    for name, line in (("pick", approach), ("descent", descent)):
+        if not arm.reaches(line):
+            ends = " to ".join(str(np.round(T[:3, 3], 3).tolist()) for T in (line[0], line[-1]))
+            return f"the {name}'s straight line from {ends} has no IK solution within the joint limits in any posture"
+    return "the other grasp twin is reachable"  # not reached: choose_grasp prefers a reachable twin
+
+
+def _grasp(
+    station: Station,
+    T_obj_tcp: np.ndarray,
+    T_base_seen: np.ndarray,
+    T_base_goal: np.ndarray,
+    reachable: Callable[[np.ndarray], bool] | None,
+    hang: float | None,
+) -> tuple[np.ndarray, bool]:
     ex = station.config.execution
     lifted, above_pick, above_goal = (T.copy() for T in (T_base_seen, T_base_seen, T_base_goal))
     lifted[2, 3] += ex.lift_height
@@ -112,7 +174,41 @@ def choose_grasp(
     above_pick[2, 3] += max(station.transport_z - (T_base_seen @ T_obj_tcp)[2, 3], 0.0)
     above_goal[2, 3] = station.transport_z + ex.approach_offset
     poses = [T_base_seen, T_base_goal, lifted, above_goal, above_pick]
-    return choose_flip(T_obj_tcp, poses, ex.neutral_yaw, reachable)
+
+    def lines(G: np.ndarray) -> bool:
+        assert hang is not None
+        stretches = placement_lines(station, T_base_seen @ G, T_base_goal @ G, hang)
+        return all(station.arm.reaches(line) for line in stretches)
+
+    return _flip(T_obj_tcp, poses, ex.neutral_yaw, reachable, None if hang is None else lines)
+
+
+def approach_line(station: Station, T_base_tcp: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The pick's tcp poses: where its free-space move arrives, at transport height, then the
+    pre-grasp stand-off and the grasp, reached in straight lines."""
+    ex = station.config.execution
+    pre = shifted(T_base_tcp, along_tcp_z=-ex.approach_offset)
+    return at_height(pre, max(station.transport_z, pre[2, 3]), pre[:3, :3]), pre, T_base_tcp
+
+
+def descent_line(station: Station, T_base_tcp_goal: np.ndarray, hang: float) -> tuple[np.ndarray, ...]:
+    """The placement's tcp poses above the goal: where the carry's free-space move arrives, the
+    pre-descent stand-off and the lowest point of the guarded descent, in straight lines."""
+    ex = station.config.execution
+    travel = station.transport_z + hang
+    above = at_height(T_base_tcp_goal, max(travel, T_base_tcp_goal[2, 3] + ex.approach_offset))
+    return above, shifted(T_base_tcp_goal, dz=ex.approach_offset), descent_end(station, T_base_tcp_goal)
+
+
+def placement_lines(
+    station: Station, T_base_tcp_pick: np.ndarray, T_base_tcp_goal: np.ndarray, hang: float
+) -> tuple[tuple[np.ndarray, ...], ...]:
+    return approach_line(station, T_base_tcp_pick), descent_line(station, T_base_tcp_goal, hang)
+
+
+def hang_of(T_obj_tcp: np.ndarray, cloud: np.ndarray) -> float:
+    """How far (m) the held object reaches from the tcp: the same for both twins of the grasp."""
+    return float(np.linalg.norm(transform_points(np.linalg.inv(T_obj_tcp), cloud), axis=1).max())
 
 
 def shifted(T: np.ndarray, dz: float = 0.0, along_tcp_z: float = 0.0) -> np.ndarray:
@@ -150,12 +246,10 @@ def pick(station: Station, T_base_tcp: np.ndarray, width: float) -> PickResult:
     """Pre-grasp above, approach along the tcp axis, grasp, lift; report whether it holds."""
     ex, grip = station.config.execution, station.config.gripper
     arm = station.arm
-    pre = shifted(T_base_tcp, along_tcp_z=-ex.approach_offset)
+    start, pre, _ = approach_line(station, T_base_tcp)
     arm.move_linear(at_height(arm.tcp_pose(), max(station.transport_z, arm.tcp_pose()[2, 3])), ex.transport_speed)
     station.gripper.open(min(grip.max_opening, width + 0.03))
-    arm.move_to(
-        at_height(pre, max(station.transport_z, pre[2, 3]), pre[:3, :3]), ex.joint_speed, then=(pre, T_base_tcp)
-    )
+    arm.move_to(start, ex.joint_speed, then=(pre, T_base_tcp))
     arm.move_linear(pre, ex.approach_speed)
     arm.move_linear(T_base_tcp, ex.approach_speed)
     station.gripper.grasp(width, grip.grasp_force)
@@ -175,10 +269,9 @@ def move_above(station: Station, T_base_tcp_goal: np.ndarray, hang: float) -> Mo
     guard = force_guard(station.ft, reference, ex.collision_force_threshold, (0, 1, 2))
     here = arm.tcp_pose()
     # the approach, then the guarded descent: move_to arrives in a posture that reaches both
-    down = (shifted(T_base_tcp_goal, dz=ex.approach_offset), descent_end(station, T_base_tcp_goal))
+    above, *down = descent_line(station, T_base_tcp_goal, hang)
     result = arm.move_linear(at_height(here, max(travel, here[2, 3])), ex.transport_speed, guard)
     if not result.stopped_by_guard:
-        above = at_height(T_base_tcp_goal, max(travel, T_base_tcp_goal[2, 3] + ex.approach_offset))
         result = arm.move_to(above, ex.joint_speed, guard, then=down)
     if not result.stopped_by_guard:
         result = arm.move_linear(down[0], ex.approach_speed, guard)

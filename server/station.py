@@ -262,7 +262,7 @@ class Station:
             self.last_plan = outcome.summary
             self.on_event({"type": "plan", "k": k, "feasible": outcome.feasible, "plan": outcome.summary})
             if not outcome.feasible:
-                failure = "optimizer-infeasible"
+                failure = outcome.failure or "optimizer-infeasible"
                 break
             if self.mode is Mode.SUPERVISED and self._approval() is Action.REJECT:
                 seed += 7919  # a new seed: another CMA-ES run, another plan

@@ -85,6 +85,11 @@ class FrankyArm(Device):
         p = T_base_tcp[:3, 3]
         return bool(np.all(p >= self.config.workspace_lo) and np.all(p <= self.config.workspace_hi))
 
+    def reaches(self, poses: Sequence[np.ndarray]) -> bool:
+        """Every pose inside the workspace box, so every line between them too (the box is
+        convex); libfranka's IK decides the rest when the motion runs."""
+        return all(self.reachable(T) for T in poses)
+
     # --- motion ---------------------------------------------------------------------------------
     def _run(self, motion: Any, guard: Guard | None, goal: np.ndarray | None) -> MotionResult:
         franky = _franky()

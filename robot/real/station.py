@@ -23,7 +23,6 @@ from core.catalog import Catalog, load_catalog
 from core.choices import Ablation, Planner
 from core.config import DensepackConfig
 from core.episode import BodyCache, Placement, check_choices, make_placement, plan_one, summarise
-from core.geometry import transform_points
 from core.perception.errors import CalibrationError, NoObjectFound, PerceptionError, UnrecognisedObject
 from core.planner import PlanResult
 from core.push import PushOutcome, pushed
@@ -39,7 +38,7 @@ from robot.base import (
     MotionStopped,
     UnreachablePoseError,
 )
-from robot.loop import PlanOutcome, SceneView, StationFault
+from robot.loop import PlanOutcome, SceneView, StationFault, plan_detail, plan_failure
 from robot.perception import CameraPerception, Percept
 from robot.skills import (
     DescentResult,
@@ -47,10 +46,13 @@ from robot.skills import (
     choose_grasp,
     consolidation_push,
     guarded_descent,
+    hang_of,
     move_above,
     pick,
+    placement_reachable,
     release,
     retract,
+    why_unreachable,
 )
 
 #: what the operator reads after a device problem
@@ -225,8 +227,14 @@ class RealStation:
         return None
 
     def plan(self, k: int, seed: int, progress: Callable[[dict[str, Any]], None]) -> PlanOutcome:
-        assert self._state is not None, "perceive() first"
+        assert self._state is not None and self._percept is not None, "perceive() first"
         generations = 0
+        obj, T_seen = self.objects[k], self._percept.target.T_base_obj
+        self._hang = hang_of(obj.grasp.T_obj_tcp, obj.cloud)
+
+        def accept(T_ws_obj: np.ndarray) -> bool:  # the arm makes every pose and line of it
+            T_base = self.T_base_ws @ T_ws_obj
+            return placement_reachable(self.station, obj.grasp.T_obj_tcp, T_seen, T_base, self._hang)
 
         def report(generation: int, best: float, sigma: float) -> None:
             nonlocal generations
@@ -242,9 +250,16 @@ class RealStation:
             ablation=self.ablation,
             seed=seed,
             progress=report,
+            accept=accept,
         )
         self._body = objective.body
-        return PlanOutcome(self._plan.feasible, self._plan.summary())
+        failure = plan_failure(self._plan)
+        if failure is not None:
+            self._detail = plan_detail(
+                self._plan,
+                lambda T: why_unreachable(self.station, obj.grasp.T_obj_tcp, T_seen, self.T_base_ws @ T, self._hang),
+            )
+        return PlanOutcome(failure is None, self._plan.summary(), failure)
 
     def execute(self, k: int, phase: str) -> str | None:
         step = {"pick": self._pick, "descend": self._descend, "release": self._release, "push": self._push}[phase]
@@ -257,7 +272,7 @@ class RealStation:
         self.arm.home(ex.joint_speed)
         T_seen = self._percept.target.T_base_obj
         T_base_plan = self.T_base_ws @ self._plan.T_ws_obj
-        grasp = choose_grasp(self.station, obj.grasp.T_obj_tcp, T_seen, T_base_plan, self.arm.reachable)
+        grasp = choose_grasp(self.station, obj.grasp.T_obj_tcp, T_seen, T_base_plan, self.arm.reachable, self._hang)
         picked = pick(self.station, T_seen @ grasp, obj.grasp.width)
         if not picked.holding:
             self._detail = "the hand closed on nothing"
@@ -265,7 +280,6 @@ class RealStation:
             return "grasp failure"
         self._grasp = grasp
         self._goal = T_base_plan @ grasp
-        self._hang = float(np.linalg.norm(transform_points(np.linalg.inv(grasp), obj.cloud), axis=1).max())
         return None
 
     def _descend(self, k: int) -> str | None:

@@ -411,11 +411,7 @@ class SimArm(Device):
         """Joint targets to a posture at T_base_tcp from which the lines through `then` continue:
         found by walking the lines back from each IK solution at their end, reached by a joint
         move lifted where it would dip below `low`; None where no posture serves."""
-        poses = [T_base_tcp, *then]
-        whole = [T for a, b in itertools.pairwise(poses) for T in self._line(a, b, CHECK_SPEED)]
-        for q in self._walked_back(whole, poses[-1], T_base_tcp):
-            if not self._continues(q, T_base_tcp, then, fine=True):
-                continue
+        for q in self._serving_postures(T_base_tcp, then):
             path = self._joint_path(q, speed)
             if not self._dips(path, low):
                 return path
@@ -423,6 +419,15 @@ class SimArm(Device):
             if lifted is not None:
                 return lifted
         return None
+
+    def _serving_postures(self, T_base_tcp: np.ndarray, then: Sequence[np.ndarray]) -> Iterator[np.ndarray]:
+        """Postures at T_base_tcp from which the lines through `then` stay within the joint limits,
+        found by walking the lines back from each IK solution at their end."""
+        poses = [T_base_tcp, *then]
+        whole = [T for a, b in itertools.pairwise(poses) for T in self._line(a, b, CHECK_SPEED)]
+        for q in self._walked_back(whole, poses[-1], T_base_tcp):
+            if self._continues(q, T_base_tcp, then, fine=True):
+                yield q
 
     def _lifted(self, path: list[np.ndarray], low: float) -> list[np.ndarray] | None:
         """`path` with each configuration whose hand would dip below `low` moved to the nearest
@@ -519,6 +524,18 @@ class SimArm(Device):
     def reachable(self, T_base_tcp: np.ndarray) -> bool:
         assert self.kin is not None
         return self.kin.ik_anywhere(T_base_tcp, self._q_cmd) is not None
+
+    @requires_connection
+    def reaches(self, poses: Sequence[np.ndarray]) -> bool:
+        # as move_to chooses: the nearest posture, else one found by walking the lines back
+        assert self.kin is not None
+        first, then = poses[0], list(poses[1:])
+        q = self.kin.ik_anywhere(first, self._q_cmd)
+        if q is None:
+            return False
+        if not then or self._continues(q, first, then) or self._continues(q, first, then, fine=True):
+            return True
+        return next(self._serving_postures(first, then), None) is not None
 
     @requires_connection
     def _hold(self) -> None:

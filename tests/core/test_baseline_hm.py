@@ -54,3 +54,25 @@ def test_hm_grounds_on_the_heightmap(printed, config):
     objective = Objective(build_body(obj, config), state, config)
     ev = objective.evaluate(torch.as_tensor(x[:4], dtype=torch.float32), torch.as_tensor(z[:4]))
     assert ev.z.numpy() == pytest.approx(z[:4])
+
+
+def test_hm_takes_its_next_filtered_candidate_where_the_station_refuses_the_best(printed, config):
+    obj = printed["support"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    objective = Objective(build_body(obj, config), state, config)
+    best = plan_hm(objective, obj.id, obj.cloud, state, config, config.hm.low, "hm-low")
+    D = config.container.inner[1]
+    y = best.T_ws_obj[1, 3]
+
+    def not_there(T):  # refuse everything within 2 cm of the best pose's y
+        return bool(abs(T[1, 3] - y) > 0.02)
+
+    res = plan_hm(objective, obj.id, obj.cloud, state, config, config.hm.low, "hm-low", not_there)
+    assert res.feasible and res.reachable and res.rejected >= 1
+    assert abs(res.T_ws_obj[1, 3] - y) > 0.02
+    pts = transform_points(res.T_ws_obj, obj.cloud)
+    assert pts[:, 2].min() == pytest.approx(0.0, abs=1e-6) and pts[:, 1].max() < D  # still HM's drop, inside
+    assert res.score >= best.score
+    never = plan_hm(objective, obj.id, obj.cloud, state, config, config.hm.low, "hm-low", lambda T: False)
+    assert never.feasible and not never.reachable and never.rejected >= 1
+    assert np.array_equal(never.T_ws_obj, best.T_ws_obj)

@@ -1,9 +1,11 @@
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
+from core.geometry import transform_points
 from core.objective import TERMS, Evaluation, Objective
-from core.planner import finish, plan_cma, scan_starts, search_scale
+from core.planner import MAX_OFFERED, finish, plan_cma, scan_starts, search_scale
 from core.scene import build_body, build_container_state
 
 
@@ -162,3 +164,48 @@ def test_a_scan_start_finds_the_tight_slot_that_random_starts_miss(config):
     assert max(scan) < 0.2
     # the paper's random means with sigma0 = 1 settle in the broad basin for most seeds
     assert sum(r > 0.9 for r in rand) >= 4
+
+
+def _turn(a, b):
+    return float(np.linalg.norm(Rotation.from_matrix(a[:3, :3] @ b[:3, :3].T).as_rotvec()))
+
+
+def test_a_pose_the_station_refuses_gives_way_to_the_searchs_next_best_distinct_one(printed, config):
+    # the station's check (the arm's reach, in robot/) as a rule this test can see: a wrist that
+    # cannot hold the rotation the search would choose, nor any within 0.4 rad of it
+    obj = printed["duck_1"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    objective = Objective(build_body(obj, config), state, config)
+    free = plan_cma(objective, obj.id, config, seed=0)
+    assert free.rejected == 0 and free.reachable
+    offered = []
+
+    def other_turn(T):
+        offered.append(T.copy())
+        return _turn(T, free.T_ws_obj) > 0.4
+
+    res = plan_cma(objective, obj.id, config, seed=0, accept=other_turn)
+    assert res.feasible and res.reachable and res.rejected == len(offered) - 1 >= 1
+    assert np.array_equal(offered[0], free.T_ws_obj)  # the search's own choice is offered first
+    assert np.array_equal(offered[-1], res.T_ws_obj) and _turn(res.T_ws_obj, free.T_ws_obj) > 0.4
+    assert res.score >= free.score and res.generations == free.generations
+    pts = transform_points(res.T_ws_obj, obj.cloud)
+    assert pts[:, 2].min() == pytest.approx(0.0, abs=1e-3)  # re-grounded: on the floor
+    assert pts[:, 0].min() < 0.03 and pts[:, 1].min() < 0.03  # still near the origin corner
+    # the poses offered are distinct: each 1 cm or 0.25 rad (of rotation vector) from the others
+    for i, a in enumerate(offered):
+        for b in offered[:i]:
+            assert np.abs(a[:2, 3] - b[:2, 3]).max() > 0.01 or _turn(a, b) > 0.1
+
+
+def test_a_plan_the_station_refuses_everywhere_is_marked_unreachable(printed, config):
+    obj = printed["duck_1"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    objective = Objective(build_body(obj, config), state, config)
+    free = plan_cma(objective, obj.id, config, seed=0)
+    calls = []
+    res = plan_cma(objective, obj.id, config, seed=0, accept=lambda T: calls.append(T) is not None)
+    assert res.feasible and not res.reachable
+    assert res.rejected == len(calls) == MAX_OFFERED
+    assert np.array_equal(res.T_ws_obj, free.T_ws_obj)  # the record shows the search's choice
+    assert res.summary()["reachable"] is False and res.summary()["rejected_unreachable"] == MAX_OFFERED

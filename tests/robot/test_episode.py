@@ -7,6 +7,7 @@ import pytest
 
 from core.sequencing import SEQUENCES
 from robot.episode import PhysicsEpisode
+from robot.sim.drivers import SimArm
 from server.headless import run_order, run_physics_episode
 
 
@@ -23,6 +24,34 @@ def test_an_unreachable_staging_area_is_a_recorded_failure(printed, oracle_confi
     assert "no IK solution" in result.placements[0].detail
     assert result.summary["objects_packed"] == 0 and not result.summary["end_to_end_success"]
     assert result.summary["ended_outside"] == []  # never released, so never judged at the end
+
+
+def test_a_plan_the_arm_cannot_carry_out_is_refused_before_the_pick(printed, oracle_config, monkeypatch):
+    # an arm that cannot make any descent into the container (a wrist at its limit there, say):
+    # every feasible pose offered is refused at the plan, so the object is never picked up
+    asked: list[np.ndarray] = []
+    real = SimArm.reaches
+    W, D, _ = oracle_config.container.inner
+    with PhysicsEpisode(printed, oracle_config, seed=2) as episode:
+        T_ws_base = np.linalg.inv(episode.world.T_base_ws)
+
+        def no_descent(self, poses):
+            x, y, _ = (T_ws_base @ poses[-1])[:3, 3]
+            into_the_container = 0 <= x <= W and 0 <= y <= D
+            asked.append(into_the_container)
+            return real(self, poses) and not into_the_container
+
+        monkeypatch.setattr(SimArm, "reaches", no_descent)
+        home = episode.world.tcp_pose()
+        result = run_order(episode, ["l_1"])
+        tcp = episode.world.tcp_pose()
+    p = result.placements[0]
+    assert p.failure == "unreachable pose" and p.execution_seconds == 0.0 and p.rejected_unreachable == 12
+    assert p.accept_seconds > 0
+    assert "reaches none of the 12 feasible poses offered" in p.detail
+    assert "the descent's straight line from" in p.detail and "in any posture" in p.detail
+    assert np.linalg.norm(tcp[:3, 3] - home[:3, 3]) < 1e-3  # nothing moved
+    assert result.summary["objects_packed"] == 0 and sum(asked) >= 12  # each offer, both grasp twins
 
 
 def test_a_physics_blow_up_ends_the_episode_as_a_recorded_station_fault(printed, oracle_config):

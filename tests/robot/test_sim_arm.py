@@ -112,3 +112,21 @@ def test_a_carry_through_the_shoulder_singularity_does_not_lurch_the_held_object
     assert np.linalg.norm(v, axis=1).max() < 0.06  # m/s: the line's own speed, no more
     assert acceleration < 6.0
     assert printed["duck_1"].mass * acceleration < world.config.execution.collision_force_threshold / 4
+
+
+def test_reaches_tells_before_anything_moves_whether_the_lines_will_run(arm):
+    start = np.asarray(T_START)
+    goal = start.copy()
+    goal[2, 3] = Z_GOAL
+    out = start.copy()
+    out[0, 3] = 0.95  # past the Panda's 0.855 m reach
+    here, q = arm.tcp_pose(), arm._q_cmd.copy()
+    assert arm.reaches([start, goal])
+    assert not arm.reaches([start, out]) and not arm.reaches([out])
+    assert np.array_equal(arm._q_cmd, q) and np.allclose(arm.tcp_pose(), here)  # a check, not a motion
+    # and the motions bear it out
+    assert arm.move_to(start, 0.5, then=[goal]).reached
+    assert arm.move_linear(goal, 0.05).reached
+    arm.move_linear(start, 0.05)
+    with pytest.raises(UnreachablePoseError):
+        arm.move_linear(out, 0.05)

@@ -27,7 +27,8 @@ class ScriptedLoop:
         if self.gate is not None:
             self.gate.wait(5)
         progress({"generation": 1, "best": 0.5, "sigma": 0.9})
-        return PlanOutcome(self.failures.get(("plan", k)) is None, {"k": k, "seed": seed, "terms": {"volume": 0.1}})
+        failure = self.failures.get(("plan", k))
+        return PlanOutcome(failure is None, {"k": k, "seed": seed, "terms": {"volume": 0.1}}, failure)
 
     def execute(self, k, phase):
         self.calls.append((phase, k))

@@ -43,15 +43,22 @@ def test_auto_mode_runs_every_phase_in_order_and_ends_done():
 
 def test_a_failed_placement_is_recorded_and_the_order_ends_failed():
     loop = ScriptedLoop(
-        failures={("perceive", 0): "unrecognised object", ("plan", 1): "x", ("descend", 2): "insertion abort"}
+        failures={
+            ("perceive", 0): "unrecognised object",
+            ("plan", 1): "optimizer-infeasible",
+            ("descend", 2): "insertion abort",
+            ("plan", 3): "unreachable pose",  # feasible poses the arm cannot make: the loop says which
+        }
     )
-    station = Station(loop, 3)
+    station = Station(loop, 4)
     assert station.run() is State.FAILED
     assert [p["failure"] for p in station.placements] == [
         "unrecognised object",
         "optimizer-infeasible",
         "insertion abort",
+        "unreachable pose",
     ]
+    assert ("pick", 3) not in loop.calls
     assert ("plan", 0, 0) not in loop.calls and ("release", 2) not in loop.calls  # nothing after a failure
 
 
