@@ -17,6 +17,14 @@ from core.perception.tracking import TRACK_DISTANCE, View, track
 from tests.synthetic import K, marker_image, pose
 
 
+@pytest.fixture(autouse=True)
+def _one_open3d_thread():
+    # as CameraPerception runs open3d (perception.threads = 1): on more threads its RANSAC and
+    # ICP vary from call to call (a levelled tilt read 0.015 deg or 0.033 deg on two threads),
+    # and each test here would pass or fail by what ran before it
+    limit_threads(1)
+
+
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return float(np.degrees(Rotation.from_matrix(Ra.T @ Rb).magnitude()))
 
@@ -192,7 +200,6 @@ def test_icp_on_one_thread_gives_the_same_pose_bit_for_bit_every_time(library):
     truth = pose([0, 0, 0.4], [0.45, 0.38, 0.0])
     seen = _observe(library[0], truth, VIEWPOINTS, rng)
     guess = pose([0, 0, 0.43], [0.452, 0.377, 0.001])
-    limit_threads(1)
     poses = {refine_pose(seen, library[0], guess, max_distance=0.008, iterations=40)[0].tobytes() for _ in range(12)}
     assert len(poses) == 1
     got = np.frombuffer(poses.pop()).reshape(4, 4)
