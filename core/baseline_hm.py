@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from itertools import chain
 
 import numpy as np
 import torch
@@ -87,17 +88,16 @@ def hm_candidates(
     return np.concatenate(xs), np.concatenate(zs), np.concatenate(scores)
 
 
-def _passing(
-    objective: Objective, x: np.ndarray, z: np.ndarray, order: np.ndarray, start: int, first: np.ndarray, batch: int
-) -> Iterator[tuple[np.ndarray, float]]:
-    """(x, z) of the candidates after `first` (those of the batch at `start` that passed) that pass
-    the hard filter, in HM's order, filtered lazily batch by batch."""
-    yield from ((x[k], float(z[k])) for k in first)
-    for s in range(start + batch, len(order), batch):
+def _passed_batches(
+    objective: Objective, x: np.ndarray, z: np.ndarray, order: np.ndarray, batch: int
+) -> Iterator[tuple[int, np.ndarray]]:
+    """HM's order through the composite-body hard filter, lazily a batch at a time: per batch, the
+    candidates checked so far and the indices of this batch's that pass."""
+    for s in range(0, len(order), batch):
         idx = order[s : s + batch]
         with torch.inference_mode():
             ev = objective.evaluate(torch.as_tensor(x[idx], dtype=torch.float32), torch.as_tensor(z[idx]))
-        yield from ((x[k], float(z[k])) for k in idx[objective.is_feasible(ev).cpu().numpy()])
+        yield s + len(idx), idx[objective.is_feasible(ev).cpu().numpy()]
 
 
 def plan_hm(
@@ -115,22 +115,18 @@ def plan_hm(
     t0 = time.perf_counter()
     x, z, score = hm_candidates(cloud, state, config, grid)
     order = np.argsort(score, kind="stable")
-    batch = config.hm.filter_batch
+    batches = _passed_batches(objective, x, z, order, config.hm.filter_batch)
     checked = 0
-    for s in range(0, len(order), batch):
-        idx = order[s : s + batch]
-        with torch.inference_mode():
-            ev = objective.evaluate(torch.as_tensor(x[idx], dtype=torch.float32), torch.as_tensor(z[idx]))
-        checked += len(idx)
-        ok = objective.is_feasible(ev).cpu().numpy()
-        if ok.any():
-            passed = idx[ok]
+    for checked, passed in batches:
+        if len(passed):
             k = passed[0]
             plan = finish(objective, object_id, name, x[k], time.perf_counter() - t0, 1, checked, z=float(z[k]))
             if accept is None:
                 return plan
-            # the fallbacks: the rest of the order that passes the filter, this batch first
-            return first_accepted(objective, plan, _passing(objective, x, z, order, s, passed[1:], batch), accept)
+            # the fallbacks: the rest of the order that passes the filter, this batch first; the
+            # same generator goes on filtering only as far as first_accepted asks
+            rest = chain(passed[1:], (j for _, more in batches for j in more))
+            return first_accepted(objective, plan, ((x[j], float(z[j])) for j in rest), accept)
     # nothing passes: report HM's own best so the failure can be inspected
     k = order[0] if len(order) else None
     if k is None:

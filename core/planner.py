@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 from cmaes import CMA
+from scipy.spatial.transform import Rotation
 
 from core.config import DensepackConfig
 from core.geometry import matrix_to_xyz_rpy
@@ -306,10 +307,15 @@ def plan_cma(
 
 
 def _distinct(x: np.ndarray, others: list[np.ndarray]) -> bool:
-    return all(
-        np.abs(x[:2] - o[:2]).max() > _OFFER_SEPARATION_XY or np.linalg.norm(x[2:] - o[2:]) > _OFFER_SEPARATION_ANGLE
-        for o in others
-    )
+    """x differs from every one of `others` by 1 cm in x or y, or by 0.25 rad of rotation: the
+    geodesic angle between the orientations, since rotation vectors a turn apart (yaw +pi and
+    -pi) are one orientation."""
+    if not others:
+        return True
+    o = np.asarray(others)
+    turn = (Rotation.from_rotvec(o[:, 2:]).inv() * Rotation.from_rotvec(x[2:])).magnitude()
+    apart = (np.abs(o[:, :2] - x[:2]).max(axis=1) > _OFFER_SEPARATION_XY) | (turn > _OFFER_SEPARATION_ANGLE)
+    return bool(apart.all())
 
 
 def first_accepted(

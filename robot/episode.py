@@ -32,17 +32,14 @@ from robot.sim.rig import sim_perception
 from robot.sim.world import ContactWatch, SimWorld
 from robot.skills import (
     DescentResult,
+    PlacementCheck,
     Station,
-    choose_grasp,
     consolidation_push,
     guarded_descent,
-    hang_of,
     move_above,
     pick,
-    placement_reachable,
     release,
     retract,
-    why_unreachable,
 )
 
 #: the staged object is settled when it moves slower than this (m/s, see SimWorld.object_speed)
@@ -119,7 +116,7 @@ class _Attempt:
     sim0: float = 0.0
     before: dict[str, np.ndarray] = field(default_factory=dict)
     goal: np.ndarray | None = None
-    hang: float = 0.0
+    reach: PlacementCheck | None = None  # the plan's reach check; the pick takes its grasp
     descent: DescentResult | None = None
     touch: ContactWatch | None = None
     pushes: list[PushOutcome] = field(default_factory=list)
@@ -262,12 +259,7 @@ class PhysicsEpisode:
             progress({"generation": generations, "best": best, "sigma": sigma})
 
         assert a.percept is not None
-        T_seen, grasp = a.percept.target.T_base_obj, a.obj.grasp.T_obj_tcp
-        a.hang = hang_of(grasp, a.obj.cloud)
-
-        def accept(T_ws_obj: np.ndarray) -> bool:  # the arm makes every pose and line of it
-            return placement_reachable(self.station, grasp, T_seen, self.world.T_base_ws @ T_ws_obj, a.hang)
-
+        a.reach = reach = PlacementCheck(self.station, a.obj.grasp.T_obj_tcp, a.percept.target.T_base_obj, a.obj.cloud)
         t0 = time.perf_counter()
         a.plan, objective = plan_one(
             a.obj,
@@ -278,16 +270,14 @@ class PhysicsEpisode:
             ablation=self.ablation,
             seed=seed,
             progress=report,
-            accept=accept,
+            accept=reach,
         )
         a.scene_seconds += time.perf_counter() - t0 - a.plan.seconds
         a.body = objective.body
         failure = plan_failure(a.plan)
         if failure is not None:
             self._discard(a.key)
-            a.detail = plan_detail(
-                a.plan, lambda T: why_unreachable(self.station, grasp, T_seen, self.world.T_base_ws @ T, a.hang)
-            )
+            a.detail = plan_detail(a.plan, reach.why)
         return PlanOutcome(failure is None, a.plan.summary(), failure)
 
     def execute(self, k: int, phase: str) -> str | None:
@@ -313,9 +303,10 @@ class PhysicsEpisode:
         # can unrecognised at Chamfer 7.5 mm; 2.2 mm with the arm home)
         self.arm.home(ex.joint_speed)
         a.before = {p: self.world.object_pose(p) for p in self.placed}
+        assert a.reach is not None
         T_seen = a.percept.target.T_base_obj
         T_base_plan = self.world.T_base_ws @ a.plan.T_ws_obj
-        grasp = choose_grasp(self.station, a.obj.grasp.T_obj_tcp, T_seen, T_base_plan, self.arm.reachable, a.hang)
+        grasp = a.reach.grasp(a.plan.T_ws_obj)
         staged_z = self.world.object_pose(a.key)[2, 3]
         picked = pick(self.station, T_seen @ grasp, a.obj.grasp.width)
         rose = self.world.object_pose(a.key)[2, 3] - staged_z
@@ -331,9 +322,9 @@ class PhysicsEpisode:
         return None
 
     def _descend(self, a: _Attempt) -> str | None:
-        assert a.goal is not None
+        assert a.goal is not None and a.reach is not None
         self.world.watch = watch = ContactWatch()
-        carried = move_above(self.station, a.goal, a.hang)
+        carried = move_above(self.station, a.goal, a.reach.hang)
         self.world.watch = None
         if carried.stopped_by_guard or watch.max_force > APPROACH_CONTACT_FORCE:
             a.notes.append(f"{watch.part} hit {watch.other} ({watch.max_force:.1f} N at {watch.point}) while carrying")

@@ -130,12 +130,37 @@ def choose_grasp(
     return _grasp(station, T_obj_tcp, T_base_seen, T_base_goal, reachable, hang)[0]
 
 
-def placement_reachable(
-    station: Station, T_obj_tcp: np.ndarray, T_base_seen: np.ndarray, T_base_goal: np.ndarray, hang: float
-) -> bool:
-    """Whether the arm can make the placement, every pose and line of it, with the grasp
-    choose_grasp takes: asked of a plan before anything moves."""
-    return _grasp(station, T_obj_tcp, T_base_seen, T_base_goal, station.arm.reachable, hang)[1]
+class PlacementCheck:
+    """The station's reach check of one object's plans (core.planner.Accept), made once per plan
+    from what perception saw: whether the arm makes every pose and line of the placement at a
+    planned object pose (workspace frame), with the grasp twin choose_grasp takes. The twin of the
+    pose it last took is kept, so the pick goes with it without asking the arm again."""
+
+    def __init__(self, station: Station, T_obj_tcp: np.ndarray, T_base_seen: np.ndarray, cloud: np.ndarray) -> None:
+        self.station, self.T_obj_tcp, self.T_base_seen = station, T_obj_tcp, T_base_seen
+        self.hang = hang_of(T_obj_tcp, cloud)
+        self._taken: tuple[np.ndarray, np.ndarray] | None = None  # (T_ws_obj, its grasp)
+
+    def __call__(self, T_ws_obj: np.ndarray) -> bool:
+        T_goal = self.station.ws_to_base(T_ws_obj)
+        G, ok = _grasp(self.station, self.T_obj_tcp, self.T_base_seen, T_goal, self.station.arm.reachable, self.hang)
+        if ok:
+            self._taken = (T_ws_obj.copy(), G)
+        return ok
+
+    def grasp(self, T_ws_obj: np.ndarray) -> np.ndarray:
+        """The grasp (T_obj_tcp) the pick of a plan at T_ws_obj takes."""
+        if self._taken is not None and np.array_equal(self._taken[0], T_ws_obj):
+            return self._taken[1]
+        T_goal = self.station.ws_to_base(T_ws_obj)
+        return choose_grasp(
+            self.station, self.T_obj_tcp, self.T_base_seen, T_goal, self.station.arm.reachable, self.hang
+        )
+
+    def why(self, T_ws_obj: np.ndarray) -> str:
+        return why_unreachable(
+            self.station, self.T_obj_tcp, self.T_base_seen, self.station.ws_to_base(T_ws_obj), self.hang
+        )
 
 
 def why_unreachable(

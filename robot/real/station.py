@@ -42,17 +42,14 @@ from robot.loop import PlanOutcome, SceneView, StationFault, plan_detail, plan_f
 from robot.perception import CameraPerception, Percept
 from robot.skills import (
     DescentResult,
+    PlacementCheck,
     Station,
-    choose_grasp,
     consolidation_push,
     guarded_descent,
-    hang_of,
     move_above,
     pick,
-    placement_reachable,
     release,
     retract,
-    why_unreachable,
 )
 
 #: what the operator reads after a device problem
@@ -197,7 +194,7 @@ class RealStation:
         self._body: Any = None
         self._grasp: np.ndarray | None = None
         self._goal: np.ndarray | None = None
-        self._hang = 0.0
+        self._reach: PlacementCheck | None = None  # the plan's reach check; the pick takes its grasp
         self._descent: DescentResult | None = None
         self._pushes: list[PushOutcome] = []
         self._detail = ""
@@ -229,12 +226,10 @@ class RealStation:
     def plan(self, k: int, seed: int, progress: Callable[[dict[str, Any]], None]) -> PlanOutcome:
         assert self._state is not None and self._percept is not None, "perceive() first"
         generations = 0
-        obj, T_seen = self.objects[k], self._percept.target.T_base_obj
-        self._hang = hang_of(obj.grasp.T_obj_tcp, obj.cloud)
-
-        def accept(T_ws_obj: np.ndarray) -> bool:  # the arm makes every pose and line of it
-            T_base = self.T_base_ws @ T_ws_obj
-            return placement_reachable(self.station, obj.grasp.T_obj_tcp, T_seen, T_base, self._hang)
+        obj = self.objects[k]
+        self._reach = reach = PlacementCheck(
+            self.station, obj.grasp.T_obj_tcp, self._percept.target.T_base_obj, obj.cloud
+        )
 
         def report(generation: int, best: float, sigma: float) -> None:
             nonlocal generations
@@ -250,15 +245,12 @@ class RealStation:
             ablation=self.ablation,
             seed=seed,
             progress=report,
-            accept=accept,
+            accept=reach,
         )
         self._body = objective.body
         failure = plan_failure(self._plan)
         if failure is not None:
-            self._detail = plan_detail(
-                self._plan,
-                lambda T: why_unreachable(self.station, obj.grasp.T_obj_tcp, T_seen, self.T_base_ws @ T, self._hang),
-            )
+            self._detail = plan_detail(self._plan, reach.why)
         return PlanOutcome(failure is None, self._plan.summary(), failure)
 
     def execute(self, k: int, phase: str) -> str | None:
@@ -272,7 +264,8 @@ class RealStation:
         self.arm.home(ex.joint_speed)
         T_seen = self._percept.target.T_base_obj
         T_base_plan = self.T_base_ws @ self._plan.T_ws_obj
-        grasp = choose_grasp(self.station, obj.grasp.T_obj_tcp, T_seen, T_base_plan, self.arm.reachable, self._hang)
+        assert self._reach is not None
+        grasp = self._reach.grasp(self._plan.T_ws_obj)
         picked = pick(self.station, T_seen @ grasp, obj.grasp.width)
         if not picked.holding:
             self._detail = "the hand closed on nothing"
@@ -283,8 +276,8 @@ class RealStation:
         return None
 
     def _descend(self, k: int) -> str | None:
-        assert self._goal is not None
-        carried = move_above(self.station, self._goal, self._hang)
+        assert self._goal is not None and self._reach is not None
+        carried = move_above(self.station, self._goal, self._reach.hang)
         if carried.stopped_by_guard:
             self._detail = "the wrist force guard stopped the carry"
             self._back_off()

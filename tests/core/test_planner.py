@@ -5,7 +5,7 @@ from scipy.spatial.transform import Rotation
 
 from core.geometry import transform_points
 from core.objective import TERMS, Evaluation, Objective
-from core.planner import MAX_OFFERED, finish, plan_cma, scan_starts, search_scale
+from core.planner import MAX_OFFERED, finish, first_accepted, plan_cma, scan_starts, search_scale
 from core.scene import build_body, build_container_state
 
 
@@ -192,10 +192,32 @@ def test_a_pose_the_station_refuses_gives_way_to_the_searchs_next_best_distinct_
     pts = transform_points(res.T_ws_obj, obj.cloud)
     assert pts[:, 2].min() == pytest.approx(0.0, abs=1e-3)  # re-grounded: on the floor
     assert pts[:, 0].min() < 0.03 and pts[:, 1].min() < 0.03  # still near the origin corner
-    # the poses offered are distinct: each 1 cm or 0.25 rad (of rotation vector) from the others
+    # the poses offered are distinct: each 1 cm or 0.25 rad of rotation from the others
     for i, a in enumerate(offered):
         for b in offered[:i]:
-            assert np.abs(a[:2, 3] - b[:2, 3]).max() > 0.01 or _turn(a, b) > 0.1
+            assert np.abs(a[:2, 3] - b[:2, 3]).max() > 0.01 or _turn(a, b) > 0.25
+
+
+def test_a_fallback_a_whole_turn_from_the_choice_is_the_same_pose_and_not_offered_again(printed, config):
+    obj = printed["duck_1"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    objective = Objective(build_body(obj, config), state, config)
+    chosen = plan_cma(objective, obj.id, config, seed=0)
+    r = chosen.x[2:].astype(np.float64)
+    same = chosen.x.astype(np.float64).copy()
+    same[2:] = r * (1.0 - 2.0 * np.pi / np.linalg.norm(r))  # the same rotation, its vector a turn away
+    assert np.linalg.norm(same[2:] - r) > 6.0
+    moved = chosen.x.astype(np.float64).copy()
+    moved[:2] += 0.03
+    offered = []
+
+    def refuse_the_first(T):
+        offered.append(T.copy())
+        return len(offered) > 1
+
+    res = first_accepted(objective, chosen, [(same, None), (moved, None)], refuse_the_first)
+    assert res.reachable and res.rejected == 1 and len(offered) == 2
+    assert res.x[:2] == pytest.approx(moved[:2], abs=1e-6)  # `same` was passed over
 
 
 def test_a_plan_the_station_refuses_everywhere_is_marked_unreachable(printed, config):

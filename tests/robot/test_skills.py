@@ -15,6 +15,7 @@ from robot.episode import PhysicsEpisode
 from robot.sim.drivers import PandaKinematics, SimArm
 from robot.skills import (
     FLIP,
+    PlacementCheck,
     at_height,
     baseline,
     choose_flip,
@@ -355,20 +356,29 @@ def _body(episode: PhysicsEpisode, obj):
     return BodyCache(episode.config).get(obj, with_gripper=False)
 
 
+def _grasp_scene() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A tcp pointing down, 2 cm above the object origin; the object staged at y 0.35 m, the goal at y 0."""
+    G = np.eye(4)
+    G[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    G[2, 3] = 0.02
+    seen, goal = np.eye(4), np.eye(4)
+    seen[:3, 3] = (0.45, 0.35, -0.03)
+    goal[:3, 3] = (0.5, 0.0, 0.05)
+    return G, seen, goal
+
+
+def _wrist_clear(T: np.ndarray) -> bool:
+    # with its fingers along base +x the wrist runs out high over the staging area only
+    return not (T[1, 3] > 0.3 and T[2, 3] > 0.15 and T[0, 0] > 0)
+
+
 class TestGraspChoice:
     def test_the_twin_is_chosen_where_the_grasp_is_unreachable_above_the_pick(self, sim_config):
-        # a tcp pointing down, 2 cm above the object origin; the object staged at y 0.35 m, the goal at y 0
-        G = np.eye(4)
-        G[:3, :3] = np.diag([1.0, -1.0, -1.0])
-        G[2, 3] = 0.02
-        seen, goal = np.eye(4), np.eye(4)
-        seen[:3, 3] = (0.45, 0.35, -0.03)
-        goal[:3, 3] = (0.5, 0.0, 0.05)
+        G, seen, goal = _grasp_scene()
         station = SimpleNamespace(config=sim_config, transport_z=0.2)
 
         def reachable(T: np.ndarray) -> bool:
-            # with its fingers along base +x the wrist runs out high over the staging area only
-            return not (T[1, 3] > 0.3 and T[2, 3] > 0.15 and T[0, 0] > 0)
+            return _wrist_clear(T)
 
         ex = sim_config.execution
         old = [seen, goal, seen.copy(), goal.copy()]  # pick, goal, lifted, above the goal
@@ -382,3 +392,28 @@ class TestGraspChoice:
         assert not reachable(high) and reachable(high @ FLIP)
         # where both twins reach everywhere, the choice is choose_flip's over the same poses
         assert np.allclose(choose_grasp(station, G, seen, goal, lambda T: True), choose_flip(G, old, ex.neutral_yaw))
+
+    def test_the_pick_takes_the_twin_the_reach_check_took_without_asking_the_arm_again(self, sim_config):
+        G, seen, goal = _grasp_scene()
+        asked: list[str] = []
+
+        def reachable(T: np.ndarray) -> bool:  # as above: only the twin G @ FLIP stands above the pick
+            asked.append("pose")
+            return _wrist_clear(T)
+
+        def reaches(poses) -> bool:
+            asked.append("line")
+            return True
+
+        arm = SimpleNamespace(reachable=reachable, reaches=reaches)
+        station = SimpleNamespace(config=sim_config, transport_z=0.2, arm=arm, ws_to_base=lambda T: T)
+        cloud = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.08]])
+        check = PlacementCheck(station, G, seen, cloud)
+        assert check.hang == pytest.approx(0.06)  # the cloud's far point from the tcp
+        assert check(goal) and "line" in asked
+        asked.clear()
+        assert np.allclose(check.grasp(goal), G @ FLIP) and asked == []  # the pick asks nothing more
+        other = goal.copy()
+        other[0, 3] += 0.05
+        assert np.allclose(check.grasp(other), choose_grasp(station, G, seen, other, reachable, check.hang))
+        assert "line" in asked  # a pose the check never took is chosen afresh
