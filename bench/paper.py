@@ -80,6 +80,27 @@ def timing_line(report: RunReport, quick: bool) -> str:
     return f"bar {what} in <= {limit / 60:.0f} min: {verdict} ({report.wall_seconds:.0f} s for {report.ran} trials)"
 
 
+def made_by(invocations: list[dict[str, Any]]) -> list[str]:
+    """Where the stored trials came from: the one invocation that ran them all, or, for a run
+    resumed or extended (`--trials 10` over a finished 5), every invocation that ran some."""
+    ran = [i for i in invocations if i["ran"]]
+    if not ran:
+        return []
+
+    def took(i: dict[str, Any]) -> str:
+        on = i["ray"] or f"{i['workers']} worker(s)"
+        return f"{i['ran']} trials in {i['wall_seconds']:.0f} s wall ({i['wall_seconds'] / 60:.1f} min) on {on}"
+
+    if len(ran) == 1 and not ran[0]["skipped"] and not ran[0]["failed"]:
+        return [f"Made by `{ran[0]['command']}`: {took(ran[0])}."]
+    lines = [f"Made by {len(ran)} invocations, oldest first, each running the trials not yet stored:", ""]
+    for i in ran:
+        stored = f", {i['skipped']} already stored" if i["skipped"] else ""
+        crashed = f", {len(i['failed'])} crashed" if i["failed"] else ""
+        lines.append(f"- `{i['command']}`: {took(i)}{stored}{crashed}")
+    return lines
+
+
 def build_report(out: str | Path, config: DensepackConfig, *, log: Callable[[str], object] = print) -> dict[str, Any]:
     """REPORT.md, report.json and the two PNGs under `out`, from its JSON lines only."""
     out = Path(out)
@@ -96,14 +117,7 @@ def build_report(out: str | Path, config: DensepackConfig, *, log: Callable[[str
     }
     bars_png = config_bars({k: v for k, v in stats.items() if k != "Overall"}, out / "config_bars.png")
     grid_png = packings_grid(records, catalogs, config, out / "packings.png")
-    runs = [i for i in store.invocations() if i["ran"] and not i["skipped"] and not i["failed"]]
-    latest = runs[-1] if runs else None
-    header = ["# The paper's experiments in simulation", ""]
-    if latest:
-        header.append(
-            f"Made by `{latest['command']}`: {latest['ran']} trials in {latest['wall_seconds']:.0f} s wall "
-            f"({latest['wall_seconds'] / 60:.1f} min) on {latest['ray'] or str(latest['workers']) + ' worker(s)'}."
-        )
+    header = ["# The paper's experiments in simulation", "", *made_by(store.invocations())]
     header += [
         "",
         f"{len(records)} trials; ours first, the paper's real-robot number in brackets; mean ± sample std over "

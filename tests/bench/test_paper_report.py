@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from bench.paper import made_by
 from bench.paper_report import all_stats, bar_checks, config_stats, markdown_tables
 
 
@@ -134,3 +135,29 @@ def test_a_part_that_ended_outside_after_a_clean_placement_is_counted_beside_the
     assert s.ended_outside_later == 1
     cell = "post-release disturbance 1, ended outside after a clean placement 1"
     assert markdown_tables(all_stats([r])).count(cell) == 1
+
+
+def test_a_report_names_every_invocation_that_ran_its_trials():
+    def inv(command, ran, skipped, wall, failed=()):
+        return {
+            "command": command,
+            "ran": ran,
+            "skipped": skipped,
+            "wall_seconds": wall,
+            "workers": 2,
+            "ray": None,
+            "failed": list(failed),
+        }
+
+    full = inv("densepack bench paper --trials 5", 45, 0, 1578.0)
+    assert made_by([full]) == [
+        "Made by `densepack bench paper --trials 5`: 45 trials in 1578 s wall (26.3 min) on 2 worker(s)."
+    ]
+    nothing = inv("densepack bench paper --trials 5", 0, 45, 1.0)  # a rerun with all stored
+    assert made_by([full, nothing]) == made_by([full])
+    more = inv("densepack bench paper --trials 10", 45, 45, 1500.0, failed=["k1"])
+    lines = made_by([full, nothing, more])
+    assert lines[0] == "Made by 2 invocations, oldest first, each running the trials not yet stored:"
+    assert lines[2].startswith("- `densepack bench paper --trials 5`: 45 trials in 1578 s")
+    assert lines[3].endswith("on 2 worker(s), 45 already stored, 1 crashed")
+    assert made_by([nothing]) == []
