@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import threading
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -69,6 +70,23 @@ def _strided(n: int) -> list[tuple[int, int]]:
     with the ticks since the one before."""
     ends = [min(i, n - 1) + 1 for i in range(IK_STRIDE - 1, n + IK_STRIDE - 1, IK_STRIDE)]
     return [(end - 1, end - start) for start, end in itertools.pairwise([0, *ends])]
+
+
+@dataclass(frozen=True)
+class _CheckedLine:
+    """A straight line move_to checked for the motions after it (`then`): its IK points. A line
+    run later to the same goal that fails on its own steps (they differ with its speed, and near
+    a joint limit the arm's null space drifts differently) follows these postures instead."""
+
+    goal: np.ndarray  # (4, 4)
+    points: np.ndarray  # (N, 3) tcp positions
+    solutions: np.ndarray  # (N, 7)
+
+    def serves(self, T_goal: np.ndarray) -> bool:
+        return bool(np.abs(self.goal - T_goal).max() < 1e-6)  # the same pose, as the skills compute it
+
+    def posture_near(self, position: np.ndarray) -> np.ndarray:
+        return self.solutions[int(np.argmin(np.linalg.norm(self.points - position, axis=1)))]
 
 
 class PandaKinematics:
@@ -225,6 +243,7 @@ class SimArm(Device):
         self._q_cmd = world.arm_q()
         self._stopped = threading.Event()  # set by stop() from any thread; the motion loop obeys
         self._free_pose: np.ndarray | None = None  # where the last free-space move arrived
+        self._checked: list[_CheckedLine] = []  # the lines the last move_to checked (`then`)
 
     def connect(self) -> None:
         self.kin = PandaKinematics(self.world)
@@ -280,14 +299,33 @@ class SimArm(Device):
     def _line_path(self, line: list[np.ndarray], q: np.ndarray, T_goal: np.ndarray) -> list[np.ndarray]:
         """Joint targets, one per tick, along `line` from configuration q, IK'd every IK_STRIDE
         ticks, slower than planned where a joint would exceed LINE_JOINT_SPEED of its limit;
-        UnreachablePoseError where the line leaves the joint limits or would need a jump."""
+        UnreachablePoseError where the line leaves the joint limits or would need a jump. A line
+        the last move_to checked, failing on its own steps, is solved again near the checked
+        postures."""
+        try:
+            solutions, ticks = self._line_solutions(line, q, T_goal)
+        except UnreachablePoseError:
+            checked = next((c for c in self._checked if c.serves(T_goal)), None)
+            if checked is None:
+                raise
+            solutions, ticks = self._line_solutions(line, q, T_goal, checked)
+        return self._timed(q, solutions, np.asarray(ticks))
+
+    def _line_solutions(
+        self, line: list[np.ndarray], q: np.ndarray, T_goal: np.ndarray, near: _CheckedLine | None = None
+    ) -> tuple[list[np.ndarray], list[int]]:
+        """IK points along `line` from q, each seeded by the one before (or by the checked
+        posture `near` it), and the ticks between them."""
         assert self.kin is not None
-        q0 = q
         solutions: list[np.ndarray] = []
         ticks: list[int] = []  # the line's ticks from the previous IK point to this one
         for i, n in _strided(len(line)):
             T = line[i]
-            sol = self.kin.ik(T, q, bounded=True)
+            if near is None:
+                sol = self.kin.ik(T, q, bounded=True)
+            else:  # the checked posture's branch, where it continues from this line's last point
+                sol = self.kin.ik(T, near.posture_near(T[:3, 3]), bounded=True)
+                sol = sol if sol is not None and np.abs(sol - q).max() < MAX_JOINT_STEP else None
             if sol is None:  # other seeds, but only a solution that keeps the motion continuous
                 sol = self.kin.ik_anywhere(T, q)
                 sol = sol if sol is not None and np.abs(sol - q).max() < MAX_JOINT_STEP else None
@@ -299,7 +337,7 @@ class SimArm(Device):
             solutions.append(sol)
             ticks.append(n)
             q = sol
-        return self._timed(q0, solutions, np.asarray(ticks))
+        return solutions, ticks
 
     def _timed(self, q: np.ndarray, solutions: list[np.ndarray], ticks: np.ndarray) -> list[np.ndarray]:
         """Joint targets, one per tick, through `solutions` from q: the planned `ticks` between
@@ -369,14 +407,18 @@ class SimArm(Device):
         # and where the line has no IK (the wrist turning far), through the home configuration
         low = min(world.tcp_pose()[2, 3], T_base_tcp[2, 3]) - MAX_JOINT_MOVE_DIP
         path: list[np.ndarray] | None = None
-        if (
-            then
-            and not self._continues(goal, T_base_tcp, then)
-            and not self._continues(goal, T_base_tcp, then, fine=True)
-        ):
-            # e.g. near the base the elbow folds to its limit part-way down a descent that another
-            # posture makes: take that posture up here, in free space, rather than fail down there
-            path = self._serving_path(T_base_tcp, then, speed, low)
+        checked: list[_CheckedLine] | None = None
+        if then:
+            checked = self._checked_lines(goal, T_base_tcp, then) or self._checked_lines(
+                goal, T_base_tcp, then, fine=True
+            )
+            if checked is None:
+                # e.g. near the base the elbow folds to its limit part-way down a descent that another
+                # posture makes: take that posture up here, in free space, rather than fail down there
+                served = self._serving_path(T_base_tcp, then, speed, low)
+                if served is not None:
+                    path, checked = served
+        self._checked = checked or []
         result: MotionResult | None = None
         if path is None:
             path = self._joint_path(goal, speed)
@@ -396,38 +438,54 @@ class SimArm(Device):
     def _continues(self, q: np.ndarray, T_base_tcp: np.ndarray, then: Sequence[np.ndarray], fine: bool = False) -> bool:
         """Whether the straight lines from T_base_tcp through `then` stay within the joint limits
         from posture q (at T_base_tcp), tracked as move_linear tracks them."""
+        return self._checked_lines(q, T_base_tcp, then, fine) is not None
+
+    def _checked_lines(
+        self, q: np.ndarray, T_base_tcp: np.ndarray, then: Sequence[np.ndarray], fine: bool = False
+    ) -> list[_CheckedLine] | None:
+        """The lines from T_base_tcp through `then` from posture q, with their IK points; None
+        where one leaves the joint limits."""
         poses = [T_base_tcp, *then]
         speed = FINE_CHECK_SPEED if fine else CHECK_SPEED
+        out = []
         for a, b in itertools.pairwise(poses):
+            line = self._line(a, b, speed)
             try:
-                q = self._line_path(self._line(a, b, speed), q, b)[-1]
+                solutions, _ = self._line_solutions(line, q, b)
             except UnreachablePoseError:
-                return False
-        return True
+                return None
+            points = np.array([line[i][:3, 3] for i, _ in _strided(len(line))])
+            out.append(_CheckedLine(b, points, np.array(solutions)))
+            q = solutions[-1]
+        return out
 
     def _serving_path(
         self, T_base_tcp: np.ndarray, then: Sequence[np.ndarray], speed: float, low: float
-    ) -> list[np.ndarray] | None:
-        """Joint targets to a posture at T_base_tcp from which the lines through `then` continue:
-        found by walking the lines back from each IK solution at their end, reached by a joint
-        move lifted where it would dip below `low`; None where no posture serves."""
-        for q in self._serving_postures(T_base_tcp, then):
+    ) -> tuple[list[np.ndarray], list[_CheckedLine]] | None:
+        """Joint targets to a posture at T_base_tcp from which the lines through `then` continue
+        (and those lines): found by walking the lines back from each IK solution at their end,
+        reached by a joint move lifted where it would dip below `low`; None where no posture serves."""
+        for q, checked in self._serving_postures(T_base_tcp, then):
             path = self._joint_path(q, speed)
             if not self._dips(path, low):
-                return path
+                return path, checked
             lifted = self._lifted(path, low)
             if lifted is not None:
-                return lifted
+                return lifted, checked
         return None
 
-    def _serving_postures(self, T_base_tcp: np.ndarray, then: Sequence[np.ndarray]) -> Iterator[np.ndarray]:
-        """Postures at T_base_tcp from which the lines through `then` stay within the joint limits,
-        found by walking the lines back from each IK solution at their end."""
+    def _serving_postures(
+        self, T_base_tcp: np.ndarray, then: Sequence[np.ndarray]
+    ) -> Iterator[tuple[np.ndarray, list[_CheckedLine]]]:
+        """Postures at T_base_tcp from which the lines through `then` stay within the joint limits
+        (with the lines checked from each), found by walking the lines back from each IK solution
+        at their end."""
         poses = [T_base_tcp, *then]
         whole = [T for a, b in itertools.pairwise(poses) for T in self._line(a, b, CHECK_SPEED)]
         for q in self._walked_back(whole, poses[-1], T_base_tcp):
-            if self._continues(q, T_base_tcp, then, fine=True):
-                yield q
+            checked = self._checked_lines(q, T_base_tcp, then, fine=True)
+            if checked is not None:
+                yield q, checked
 
     def _lifted(self, path: list[np.ndarray], low: float) -> list[np.ndarray] | None:
         """`path` with each configuration whose hand would dip below `low` moved to the nearest

@@ -130,3 +130,43 @@ def test_reaches_tells_before_anything_moves_whether_the_lines_will_run(arm):
     arm.move_linear(start, 0.05)
     with pytest.raises(UnreachablePoseError):
         arm.move_linear(out, 0.05)
+
+
+# Recorded in a paper-bench trial (A2 no push, seed 8): vase_2 carried to above its goal, the arm
+# arriving from where the carry left it, in a posture whose wrist stands 0.01 rad inside its limit.
+# move_to checked the straight lines down at 4 mm steps (no IK) and at 0.3 mm (IK all the way);
+# the approach at 0.05 m/s, its IK points 0.8 mm apart, drifted along the null space into the
+# limit part-way down, and the placement failed as `unreachable pose` after the plan-time reach
+# check had passed it.
+Q_CARRIED = [
+    0.43719570982053796,
+    0.1352251300446814,
+    0.32291664826491856,
+    -1.929457218236632,
+    -0.049687943223908314,
+    2.056335077310491,
+    0.003642355895144037,
+]
+T_ABOVE = [
+    [-0.3982499395707108, -0.9172767223881321, 4.65180492028594e-05, 0.4542158787932745],
+    [-0.9172767223881321, 0.39824993957071075, -2.8922913770657033e-05, 0.11316326593590928],
+    [8.004503588946598e-06, -5.418848628177286e-05, -1.0, 0.2697997855717055],
+    [0.0, 0.0, 0.0, 1.0],
+]
+Z_STANDOFF, Z_DESCENT_END = 0.08704902856461949, 0.0320490285646195
+
+
+def test_the_lines_move_to_checked_run_at_their_own_speeds(arm):
+    _stand_at(arm, Q_CARRIED)
+    above = np.asarray(T_ABOVE)
+    standoff, end = above.copy(), above.copy()
+    standoff[2, 3], end[2, 3] = Z_STANDOFF, Z_DESCENT_END
+    assert arm.reaches([above, standoff, end])
+    assert arm.move_to(above, 0.5, then=[standoff, end]).reached
+    q = arm._q_cmd.copy()
+    line = arm._line(arm.tcp_pose(), standoff, 0.05)
+    with pytest.raises(UnreachablePoseError, match="no IK solution"):  # on its own steps
+        arm._line_solutions(line, q, standoff)
+    assert arm.move_linear(standoff, 0.05).reached  # near the postures move_to checked
+    assert arm.move_linear(end, 0.02).reached
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - end[:3, 3]) < 2e-3
