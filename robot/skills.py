@@ -170,9 +170,12 @@ def why_unreachable(
     choose_grasp takes, that the arm cannot make."""
     arm = station.arm
     G = choose_grasp(station, T_obj_tcp, T_base_seen, T_base_goal, arm.reachable, hang)
-    lifted = shifted(T_base_seen @ G, dz=station.config.execution.lift_height)
+    for where, T in _object_poses(station, T_obj_tcp, T_base_seen, T_base_goal).items():
+        if not arm.reachable(T @ G):  # the poses choose_grasp weighs, then the lines' own
+            at = np.round((T @ G)[:3, 3], 3).tolist()
+            return f"the tcp pose {where} ({at}) has no IK solution within the joint limits"
     approach, descent = placement_lines(station, T_base_seen @ G, T_base_goal @ G, hang)
-    for name, line in (("pick", (*approach, lifted)), ("descent", descent)):
+    for name, line in (("pick", approach), ("descent", descent)):
         for T in line:
             if not arm.reachable(T):
                 at = np.round(T[:3, 3], 3).tolist()
@@ -193,12 +196,7 @@ def _grasp(
     hang: float | None,
 ) -> tuple[np.ndarray, bool]:
     ex = station.config.execution
-    lifted, above_pick, above_goal = (T.copy() for T in (T_base_seen, T_base_seen, T_base_goal))
-    lifted[2, 3] += ex.lift_height
-    # both twins put the tcp at the same point (the flip turns about the tcp axis)
-    above_pick[2, 3] += max(station.transport_z - (T_base_seen @ T_obj_tcp)[2, 3], 0.0)
-    above_goal[2, 3] = station.transport_z + ex.approach_offset
-    poses = [T_base_seen, T_base_goal, lifted, above_goal, above_pick]
+    poses = list(_object_poses(station, T_obj_tcp, T_base_seen, T_base_goal).values())
 
     def lines(G: np.ndarray) -> bool:
         assert hang is not None
@@ -206,6 +204,25 @@ def _grasp(
         return all(station.arm.reaches(line) for line in stretches)
 
     return _flip(T_obj_tcp, poses, ex.neutral_yaw, reachable, None if hang is None else lines)
+
+
+def _object_poses(
+    station: Station, T_obj_tcp: np.ndarray, T_base_seen: np.ndarray, T_base_goal: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The object poses (base) a placement passes through that choose_grasp weighs, by name."""
+    ex = station.config.execution
+    lifted, above_pick, above_goal = (T.copy() for T in (T_base_seen, T_base_seen, T_base_goal))
+    lifted[2, 3] += ex.lift_height
+    # both twins put the tcp at the same point (the flip turns about the tcp axis)
+    above_pick[2, 3] += max(station.transport_z - (T_base_seen @ T_obj_tcp)[2, 3], 0.0)
+    above_goal[2, 3] = station.transport_z + ex.approach_offset
+    return {
+        "at the pick": T_base_seen,
+        "at the goal": T_base_goal,
+        "lifted": lifted,
+        "above the goal": above_goal,
+        "above the pick": above_pick,
+    }
 
 
 def approach_line(station: Station, T_base_tcp: np.ndarray) -> tuple[np.ndarray, ...]:

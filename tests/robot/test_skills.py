@@ -417,3 +417,18 @@ class TestGraspChoice:
         other[0, 3] += 0.05
         assert np.allclose(check.grasp(other), choose_grasp(station, G, seen, other, reachable, check.hang))
         assert "line" in asked  # a pose the check never took is chosen afresh
+
+    def test_a_refusal_names_the_pose_the_grasp_choice_weighed(self, sim_config):
+        G, seen, goal = _grasp_scene()
+        # the tcp (2 cm over the object origin) where choose_grasp weighs the carry's arrival above the goal
+        above_goal_z = 0.2 + sim_config.execution.approach_offset + 0.02
+
+        def reachable(T: np.ndarray) -> bool:  # no posture at that height over the goal, either twin
+            return not (abs(T[2, 3] - above_goal_z) < 1e-9 and abs(T[1, 3]) < 0.05)
+
+        arm = SimpleNamespace(reachable=reachable, reaches=lambda poses: True)
+        station = SimpleNamespace(config=sim_config, transport_z=0.2, arm=arm, ws_to_base=lambda T: T)
+        # a 10 cm hang: the carry arrives above the goal higher than that, at 0.3 m
+        check = PlacementCheck(station, G, seen, np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.12]]))
+        assert not check(goal)
+        assert check.why(goal).startswith("the tcp pose above the goal (")  # not "the other twin is reachable"
