@@ -28,7 +28,7 @@ Progress = Callable[[int, float, float], None]
 Accept = Callable[[np.ndarray], bool]
 
 #: most feasible candidates offered to `Accept` before a plan is given up as unreachable, and how
-#: far apart two must lie to both be offered (metres in x or y, or radians of rotation vector):
+#: far apart two must lie to both be offered (metres in x or y, or radians of rotation between them):
 #: the samples around a refused pose are refused for the same reason (a wrist at its limit)
 MAX_OFFERED = 12
 _OFFER_SEPARATION_XY = 0.01

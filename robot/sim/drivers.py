@@ -409,9 +409,7 @@ class SimArm(Device):
         path: list[np.ndarray] | None = None
         checked: list[_CheckedLine] | None = None
         if then:
-            checked = self._checked_lines(goal, T_base_tcp, then) or self._checked_lines(
-                goal, T_base_tcp, then, fine=True
-            )
+            checked = self._lines_from(goal, T_base_tcp, then)
             if checked is None:
                 # e.g. near the base the elbow folds to its limit part-way down a descent that another
                 # posture makes: take that posture up here, in free space, rather than fail down there
@@ -435,10 +433,13 @@ class SimArm(Device):
         self._free_pose = T_base_tcp if result.reached else None
         return result
 
-    def _continues(self, q: np.ndarray, T_base_tcp: np.ndarray, then: Sequence[np.ndarray], fine: bool = False) -> bool:
-        """Whether the straight lines from T_base_tcp through `then` stay within the joint limits
-        from posture q (at T_base_tcp), tracked as move_linear tracks them."""
-        return self._checked_lines(q, T_base_tcp, then, fine) is not None
+    def _lines_from(
+        self, q: np.ndarray, T_base_tcp: np.ndarray, then: Sequence[np.ndarray]
+    ) -> list[_CheckedLine] | None:
+        """The straight lines from T_base_tcp through `then` from posture q, tracked as move_linear
+        tracks them, checked at CHECK_SPEED and, where they fail there, at FINE_CHECK_SPEED; None
+        where they leave the joint limits."""
+        return self._checked_lines(q, T_base_tcp, then) or self._checked_lines(q, T_base_tcp, then, fine=True)
 
     def _checked_lines(
         self, q: np.ndarray, T_base_tcp: np.ndarray, then: Sequence[np.ndarray], fine: bool = False
@@ -591,7 +592,7 @@ class SimArm(Device):
         q = self.kin.ik_anywhere(first, self._q_cmd)
         if q is None:
             return False
-        if not then or self._continues(q, first, then) or self._continues(q, first, then, fine=True):
+        if not then or self._lines_from(q, first, then) is not None:
             return True
         return next(self._serving_postures(first, then), None) is not None
 
