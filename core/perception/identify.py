@@ -3,8 +3,9 @@ several initial yaws, scored by a visibility-aware Chamfer distance.
 
 The observed cluster sees only the object's camera-facing surface, so the match registers the
 cluster onto the full model (every observed point has a true partner) and scores it both ways:
-cluster -> model, and the model points the cameras could see (facing one, above the table) ->
-cluster. Objects whose meshes are identical are one model (geometry cannot tell them apart).
+cluster -> model, and the model points the cameras could see (facing one by more than SEEN_COS,
+above the table) -> cluster. Objects whose meshes are identical are one model (geometry cannot
+tell them apart).
 """
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ from core.perception.errors import UnrecognisedObject
 
 #: model points this close above the table are hidden underneath the object
 HIDDEN_BOTTOM = 0.004
+#: a surface counts as seen by a camera only where it faces it by more than this cosine (~75 deg
+#: incidence): a depth camera's pixels thin out as cos(incidence) on a grazing face (and real ones
+#: lose the returns), so the few points it gives there cannot stand for every model point on it
+SEEN_COS = 0.25
 #: Chamfer scores are compared at this many decimals (metres): 1 nm
 SCORE_DECIMALS = 9
 #: observed points kept for the coarse registration from every initial yaw
@@ -117,10 +122,12 @@ def near_a_rest(model: ModelCloud, T_base_obj: np.ndarray) -> bool:
 
 
 def visible_points(model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float) -> np.ndarray:
-    """Model points (base) that face at least one viewpoint and are not under the object."""
+    """Model points (base) that face at least one viewpoint (by more than SEEN_COS) and are not
+    under the object."""
     p = transform_points(T_base_obj, model.points)
     n = model.normals @ T_base_obj[:3, :3].T
-    facing = np.einsum("nk,cnk->cn", n, viewpoints[:, None, :] - p[None]) > 0
+    rays = viewpoints[:, None, :] - p[None]
+    facing = np.einsum("nk,cnk->cn", n, rays) > SEEN_COS * np.linalg.norm(rays, axis=2)
     return p[facing.any(axis=0) & (p[:, 2] > table_z + HIDDEN_BOTTOM)]
 
 

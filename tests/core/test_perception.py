@@ -157,7 +157,12 @@ def library():
 
 
 def _observe(model, T_base_obj, viewpoints, rng, noise=0.0007) -> np.ndarray:
-    seen = visible_points(model, T_base_obj, viewpoints, 0.0)
+    """A synthetic view: noisy samples of every model point that faces a viewpoint at any angle
+    and stands above the table (a kinder camera than identification assumes, see SEEN_COS)."""
+    p = transform_points(T_base_obj, model.points)
+    n = model.normals @ T_base_obj[:3, :3].T
+    facing = np.einsum("nk,cnk->cn", n, viewpoints[:, None, :] - p[None]) > 0
+    seen = p[facing.any(axis=0) & (p[:, 2] > 0.004)]
     return seen[rng.choice(len(seen), min(1200, len(seen)), replace=False)] + rng.normal(
         0, noise, (min(1200, len(seen)), 3)
     )
@@ -179,6 +184,20 @@ def _identify(cluster, library):
         iterations=40,
         unrecognised=0.004,
     )
+
+
+def test_a_side_seen_at_a_grazing_angle_is_not_counted_as_seen(library):
+    # the box's +x side (normal along x) seen from a camera 76 deg off that normal is left out;
+    # from 74 deg it counts, as do the top's points, seen from 14-16 deg off vertical
+    box = library[0]
+    side = np.abs(box.points[:, 0] - box.points[:, 0].max()) < 1e-6
+    top = np.abs(box.points[:, 2] - box.points[:, 2].max()) < 1e-6
+    for degrees, counted in ((76.0, False), (74.0, True)):
+        a = np.radians(degrees)
+        eye = np.array([[10 * np.cos(a), 0.0, 10 * np.sin(a)]])  # far: one direction for every point
+        seen = {tuple(p) for p in np.round(visible_points(box, np.eye(4), eye, -1.0), 9)}
+        assert all((tuple(p) in seen) == counted for p in np.round(box.points[side], 9))
+        assert all(tuple(p) in seen for p in np.round(box.points[top], 9))
 
 
 def test_identification_finds_the_shape_and_its_pose_from_a_partial_noisy_view(library):

@@ -234,3 +234,28 @@ def test_what_no_camera_sees_of_a_placed_object_is_filled_in_from_its_model_and_
         assert not any(tuple(c) in footprint for c in np.floor(percept.container_cloud[:, :2] / 0.005))
     finally:
         world.close()
+
+
+def test_a_side_the_cameras_see_edge_on_does_not_count_against_the_match(ycb, sim_config):
+    # staged at this pose (from a perception run), 67 of the 239 cm2 of the can that face a camera
+    # face none of them by less than 76 deg of incidence: a camera has few pixels there, and half
+    # of those are lost at the depth step, so they cannot match every model point on that surface.
+    # Every one counted as seen, and the best match scored 4.3 mm: unrecognised (threshold 4 mm)
+    world = SimWorld(sim_config, seed=1)
+    try:
+        perception = CameraPerception(sim_cameras(world, sim_config, seed=1), ycb, sim_config, world.T_base_ws, seed=1)
+        perception.calibrate()
+        T = np.eye(4)
+        T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+        T[:3, 3] = [0.45783, 0.37516, 0.0]
+        world.add_object("s:can", ycb["potted_meat_can"], T)
+        world.step(60)
+        target = perception.perceive().target
+        truth = world.object_pose("s:can")
+        assert target.object_id == "potted_meat_can" and target.chamfer < 0.002
+        # the centroid: the can's half turn is the same can, with its scan-like mesh origin elsewhere
+        centroid = ycb["potted_meat_can"].mesh.centroid
+        seen, true = (transform_points(T, centroid[None])[0] for T in (target.T_base_obj, truth))
+        assert np.linalg.norm(seen - true) < 0.002
+    finally:
+        world.close()
