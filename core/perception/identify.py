@@ -121,13 +121,15 @@ def near_a_rest(model: ModelCloud, T_base_obj: np.ndarray) -> bool:
     return min(_tilt_between(T_base_obj[:3, :3], R) for R in model.rests) <= RESTING_FIT_TILT
 
 
-def visible_points(model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float) -> np.ndarray:
-    """Model points (base) that face at least one viewpoint (by more than SEEN_COS) and are not
+def visible_points(
+    model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float, min_cos: float = SEEN_COS
+) -> np.ndarray:
+    """Model points (base) that face at least one viewpoint (by more than `min_cos`) and are not
     under the object."""
     p = transform_points(T_base_obj, model.points)
     n = model.normals @ T_base_obj[:3, :3].T
     rays = viewpoints[:, None, :] - p[None]
-    facing = np.einsum("nk,cnk->cn", n, rays) > SEEN_COS * np.linalg.norm(rays, axis=2)
+    facing = np.einsum("nk,cnk->cn", n, rays) > min_cos * np.linalg.norm(rays, axis=2)
     return p[facing.any(axis=0) & (p[:, 2] > table_z + HIDDEN_BOTTOM)]
 
 

@@ -159,10 +159,7 @@ def library():
 def _observe(model, T_base_obj, viewpoints, rng, noise=0.0007) -> np.ndarray:
     """A synthetic view: noisy samples of every model point that faces a viewpoint at any angle
     and stands above the table (a kinder camera than identification assumes, see SEEN_COS)."""
-    p = transform_points(T_base_obj, model.points)
-    n = model.normals @ T_base_obj[:3, :3].T
-    facing = np.einsum("nk,cnk->cn", n, viewpoints[:, None, :] - p[None]) > 0
-    seen = p[facing.any(axis=0) & (p[:, 2] > 0.004)]
+    seen = visible_points(model, T_base_obj, viewpoints, 0.0, min_cos=0.0)
     return seen[rng.choice(len(seen), min(1200, len(seen)), replace=False)] + rng.normal(
         0, noise, (min(1200, len(seen)), 3)
     )
