@@ -4,8 +4,8 @@ several initial yaws, scored by a visibility-aware Chamfer distance.
 The observed cluster sees only the object's camera-facing surface, so the match registers the
 cluster onto the full model (every observed point has a true partner) and scores it both ways:
 cluster -> model, and the model points the cameras could see (facing one by more than SEEN_COS,
-above the table) -> cluster. Objects whose meshes are identical are one model (geometry cannot
-tell them apart).
+with nothing of the model between them, above the table) -> cluster. Objects whose meshes are
+identical are one model (geometry cannot tell them apart).
 """
 
 from __future__ import annotations
@@ -28,6 +28,10 @@ HIDDEN_BOTTOM = 0.004
 #: incidence): a depth camera's pixels thin out as cos(incidence) on a grazing face (and real ones
 #: lose the returns), so the few points it gives there cannot stand for every model point on it
 SEEN_COS = 0.25
+#: a model point's ray to a camera starts this far off the surface, so it does not hit its own face
+RAY_OFFSET = 1e-4
+#: fewest model points seen at a registration for the last ICP to refine onto them alone
+MIN_SEEN_TARGET = 30
 #: Chamfer scores are compared at this many decimals (metres): 1 nm
 SCORE_DECIMALS = 9
 #: observed points kept for the coarse registration from every initial yaw
@@ -54,6 +58,8 @@ class ModelCloud:
     tree: cKDTree = field(repr=False)
     target: o3d.geometry.PointCloud = field(repr=False)  # for ICP (point-to-plane)
     coarse: ModelCloud | None = field(default=None, repr=False)  # thinned, for the coarse stage
+    #: the mesh (object frame), to tell the points the object hides from a camera behind itself
+    surface: o3d.t.geometry.RaycastingScene | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -84,17 +90,28 @@ def model_library(meshes: Sequence[tuple[str, trimesh.Trimesh]], spacing: float,
         points, faces = trimesh.sample.sample_surface(mesh, count, seed=seed)
         normals = np.asarray(mesh.face_normals)[faces]
         ids, rests = tuple(i for i, _ in members), resting_orientations(mesh)
-        model = _model(ids, points, normals, rests)
+        surface = o3d.t.geometry.RaycastingScene()
+        surface.add_triangles(
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.vertices, np.float32)),
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.faces, np.uint32)),
+        )
+        model = _model(ids, points, normals, rests, surface)
         thin = slice(None, None, COARSE_MODEL_STRIDE)
-        model.coarse = _model(ids, points[thin], normals[thin], rests)
+        model.coarse = _model(ids, points[thin], normals[thin], rests, surface)
         models.append(model)
     return models
 
 
-def _model(ids: tuple[str, ...], points: np.ndarray, normals: np.ndarray, rests: list[np.ndarray]) -> ModelCloud:
+def _model(
+    ids: tuple[str, ...],
+    points: np.ndarray,
+    normals: np.ndarray,
+    rests: list[np.ndarray],
+    surface: o3d.t.geometry.RaycastingScene | None = None,
+) -> ModelCloud:
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     target.normals = o3d.utility.Vector3dVector(normals)
-    return ModelCloud(ids, points, normals, rests, cKDTree(points), target)
+    return ModelCloud(ids, points, normals, rests, cKDTree(points), target, surface=surface)
 
 
 def resting_orientations(mesh: trimesh.Trimesh) -> list[np.ndarray]:
@@ -121,16 +138,29 @@ def near_a_rest(model: ModelCloud, T_base_obj: np.ndarray) -> bool:
     return min(_tilt_between(T_base_obj[:3, :3], R) for R in model.rests) <= RESTING_FIT_TILT
 
 
+def seen_mask(
+    model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float, min_cos: float = SEEN_COS
+) -> np.ndarray:
+    """(N,) which model points at `T_base_obj` face at least one viewpoint (by more than
+    `min_cos`) with nothing of the model itself between them (when the model has its `surface`),
+    and are not under the object. The ray test works in the object frame."""
+    eyes = transform_points(np.linalg.inv(T_base_obj), viewpoints)
+    rays = eyes[:, None, :] - model.points[None]  # (C, N, 3)
+    seen = np.einsum("nk,cnk->cn", model.normals, rays) > min_cos * np.linalg.norm(rays, axis=2)
+    if model.surface is not None and seen.any():
+        origins = np.broadcast_to(model.points + RAY_OFFSET * model.normals, rays.shape)[seen]
+        rays_o3d = o3d.core.Tensor.from_numpy(np.hstack([origins, rays[seen]]).astype(np.float32))
+        hits = model.surface.cast_rays(rays_o3d, nthreads=1)  # perception keeps to its configured threads
+        seen[seen] = hits["t_hit"].numpy() >= 1.0  # the first hit lies beyond the camera (inf: none)
+    p = transform_points(T_base_obj, model.points)
+    return seen.any(axis=0) & (p[:, 2] > table_z + HIDDEN_BOTTOM)
+
+
 def visible_points(
     model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float, min_cos: float = SEEN_COS
 ) -> np.ndarray:
-    """Model points (base) that face at least one viewpoint (by more than `min_cos`) and are not
-    under the object."""
-    p = transform_points(T_base_obj, model.points)
-    n = model.normals @ T_base_obj[:3, :3].T
-    rays = viewpoints[:, None, :] - p[None]
-    facing = np.einsum("nk,cnk->cn", n, rays) > min_cos * np.linalg.norm(rays, axis=2)
-    return p[facing.any(axis=0) & (p[:, 2] > table_z + HIDDEN_BOTTOM)]
+    """The model points (base) `seen_mask` keeps."""
+    return transform_points(T_base_obj, model.points[seen_mask(model, T_base_obj, viewpoints, table_z, min_cos)])
 
 
 def yaw_pose(a: float) -> np.ndarray:
@@ -140,15 +170,38 @@ def yaw_pose(a: float) -> np.ndarray:
     return R
 
 
-def _icp(source: o3d.geometry.PointCloud, model: ModelCloud, T_obj_base: np.ndarray, distance: float, iters: int):
+def _icp(
+    source: o3d.geometry.PointCloud,
+    target: o3d.geometry.PointCloud,
+    T_obj_base: np.ndarray,
+    distance: float,
+    iters: int,
+):
     return o3d.pipelines.registration.registration_icp(
         source,
-        model.target,
+        target,
         distance,
         T_obj_base,
         o3d.pipelines.registration.TransformationEstimationPointToPlane(),
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iters),
     ).transformation
+
+
+def _seen_target(
+    model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float
+) -> o3d.geometry.PointCloud | None:
+    """The ICP target of the model points the cameras could see at `T_base_obj`, at any angle
+    (None when fewer than MIN_SEEN_TARGET: a registration far off, nothing to refine on).
+
+    Point-to-plane ICP ignores which way a surface faces, so on a thin wall it can lay the observed
+    outside onto the model's inside: a mug settles one 4 mm wall off, toward the cameras, and stays
+    there. The wall's inside faces away from the cameras, so without it there is no such twin."""
+    seen = seen_mask(model, T_base_obj, viewpoints, table_z, min_cos=0.0)
+    if seen.sum() < MIN_SEEN_TARGET:
+        return None
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model.points[seen]))
+    target.normals = o3d.utility.Vector3dVector(model.normals[seen])
+    return target
 
 
 def match_model(
@@ -165,8 +218,10 @@ def match_model(
 
     Each start stands the model upright on the table at the cluster's xy centre, turned by one
     yaw; a coarse ICP runs from every start and the best two are refined at a tighter distance.
-    Registrations near one of the model's rests rank before those that are not (`near_a_rest`),
-    whatever their Chamfer; the best of the others is returned only when no registration is."""
+    The refined pose is registered once more onto the model points the cameras could see there
+    (`_seen_target`). Registrations near one of the model's rests rank before those that are not
+    (`near_a_rest`), whatever their Chamfer; the best of the others is returned only when no
+    registration is."""
     # the coarse stage works on a thinned cluster: a few hundred points settle the yaw
     sparse = cluster[:: max(len(cluster) // COARSE_POINTS, 1)]
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cluster))
@@ -191,13 +246,16 @@ def match_model(
             T[:3, :3] = T[:3, :3] @ R_rest
             T[:2, 3] = centre - (T[:3, :3] @ np.r_[model_centre, 0.0])[:2]
             T[2, 3] = table_z - float((model.points @ T[:3, :3].T)[:, 2].min())
-            T_obj_base = _icp(sparse_source, rough, np.linalg.inv(T), max_distance, max(iterations // 3, 5))
+            T_obj_base = _icp(sparse_source, rough.target, np.linalg.inv(T), max_distance, max(iterations // 3, 5))
             T_base_obj = np.linalg.inv(T_obj_base)
             coarse.append((not near_a_rest(model, T_base_obj), score(rough, T_base_obj, sparse), T_base_obj))
     coarse.sort(key=lambda c: c[:2])  # stable: ties keep the order of the starts
     best = (True, np.inf, np.eye(4))
     for _, _, T_base_obj in coarse[:2]:
-        T_fine = np.linalg.inv(_icp(source, model, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
+        T_fine = np.linalg.inv(_icp(source, model.target, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
+        seen = _seen_target(model, T_fine, viewpoints, table_z)
+        if seen is not None:
+            T_fine = np.linalg.inv(_icp(source, seen, np.linalg.inv(T_fine), max_distance / 3, iterations))
         fine = (not near_a_rest(model, T_fine), score(model, T_fine, cluster), T_fine)
         if fine[:2] < best[:2]:
             best = fine
@@ -217,7 +275,7 @@ def refine_pose(
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(observed))
     T_obj_base = np.linalg.inv(T_base_guess)
     for distance in (max_distance, max_distance / 3):
-        T_obj_base = _icp(source, model, T_obj_base, distance, iterations)
+        T_obj_base = _icp(source, model.target, T_obj_base, distance, iterations)
     residual = model.tree.query(transform_points(T_obj_base, observed))[0]
     return np.linalg.inv(T_obj_base), float(np.median(residual))
 

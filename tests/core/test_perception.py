@@ -197,6 +197,21 @@ def test_a_side_seen_at_a_grazing_angle_is_not_counted_as_seen(library):
         assert all(tuple(p) in seen for p in np.round(box.points[top], 9))
 
 
+def test_a_point_the_object_hides_behind_itself_is_not_seen():
+    # a cube on a cube-shaped pedestal seen straight from the side: the pedestal's front face is
+    # seen; the cube's top, which faces the camera too, is hidden behind the upper cube's side
+    # only where the upper cube stands in front of it
+    step = _box((0.04, 0.04, 0.02)).union(_box((0.02, 0.04, 0.02)).apply_translation([0.01, 0, 0.02]))
+    model = model_library([("step", step)], 0.002)[0]
+    eye = np.array([[1.0, 0.0, 0.0305]])  # level with the middle of the upper block, on +x
+    seen = {tuple(p) for p in np.round(visible_points(model, np.eye(4), eye, -1.0, min_cos=0.0), 9)}
+    tread = np.abs(model.points[:, 2] - 0.02) < 1e-6  # the lower block's top, x in [-0.02, 0.0]
+    assert tread.sum() > 20
+    assert not any(tuple(p) in seen for p in np.round(model.points[tread], 9))  # behind the riser
+    riser = np.abs(model.points[:, 0] - 0.02) < 1e-6  # the +x faces of both blocks
+    assert all(tuple(p) in seen for p in np.round(model.points[riser], 9))
+
+
 def test_identification_finds_the_shape_and_its_pose_from_a_partial_noisy_view(library):
     rng = np.random.default_rng(4)
     assert [m.ids for m in library] == [("box", "twin"), ("cylinder",), ("flat",)]

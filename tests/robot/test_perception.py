@@ -259,3 +259,30 @@ def test_a_side_the_cameras_see_edge_on_does_not_count_against_the_match(ycb, si
         assert np.linalg.norm(seen - true) < 0.002
     finally:
         world.close()
+
+
+@pytest.mark.parametrize("yaw", [0.0, 3.6])
+def test_a_thin_walled_mug_is_not_registered_one_wall_off(ycb, sim_config, yaw):
+    # the cameras stand on one side: the mug's outside near wall fits its inside near wall, and its
+    # inside far wall its outside far wall, one 4 mm wall off toward the cameras. Point-to-plane ICP
+    # settled there (3.9 mm off and 3 deg, Chamfer 3.3 mm, 0.7 mm under the unrecognised threshold).
+    # Yaws with the handle in view: turned away, the thin handle is lost at the depth
+    # edges and the registration that hides it scores best (36-90 deg off at 120-150 deg)
+    world = SimWorld(sim_config, seed=0)
+    try:
+        perception = CameraPerception(sim_cameras(world, sim_config, seed=0), ycb, sim_config, world.T_base_ws, seed=0)
+        perception.calibrate()
+        T = np.eye(4)
+        T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        T[:3, 3] = [0.45, 0.38, -float(ycb["mug"].mesh.vertices[:, 2].min())]
+        world.add_object("s:mug", ycb["mug"], T)
+        world.step(60)
+        target = perception.perceive().target
+        truth = world.object_pose("s:mug")
+        assert target.object_id == "mug" and target.chamfer < 0.002
+        centroid = ycb["mug"].mesh.centroid
+        seen, true = (transform_points(T, centroid[None])[0] for T in (target.T_base_obj, truth))
+        assert np.linalg.norm(seen - true) < 0.001
+        assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 1.0
+    finally:
+        world.close()
