@@ -193,9 +193,10 @@ def _seen_target(
     """The ICP target of the model points the cameras could see at `T_base_obj`, at any angle
     (None when fewer than MIN_SEEN_TARGET: a registration far off, nothing to refine on).
 
-    Point-to-plane ICP ignores which way a surface faces, so on a thin wall it can lay the observed
-    outside onto the model's inside: a mug settles one 4 mm wall off, toward the cameras, and stays
-    there. The wall's inside faces away from the cameras, so without it there is no such twin."""
+    Point-to-plane ICP ignores which way a surface faces, so on the whole model it can lay a thin
+    wall's observed outside onto the model's inside: a mug settled one 4 mm wall off, toward the
+    cameras, and stayed there. That inside faces away from the cameras: without it there is no
+    such twin."""
     seen = seen_mask(model, T_base_obj, viewpoints, table_z, min_cos=0.0)
     if seen.sum() < MIN_SEEN_TARGET:
         return None
@@ -217,11 +218,10 @@ def match_model(
     """(Chamfer, T_base_obj) of the best registration of `cluster` onto `model` over `yaws` starts.
 
     Each start stands the model upright on the table at the cluster's xy centre, turned by one
-    yaw; a coarse ICP runs from every start and the best two are refined at a tighter distance.
-    The refined pose is registered once more onto the model points the cameras could see there
-    (`_seen_target`). Registrations near one of the model's rests rank before those that are not
-    (`near_a_rest`), whatever their Chamfer; the best of the others is returned only when no
-    registration is."""
+    yaw; a coarse ICP runs from every start and the best two are refined at a tighter distance,
+    onto the model points the cameras could see at the coarse pose (`_seen_target`).
+    Registrations near one of the model's rests rank before those that are not (`near_a_rest`),
+    whatever their Chamfer; the best of the others is returned only when no registration is."""
     # the coarse stage works on a thinned cluster: a few hundred points settle the yaw
     sparse = cluster[:: max(len(cluster) // COARSE_POINTS, 1)]
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cluster))
@@ -252,10 +252,8 @@ def match_model(
     coarse.sort(key=lambda c: c[:2])  # stable: ties keep the order of the starts
     best = (True, np.inf, np.eye(4))
     for _, _, T_base_obj in coarse[:2]:
-        T_fine = np.linalg.inv(_icp(source, model.target, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
-        seen = _seen_target(model, T_fine, viewpoints, table_z)
-        if seen is not None:
-            T_fine = np.linalg.inv(_icp(source, seen, np.linalg.inv(T_fine), max_distance / 3, iterations))
+        target = _seen_target(model, T_base_obj, viewpoints, table_z) or model.target
+        T_fine = np.linalg.inv(_icp(source, target, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
         fine = (not near_a_rest(model, T_fine), score(model, T_fine, cluster), T_fine)
         if fine[:2] < best[:2]:
             best = fine
