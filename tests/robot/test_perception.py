@@ -236,29 +236,35 @@ def test_what_no_camera_sees_of_a_placed_object_is_filled_in_from_its_model_and_
         world.close()
 
 
+def _staged_and_perceived(catalog, object_id, T_base_obj, sim_config, seed):
+    """(identification among all of `catalog`, true pose) of one object staged alone at
+    `T_base_obj` and left to settle, seen by freshly calibrated sim cameras."""
+    world = SimWorld(sim_config, seed=seed)
+    try:
+        cameras = sim_cameras(world, sim_config, seed=seed)
+        perception = CameraPerception(cameras, catalog, sim_config, world.T_base_ws, seed=seed)
+        perception.calibrate()
+        world.add_object(f"s:{object_id}", catalog[object_id], T_base_obj)
+        world.step(60)
+        return perception.perceive().target, world.object_pose(f"s:{object_id}")
+    finally:
+        world.close()
+
+
 def test_a_side_the_cameras_see_edge_on_does_not_count_against_the_match(ycb, sim_config):
     # staged at this pose (from a perception run), 67 of the 239 cm2 of the can that face a camera
     # face none of them by less than 76 deg of incidence: a camera has few pixels there, and half
     # of those are lost at the depth step, so they cannot match every model point on that surface.
     # Every one counted as seen, and the best match scored 4.3 mm: unrecognised (threshold 4 mm)
-    world = SimWorld(sim_config, seed=1)
-    try:
-        perception = CameraPerception(sim_cameras(world, sim_config, seed=1), ycb, sim_config, world.T_base_ws, seed=1)
-        perception.calibrate()
-        T = np.eye(4)
-        T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
-        T[:3, 3] = [0.45783, 0.37516, 0.0]
-        world.add_object("s:can", ycb["potted_meat_can"], T)
-        world.step(60)
-        target = perception.perceive().target
-        truth = world.object_pose("s:can")
-        assert target.object_id == "potted_meat_can" and target.chamfer < 0.002
-        # the centroid: the can's half turn is the same can, with its scan-like mesh origin elsewhere
-        centroid = ycb["potted_meat_can"].mesh.centroid
-        seen, true = (transform_points(T, centroid[None])[0] for T in (target.T_base_obj, truth))
-        assert np.linalg.norm(seen - true) < 0.002
-    finally:
-        world.close()
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = [0.45783, 0.37516, 0.0]
+    target, truth = _staged_and_perceived(ycb, "potted_meat_can", T, sim_config, seed=1)
+    assert target.object_id == "potted_meat_can" and target.chamfer < 0.002
+    # the centroid: the can's half turn is the same can, with its scan-like mesh origin elsewhere
+    centroid = ycb["potted_meat_can"].mesh.centroid
+    seen, true = (transform_points(T, centroid[None])[0] for T in (target.T_base_obj, truth))
+    assert np.linalg.norm(seen - true) < 0.002
 
 
 @pytest.mark.parametrize("yaw", [0.0, 3.6])
@@ -268,21 +274,12 @@ def test_a_thin_walled_mug_is_not_registered_one_wall_off(ycb, sim_config, yaw):
     # settled there (3.9 mm off and 3 deg, Chamfer 3.3 mm, 0.7 mm under the unrecognised threshold).
     # Yaws with the handle in view: turned away, the thin handle is lost at the depth
     # edges and the registration that hides it scores best (36-90 deg off at 120-150 deg)
-    world = SimWorld(sim_config, seed=0)
-    try:
-        perception = CameraPerception(sim_cameras(world, sim_config, seed=0), ycb, sim_config, world.T_base_ws, seed=0)
-        perception.calibrate()
-        T = np.eye(4)
-        T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
-        T[:3, 3] = [0.45, 0.38, -float(ycb["mug"].mesh.vertices[:, 2].min())]
-        world.add_object("s:mug", ycb["mug"], T)
-        world.step(60)
-        target = perception.perceive().target
-        truth = world.object_pose("s:mug")
-        assert target.object_id == "mug" and target.chamfer < 0.002
-        centroid = ycb["mug"].mesh.centroid
-        seen, true = (transform_points(T, centroid[None])[0] for T in (target.T_base_obj, truth))
-        assert np.linalg.norm(seen - true) < 0.001
-        assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 1.0
-    finally:
-        world.close()
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    T[:3, 3] = [0.45, 0.38, -float(ycb["mug"].mesh.vertices[:, 2].min())]
+    target, truth = _staged_and_perceived(ycb, "mug", T, sim_config, seed=0)
+    assert target.object_id == "mug" and target.chamfer < 0.002
+    centroid = ycb["mug"].mesh.centroid
+    seen, true = (transform_points(T, centroid[None])[0] for T in (target.T_base_obj, truth))
+    assert np.linalg.norm(seen - true) < 0.001
+    assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 1.0
