@@ -57,9 +57,9 @@ class ModelCloud:
     rests: list[np.ndarray]  # (3, 3) starting orientations: as modelled, and near-upright rests
     tree: cKDTree = field(repr=False)
     target: o3d.geometry.PointCloud = field(repr=False)  # for ICP (point-to-plane)
-    coarse: ModelCloud | None = field(default=None, repr=False)  # thinned, for the coarse stage
     #: the mesh (object frame), to tell the points the object hides from a camera behind itself
-    surface: o3d.t.geometry.RaycastingScene | None = field(default=None, repr=False)
+    surface: o3d.t.geometry.RaycastingScene = field(repr=False)
+    coarse: ModelCloud | None = field(default=None, repr=False)  # thinned, for the coarse stage
 
 
 @dataclass
@@ -107,11 +107,11 @@ def _model(
     points: np.ndarray,
     normals: np.ndarray,
     rests: list[np.ndarray],
-    surface: o3d.t.geometry.RaycastingScene | None = None,
+    surface: o3d.t.geometry.RaycastingScene,
 ) -> ModelCloud:
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     target.normals = o3d.utility.Vector3dVector(normals)
-    return ModelCloud(ids, points, normals, rests, cKDTree(points), target, surface=surface)
+    return ModelCloud(ids, points, normals, rests, cKDTree(points), target, surface)
 
 
 def resting_orientations(mesh: trimesh.Trimesh) -> list[np.ndarray]:
@@ -142,18 +142,18 @@ def seen_mask(
     model: ModelCloud, T_base_obj: np.ndarray, viewpoints: np.ndarray, table_z: float, min_cos: float = SEEN_COS
 ) -> np.ndarray:
     """(N,) which model points at `T_base_obj` face at least one viewpoint (by more than
-    `min_cos`) with nothing of the model itself between them (when the model has its `surface`),
-    and are not under the object. The ray test works in the object frame."""
+    `min_cos`) with nothing of the model itself between them, and are not under the object. The
+    ray test works in the object frame."""
     eyes = transform_points(np.linalg.inv(T_base_obj), viewpoints)
     rays = eyes[:, None, :] - model.points[None]  # (C, N, 3)
     seen = np.einsum("nk,cnk->cn", model.normals, rays) > min_cos * np.linalg.norm(rays, axis=2)
-    if model.surface is not None and seen.any():
+    if seen.any():
         origins = np.broadcast_to(model.points + RAY_OFFSET * model.normals, rays.shape)[seen]
         rays_o3d = o3d.core.Tensor.from_numpy(np.hstack([origins, rays[seen]]).astype(np.float32))
         hits = model.surface.cast_rays(rays_o3d, nthreads=1)  # perception keeps to its configured threads
         seen[seen] = hits["t_hit"].numpy() >= 1.0  # the first hit lies beyond the camera (inf: none)
-    p = transform_points(T_base_obj, model.points)
-    return seen.any(axis=0) & (p[:, 2] > table_z + HIDDEN_BOTTOM)
+    z = model.points @ T_base_obj[2, :3] + T_base_obj[2, 3]  # base z, without moving every point
+    return seen.any(axis=0) & (z > table_z + HIDDEN_BOTTOM)
 
 
 def visible_points(
@@ -252,7 +252,8 @@ def match_model(
     coarse.sort(key=lambda c: c[:2])  # stable: ties keep the order of the starts
     best = (True, np.inf, np.eye(4))
     for _, _, T_base_obj in coarse[:2]:
-        target = _seen_target(model, T_base_obj, viewpoints, table_z) or model.target
+        seen = _seen_target(model, T_base_obj, viewpoints, table_z)
+        target = model.target if seen is None else seen
         T_fine = np.linalg.inv(_icp(source, target, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
         fine = (not near_a_rest(model, T_fine), score(model, T_fine, cluster), T_fine)
         if fine[:2] < best[:2]:

@@ -157,8 +157,9 @@ def library():
 
 
 def _observe(model, T_base_obj, viewpoints, rng, noise=0.0007) -> np.ndarray:
-    """A synthetic view: noisy samples of every model point that faces a viewpoint at any angle
-    and stands above the table (a kinder camera than identification assumes, see SEEN_COS)."""
+    """A synthetic view: noisy samples of every model point that faces a viewpoint at any angle,
+    with nothing of the model in between, and stands above the table (a kinder camera than
+    identification assumes, see SEEN_COS)."""
     seen = visible_points(model, T_base_obj, viewpoints, 0.0, min_cos=0.0)
     return seen[rng.choice(len(seen), min(1200, len(seen)), replace=False)] + rng.normal(
         0, noise, (min(1200, len(seen)), 3)
@@ -198,9 +199,9 @@ def test_a_side_seen_at_a_grazing_angle_is_not_counted_as_seen(library):
 
 
 def test_a_point_the_object_hides_behind_itself_is_not_seen():
-    # a cube on a cube-shaped pedestal seen straight from the side: the pedestal's front face is
-    # seen; the cube's top, which faces the camera too, is hidden behind the upper cube's side
-    # only where the upper cube stands in front of it
+    # a step: a 40 mm block with a 20 mm block on its +x half, seen from +x just above the tread.
+    # The tread (the lower block's top, behind the upper block) faces the camera but is hidden by
+    # the riser; the +x faces of both blocks are seen
     step = _box((0.04, 0.04, 0.02)).union(_box((0.02, 0.04, 0.02)).apply_translation([0.01, 0, 0.02]))
     model = model_library([("step", step)], 0.002)[0]
     eye = np.array([[1.0, 0.0, 0.0305]])  # level with the middle of the upper block, on +x
