@@ -109,9 +109,14 @@ def _model(
     rests: list[np.ndarray],
     surface: o3d.t.geometry.RaycastingScene,
 ) -> ModelCloud:
-    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    target.normals = o3d.utility.Vector3dVector(normals)
-    return ModelCloud(ids, points, normals, rests, cKDTree(points), target, surface)
+    return ModelCloud(ids, points, normals, rests, cKDTree(points), _oriented_cloud(points, normals), surface)
+
+
+def _oriented_cloud(points: np.ndarray, normals: np.ndarray) -> o3d.geometry.PointCloud:
+    """A point-to-plane ICP target: the points with their normals."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    cloud.normals = o3d.utility.Vector3dVector(normals)
+    return cloud
 
 
 def resting_orientations(mesh: trimesh.Trimesh) -> list[np.ndarray]:
@@ -200,9 +205,7 @@ def _seen_target(
     seen = seen_mask(model, T_base_obj, viewpoints, table_z, min_cos=0.0)
     if seen.sum() < MIN_SEEN_TARGET:
         return None
-    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model.points[seen]))
-    target.normals = o3d.utility.Vector3dVector(model.normals[seen])
-    return target
+    return _oriented_cloud(model.points[seen], model.normals[seen])
 
 
 def match_model(
