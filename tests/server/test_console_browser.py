@@ -47,7 +47,15 @@ def page():
         pytest.fail(f"the browser test needs Debian's headless Chromium at {CHROMIUM}; `make test` installs it")
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        yield browser.new_page(viewport={"width": 1600, "height": 1000})
+        page = browser.new_page(viewport={"width": 1600, "height": 1000})
+        # what the page said, shown by pytest when the test fails: a spinning or erroring page
+        # is otherwise invisible from the test's side
+        said: list[str] = []
+        page.on("console", lambda m: said.append(f"{time.strftime('%X')} console.{m.type}: {m.text}"))
+        page.on("pageerror", lambda e: said.append(f"{time.strftime('%X')} page error: {e}"))
+        page.on("requestfailed", lambda r: said.append(f"{time.strftime('%X')} request failed: {r.url}"))
+        yield page
+        print(f"the page's last {min(len(said), 40)} of {len(said)} messages:", *said[-40:], sep="\n  ")
         browser.close()
 
 
@@ -66,6 +74,7 @@ def _decide(page: Page, action: str, timeout: float) -> str:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(480)  # ~2 min here alone; once (stop 32) the browser spun two cores for 12 min instead
 def test_a_supervised_optimized_order_completes_from_the_browser(console, page):
     # the embedded 3D view renders continuously, in software here (no GPU): kept out of the page
     # while the order runs, so the browser does not starve the station; shown for the screenshot
