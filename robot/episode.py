@@ -86,6 +86,18 @@ class Judge:
                 out.append(f"{key} ({moved * 1000:.0f} mm, {np.degrees(tilt):.0f} deg)")
         return out
 
+    def toppled(self, key: str, T_ws_planned: np.ndarray) -> str | None:
+        """How far object `key` turned over from its planned orientation (the angle its z axis
+        turned) when that is more than the disturbance angle; None when it rests as planned.
+
+        A released object that falls over (an L sliding off a curved back onto its side) is not
+        placed, though it may disturb nothing and stay inside: judged like a disturbed neighbour."""
+        T = self.world.object_pose_ws(key)
+        tilt = np.arccos(np.clip(T_ws_planned[:3, 2] @ T[:3, 2], -1.0, 1.0))
+        if tilt <= self.config.execution.disturbance_angle:
+            return None
+        return f"{key} toppled after release ({np.degrees(tilt):.0f} deg off its planned orientation)"
+
     def left_container(self, key: str, obj: CatalogObject) -> str | None:
         """How object `key` ended outside the container (above the height limit included), in ws
         millimetres; None when it lies inside."""
@@ -377,6 +389,10 @@ class PhysicsEpisode:
             if moved:
                 failure = failure or "post-release disturbance"
                 a.notes.append(f"disturbed {', '.join(moved)}")
+            turned = self.judge.toppled(a.key, plan.T_ws_obj)
+            if turned:
+                failure = failure or "post-release disturbance"
+                a.notes.append(turned)
             left = self.judge.left_container(a.key, a.obj)  # e.g. the retract carried it up
             if left:
                 failure = failure or "post-release disturbance"

@@ -137,3 +137,32 @@ def test_a_part_carried_off_by_the_retract_is_a_recorded_failure(printed, oracle
     assert result.summary["objects_packed"] == 0 and not result.summary["end_to_end_success"]
     [outside] = result.summary["ended_outside"]
     assert outside["k"] == 0 and outside["object_id"] == "support" and "y -" in outside["where"]
+
+
+def test_a_part_that_falls_over_after_release_is_a_recorded_failure(printed, oracle_config, monkeypatch):
+    """The paper run's tipped L's (on a duck's back, onto its side) disturbed nothing and stayed
+    inside, and were counted placed. Here the retract turns the plate upside down, resting where
+    it lay: nothing else moves, it stays in the container, and the placement still fails."""
+    import robot.episode
+
+    with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
+        lift = robot.episode.retract
+
+        def retract_turning_it_over(station, *args, **kwargs):
+            lift(station, *args, **kwargs)
+            key = episode._attempt.key
+            T = episode.world.object_pose(key)
+            flipped = T.copy()
+            flipped[:3, :3] = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])  # half a turn about its own x
+            cloud = episode._attempt.obj.cloud
+            low = (cloud @ T[:3, :3].T)[:, 2].min() - (cloud @ flipped[:3, :3].T)[:, 2].min()
+            flipped[2, 3] += low + 0.001  # its lowest point where it was, 1 mm up
+            episode.world.set_object_pose(key, flipped)
+
+        monkeypatch.setattr(robot.episode, "retract", retract_turning_it_over)
+        result = run_order(episode, ["support"])
+    p = result.placements[0]
+    assert p.failure == "post-release disturbance"
+    assert "support toppled after release (180 deg off its planned orientation)" in p.detail
+    assert not result.summary["end_to_end_success"]
+    assert result.summary["objects_packed"] == 1  # inside the container: utilisation still counts it
