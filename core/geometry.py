@@ -52,6 +52,12 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
+def z_axis_angle(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """Angle (rad) between the z axes of two poses or rotations: how far one is turned over
+    from the other, yaw about z aside."""
+    return float(np.arccos(np.clip(T_a[:3, 2] @ T_b[:3, 2], -1.0, 1.0)))
+
+
 def tilt_from_down(approach: np.ndarray) -> float:
     """Angle (rad) between an approach axis (3,) and world -z."""
     a = approach / np.linalg.norm(approach)

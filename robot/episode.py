@@ -18,7 +18,7 @@ from core.catalog import Catalog, CatalogObject, load_catalog
 from core.choices import Ablation, Planner
 from core.config import DensepackConfig
 from core.episode import BodyCache, EpisodeResult, Placement, check_choices, make_placement, plan_one, summarise
-from core.geometry import transform_points
+from core.geometry import transform_points, z_axis_angle
 from core.metrics import inside_container
 from core.perception.errors import CalibrationError, NoObjectFound, UnrecognisedObject
 from core.planner import PlanResult
@@ -81,7 +81,7 @@ class Judge:
         for key, T0 in before.items():
             T = self.world.object_pose(key)
             moved = np.linalg.norm(T[:3, 3] - T0[:3, 3])
-            tilt = np.arccos(np.clip(T0[:3, 2] @ T[:3, 2], -1.0, 1.0))
+            tilt = z_axis_angle(T0, T)
             if moved > ex.disturbance_distance or tilt > ex.disturbance_angle:
                 out.append(f"{key} ({moved * 1000:.0f} mm, {np.degrees(tilt):.0f} deg)")
         return out
@@ -93,7 +93,7 @@ class Judge:
         A released object that falls over (an L sliding off a curved back onto its side) is not
         placed, though it may disturb nothing and stay inside: judged like a disturbed neighbour."""
         T = self.world.object_pose_ws(key)
-        tilt = np.arccos(np.clip(T_ws_planned[:3, 2] @ T[:3, 2], -1.0, 1.0))
+        tilt = z_axis_angle(T_ws_planned, T)
         if tilt <= self.config.execution.disturbance_angle:
             return None
         return f"{key} toppled after release ({np.degrees(tilt):.0f} deg off its planned orientation)"
