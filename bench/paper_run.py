@@ -14,6 +14,7 @@ import traceback
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -106,27 +107,56 @@ def _local_pool(trials: list[Trial], config: DensepackConfig, workers: int) -> I
                 yield f.result()
 
 
-def _ray(trials: list[Trial], config: DensepackConfig, address: str, workers: int) -> Iterator[dict[str, Any]]:
+#: Ray's switch for an instance that talks on loopback only (its default on macOS and Windows)
+RAY_LOOPBACK_SWITCH = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+@contextmanager
+def _ray_loopback_only() -> Iterator[None]:
+    """A local Ray instance started inside binds to 127.0.0.1 alone. On Linux Ray otherwise binds
+    its servers to every interface and registers the node under the machine's address, which it
+    finds by a UDP connect towards 8.8.8.8 (a 127.0.0.1 node address is mapped back to it). Ray
+    reads the switch when it is imported, so the constant it was read into is set too; the
+    environment carries it to the node's processes. Both are restored on the way out."""
+    from ray._private import ray_constants
+
+    before = os.environ.get(RAY_LOOPBACK_SWITCH), ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[RAY_LOOPBACK_SWITCH], ray_constants.ENABLE_RAY_CLUSTER = "0", False
+    try:
+        yield
+    finally:
+        if before[0] is None:
+            os.environ.pop(RAY_LOOPBACK_SWITCH, None)
+        else:
+            os.environ[RAY_LOOPBACK_SWITCH] = before[0]
+        ray_constants.ENABLE_RAY_CLUSTER = before[1]
+
+
+def _ray(
+    trials: list[Trial], config: DensepackConfig, address: str, workers: int, log: Callable[[str], object]
+) -> Iterator[dict[str, Any]]:
     """Trials as Ray tasks of one CPU each. `address` is an existing cluster ("auto", "ray://host:10001",
-    "host:6379"), or "local" for a fresh single-machine instance with `workers` CPUs; the cluster's
-    nodes need densepack installed (`pip install densepack[cluster]`)."""
+    "host:6379"), or "local" for a fresh instance on this machine, on loopback, with `workers` CPUs;
+    the cluster's nodes need densepack installed (`pip install densepack[cluster]`)."""
     import ray
 
     env = {"env_vars": {"OMP_NUM_THREADS": "1"}}
-    if address == "local":
-        env["env_vars"]["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
-        ray.init(address="local", num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
-    else:
-        ray.init(address=address, runtime_env=env, log_to_driver=False)
-    try:
+    with ExitStack() as stack:
+        if address == "local":
+            stack.enter_context(_ray_loopback_only())
+            env["env_vars"]["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
+            ray.init(address="local", num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
+        else:
+            ray.init(address=address, runtime_env=env, log_to_driver=False)
+        stack.callback(ray.shutdown)
+        nodes = sorted({n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]})
+        log(f"Ray: {len(nodes)} node(s) at {', '.join(nodes)}, {int(ray.cluster_resources().get('CPU', 0))} CPUs")
         task = ray.remote(num_cpus=1)(run_trial_safely)
         pending = [task.remote(t, config) for t in trials]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
                 yield ray.get(ref)
-    finally:
-        ray.shutdown()
 
 
 @dataclass
@@ -211,7 +241,7 @@ def run_trials(
     if todo:
         os.environ["OMP_NUM_THREADS"] = "1"  # inherited by spawned workers before they import torch
         if ray_address:
-            records = _ray(todo, config, ray_address, workers)
+            records = _ray(todo, config, ray_address, workers, log)
         elif workers <= 1:
             records = _in_process(todo, config)
         else:

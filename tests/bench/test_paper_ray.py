@@ -25,6 +25,8 @@ def test_two_trials_through_a_local_ray_instance(sim_config, printed, tmp_path):
     logged: list[str] = []
     report = run_trials(trials, config, tmp_path, workers=2, ray_address="local", log=logged.append)
     assert report.failed == [] and (report.ran, report.skipped) == (2, 0)
+    # the local instance talks on loopback only, as every test must
+    assert "Ray: 1 node(s) at 127.0.0.1, 2 CPUs" in logged
     assert not ray.is_initialized()  # the instance was shut down
     gc.collect()  # here, under this test's warning filter, not at the end of the session
     records = {r["seed"]: r for r in TrialStore(tmp_path).load()}
