@@ -36,7 +36,9 @@ class ConfigStats:
     fill_density: MeanStd  # percent of planform x vase height
     objects_packed: MeanStd
     objects_total: int
-    end_to_end: int  # trials with every object placed and no failure
+    end_to_end: int  # trials with every object placed and no failure (the paper's definition)
+    end_to_end_upright: int  # those in which every object also came to rest as planned
+    fell_over: int  # placements that came to rest off their planned orientation (not failures)
     placements_ok: int
     placements_total: int
     failures: dict[str, int]  # category -> placements
@@ -77,6 +79,9 @@ def config_stats(name: str, records: list[dict[str, Any]]) -> ConfigStats:
         objects_packed=MeanStd.of([s["objects_packed"] for s in sums]),
         objects_total=max((s["objects_total"] for s in sums), default=0),
         end_to_end=sum(bool(s["end_to_end_success"]) for s in sums),
+        # records from before fell_over was kept apart (a6d3936-54a3f4a) count a fall as a failure
+        end_to_end_upright=sum(bool(s.get("end_to_end_upright", s["end_to_end_success"])) for s in sums),
+        fell_over=sum(bool(p.get("fell_over")) for p in placements),
         placements_ok=sum(p["failure"] is None for p in placements),
         placements_total=len(placements),
         failures=dict(sorted(failures.items(), key=lambda kv: -kv[1])),
@@ -109,6 +114,7 @@ ROWS: tuple[tuple[str, str], ...] = (
     ("Fill density (%)", "fill_density"),
     ("Objects packed", "objects_packed"),
     ("End-to-end success", "end_to_end"),
+    ("End to end, all upright", "end_to_end_upright"),
     ("Per-placement success", "per_placement"),
     ("Failures (placements)", "failures"),
     ("Planner wall time (s/obj)", "planner_seconds"),
@@ -128,6 +134,8 @@ def cell(s: ConfigStats, metric: str) -> str:
         return f"{s.objects_packed.text()} of {s.objects_total}"
     if metric == "end_to_end":
         return f"{s.end_to_end}/{s.trials}"
+    if metric == "end_to_end_upright":
+        return f"{s.end_to_end_upright}/{s.trials}" + (f" ({s.fell_over} fell over)" if s.fell_over else "")
     if metric == "per_placement":
         return f"{s.placements_ok}/{s.placements_total}"
     if metric == "failures":

@@ -211,10 +211,11 @@ def trial_line(record: dict[str, Any]) -> str:
     s = record["summary"]
     failures = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "-"
     outside = "".join(f"; ended outside: {e['where']}" for e in s.get("ended_outside", []))
+    fell = f"; fell over {s['fell_over']}" if s.get("fell_over") else ""
     return (
         f"{record['configuration']:<14} seed {record['seed']}: utilization {100 * s['utilization']:5.1f} %  "
         f"packed {s['objects_packed']}/{s['objects_total']}  e2e {'yes' if s['end_to_end_success'] else 'no ':<3}  "
-        f"{record['wall_seconds']:4.0f} s  failures: {failures}{outside}"
+        f"{record['wall_seconds']:4.0f} s  failures: {failures}{outside}{fell}"
     )
 
 

@@ -1,7 +1,9 @@
 """`densepack bench sim`: packing episodes in physics (the pybullet station), A0 against A2.
 
 Prints one line per (ablation, seed) and a summary checked against the physics-station bars:
-end-to-end success on at least 4 of 5 A0 seeds, mean A0 utilisation >= 90 %, A2 below A0, and
+end-to-end success on at least 4 of 5 A0 seeds (as the paper counts it: no aborted insertion,
+dropped grasp or toppled neighbour; the share with every object also resting as planned, "upright",
+is printed beside it), mean A0 utilisation >= 90 %, A2 below A0, and
 simulation at least 3x faster than real time. Seconds are wall seconds on this machine, split
 per placement into planning (perception + planner) and execution (physics + skills).
 """
@@ -21,7 +23,7 @@ from core.sequencing import SEQUENCES
 from server.headless import run_physics_episode
 
 HEADER = (
-    f"{'ablation':<8} {'seed':>4} {'util %':>7} {'packed':>6} {'e2e':>5} {'plan s':>7} {'exec s':>7} "
+    f"{'ablation':<8} {'seed':>4} {'util %':>7} {'packed':>6} {'e2e':>5} {'fell':>4} {'plan s':>7} {'exec s':>7} "
     f"{'sim s':>6} {'x real':>6}  failures"
 )
 
@@ -51,6 +53,8 @@ def run_sim_bench(
                 "objects_packed": s["objects_packed"],
                 "objects_total": s["objects_total"],
                 "end_to_end_success": s["end_to_end_success"],
+                "end_to_end_upright": s["end_to_end_upright"],
+                "fell_over": s["fell_over"],
                 "failures": s["failures"],
                 "planning_seconds": planning,
                 "execution_seconds": s["execution_seconds"],
@@ -76,6 +80,7 @@ def format_run(r: dict[str, Any]) -> str:
     return (
         f"{r['ablation']:<8} {r['seed']:>4} {100 * r['utilization']:>7.1f} "
         f"{r['objects_packed']:>3}/{r['objects_total']:<2} {'yes' if r['end_to_end_success'] else 'no':>5} "
+        f"{r['fell_over']:>4} "
         f"{statistics.median(r['planning_seconds']):>7.2f} {statistics.median(r['execution_seconds']):>7.2f} "
         f"{r['sim_seconds']:>6.0f} {r['real_time_factor']:>6.1f}  {failures}"
     )
@@ -92,6 +97,8 @@ def summarise_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
             "utilization_mean": statistics.mean(r["utilization"] for r in rs),
             "utilization_runs": [r["utilization"] for r in rs],
             "end_to_end": sum(r["end_to_end_success"] for r in rs),
+            "end_to_end_upright": sum(r["end_to_end_upright"] for r in rs),
+            "fell_over": sum(r["fell_over"] for r in rs),
             "planning_seconds_median": statistics.median(planning),
             "execution_seconds_median": statistics.median(execution),
             "real_time_factor": sum(r["sim_seconds"] for r in rs) / sum(sum(r["execution_seconds"]) for r in rs),
@@ -104,7 +111,8 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
     for ablation, s in summary.items():
         lines.append(
             f"{ablation}: mean utilization {100 * s['utilization_mean']:.1f} %, end-to-end {s['end_to_end']}/"
-            f"{len(s['seeds'])}, per placement: planning {s['planning_seconds_median']:.2f} s, execution "
+            f"{len(s['seeds'])} (upright {s['end_to_end_upright']}/{len(s['seeds'])}, {s['fell_over']} fell over), "
+            "per placement: planning {s['planning_seconds_median']:.2f} s, execution "
             f"{s['execution_seconds_median']:.2f} s (medians), simulation {s['real_time_factor']:.1f}x real time"
         )
     a0 = summary.get("A0")

@@ -54,7 +54,10 @@ class Placement:
     planned_tcp_height: float | None = None  # ws z of the planned tcp pose
     execution_seconds: float = 0.0  # wall seconds executing (physics and skills)
     sim_seconds: float = 0.0  # simulated seconds of that execution
-    detail: str = ""  # what went wrong, in words, when `failure` is set
+    detail: str = ""  # what went wrong, in words: why `failure` is set, or that it fell over
+    #: it came to rest more than execution.disturbance_angle off its planned orientation (the
+    #: judge's Judge.fell_over): recorded beside `failure`, which, as in the paper, it is not
+    fell_over: bool = False
     perceived_id: str | None = None  # what perception identified in the staging area
     perception_seconds: float = 0.0  # wall seconds of the perceive step (part of scene_seconds)
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
@@ -288,4 +291,5 @@ def summarise(
         "planner_seconds_max": float(np.max(seconds)) if seconds else 0.0,
         "failures": failures,
         "gripper_collisions": sum(p.gripper_collision for p in placements),
+        "fell_over": sum(p.fell_over for p in placements),
     }

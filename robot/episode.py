@@ -86,12 +86,14 @@ class Judge:
                 out.append(f"{key} ({moved * 1000:.0f} mm, {np.degrees(tilt):.0f} deg)")
         return out
 
-    def toppled(self, key: str, T_ws_planned: np.ndarray) -> str | None:
+    def fell_over(self, key: str, T_ws_planned: np.ndarray) -> str | None:
         """How far object `key` turned over from its planned orientation (the angle its z axis
         turned) when that is more than the disturbance angle; None when it rests as planned.
 
-        A released object that falls over (an L sliding off a curved back onto its side) is not
-        placed, though it may disturb nothing and stay inside: judged like a disturbed neighbour."""
+        A released object that falls over (an L sliding off a curved back onto its side) but
+        disturbs nothing and stays inside is placed in the paper's terms: its end-to-end success
+        counts "an aborted insertion, dropped grasp, or toppled neighbor". It is recorded
+        (`Placement.fell_over`) and counted apart (`end_to_end_upright`)."""
         T = self.world.object_pose_ws(key)
         tilt = z_axis_angle(T_ws_planned, T)
         if tilt <= self.config.execution.disturbance_angle:
@@ -389,16 +391,16 @@ class PhysicsEpisode:
             if moved:
                 failure = failure or "post-release disturbance"
                 a.notes.append(f"disturbed {', '.join(moved)}")
-            turned = self.judge.toppled(a.key, plan.T_ws_obj)
+            turned = self.judge.fell_over(a.key, plan.T_ws_obj)
             if turned:
-                failure = failure or "post-release disturbance"
+                extra["fell_over"] = True
                 a.notes.append(turned)
             left = self.judge.left_container(a.key, a.obj)  # e.g. the retract carried it up
             if left:
                 failure = failure or "post-release disturbance"
                 a.notes.append(left)
             ws_z = self.world.T_base_ws[2, 3]
-            extra = {"contact_height": a.descent.contact_z - ws_z, "planned_tcp_height": a.descent.planned_z - ws_z}
+            extra.update(contact_height=a.descent.contact_z - ws_z, planned_tcp_height=a.descent.planned_z - ws_z)
         elif failure == "approach collision":
             self.world.step(int(0.3 / self.world.dt))
         T_final = self.world.object_pose_ws(a.key) if a.key in self.world.objects else plan.T_ws_obj
@@ -478,6 +480,8 @@ class PhysicsEpisode:
             sim_seconds_total=float(sum(sim)),
             real_time_factor=float(sum(sim) / max(sum(execution), 1e-9)),
         )
+        # stricter than the paper: every object also came to rest as planned
+        summary["end_to_end_upright"] = summary["end_to_end_success"] and summary["fell_over"] == 0
         return EpisodeResult(placements, summary, {key.split(":", 1)[1]: T for key, T in final.items()})
 
     def summary(self) -> dict[str, Any]:

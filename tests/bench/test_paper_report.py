@@ -55,6 +55,20 @@ class TestConfigStats:
         assert s.placements_ok == 9 and s.placements_total == 13
         assert s.collided_trials == 2 and s.failed_or_collided == 2 and s.end_to_end == 1
 
+    def test_a_part_that_fell_over_is_placed_and_counted_apart(self):
+        fell = record("Optimized", 0, 1.0, 7)
+        fell["placements"] = [{"failure": None}] * 6 + [{"failure": None, "fell_over": True}]
+        fell["summary"].update(end_to_end_upright=False, fell_over=1)
+        clean = record("Optimized", 1, 1.0, 7)
+        clean["summary"].update(end_to_end_upright=True, fell_over=0)
+        old = record("Optimized", 2, 1.0, 7)  # before a fall was kept apart: no upright figure
+        s = config_stats("Optimized", [fell, clean, old])
+        assert s.end_to_end == 3 and s.end_to_end_upright == 2 and s.fell_over == 1
+        assert s.placements_ok == 21 and s.failures == {}
+        table = markdown_tables({"Optimized": s})
+        assert "| End-to-end success | 3/3 (paper 5/5) |" in table
+        assert "| End to end, all upright | 2/3 (1 fell over) |" in table
+
     def test_one_trial_has_zero_std(self):
         s = config_stats("HM_High", [record("HM_High", 0, 0.8, 6)])
         assert s.utilization.std == 0.0 and s.utilization.mean == pytest.approx(80.0)

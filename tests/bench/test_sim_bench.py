@@ -5,7 +5,7 @@ from __future__ import annotations
 from bench.sim_bench import format_run, summarise_runs, summary_lines
 
 
-def _run(ablation: str, seed: int, util: float, e2e: bool) -> dict:
+def _run(ablation: str, seed: int, util: float, e2e: bool, fell: int = 0) -> dict:
     return {
         "ablation": ablation,
         "seed": seed,
@@ -13,6 +13,8 @@ def _run(ablation: str, seed: int, util: float, e2e: bool) -> dict:
         "objects_packed": 7 if e2e else 6,
         "objects_total": 7,
         "end_to_end_success": e2e,
+        "end_to_end_upright": e2e and not fell,
+        "fell_over": fell,
         "failures": {} if e2e else {"optimizer-infeasible": 1},
         "planning_seconds": [1.0, 2.0, 3.0],
         "execution_seconds": [4.0, 6.0, 8.0],
@@ -23,13 +25,16 @@ def _run(ablation: str, seed: int, util: float, e2e: bool) -> dict:
 
 def test_summary_checks_each_bar():
     runs = [_run("A0", s, u, e) for s, (u, e) in enumerate([(1.0, True)] * 3 + [(0.9, False), (0.8, False)])]
+    runs[0] = _run("A0", 0, 1.0, True, fell=2)  # end to end as the paper counts it, two fell over
     runs += [_run("A2", s, 0.85, False) for s in range(5)]
     summary = summarise_runs(runs)
     a0 = summary["A0"]
     assert a0["end_to_end"] == 3 and abs(a0["utilization_mean"] - 0.94) < 1e-9
+    assert a0["end_to_end_upright"] == 2 and a0["fell_over"] == 2
     assert a0["planning_seconds_median"] == 2.0 and a0["execution_seconds_median"] == 6.0
     assert abs(a0["real_time_factor"] - 90.0 / 18.0) < 1e-9  # simulated over executed seconds
     lines = "\n".join(summary_lines(summary))
+    assert "A0: mean utilization 94.0 %, end-to-end 3/5 (upright 2/5, 2 fell over), per placement" in lines
     assert "bar A0 end-to-end >= 4 of 5 seeds (80 %): MISSED (60%)" in lines
     assert "bar A0 mean utilization >= 90 %: met" in lines
     assert "bar A2 utilization below A0: met" in lines

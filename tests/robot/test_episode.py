@@ -139,10 +139,12 @@ def test_a_part_carried_off_by_the_retract_is_a_recorded_failure(printed, oracle
     assert outside["k"] == 0 and outside["object_id"] == "support" and "y -" in outside["where"]
 
 
-def test_a_part_that_falls_over_after_release_is_a_recorded_failure(printed, oracle_config, monkeypatch):
+def test_a_part_that_falls_over_after_release_is_recorded_apart_from_failures(printed, oracle_config, monkeypatch):
     """The paper run's tipped L's (on a duck's back, onto its side) disturbed nothing and stayed
-    inside, and were counted placed. Here the retract turns the plate upside down, resting where
-    it lay: nothing else moves, it stays in the container, and the placement still fails."""
+    inside. Here the retract turns the plate upside down, resting where it lay: nothing else
+    moves and it stays in the container, so it is placed and the order succeeds end to end as the
+    paper counts it (toppled neighbours, not the part itself); the fall is recorded, and the
+    order is not end to end upright."""
     import robot.episode
 
     with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
@@ -162,7 +164,8 @@ def test_a_part_that_falls_over_after_release_is_a_recorded_failure(printed, ora
         monkeypatch.setattr(robot.episode, "retract", retract_turning_it_over)
         result = run_order(episode, ["support"])
     p = result.placements[0]
-    assert p.failure == "post-release disturbance"
+    assert p.failure is None and p.placed and p.fell_over
     assert "support toppled after release (180 deg off its planned orientation)" in p.detail
-    assert not result.summary["end_to_end_success"]
-    assert result.summary["objects_packed"] == 1  # inside the container: utilisation still counts it
+    s = result.summary
+    assert s["end_to_end_success"] and not s["end_to_end_upright"] and s["fell_over"] == 1
+    assert s["objects_packed"] == 1  # inside the container: utilisation counts it
