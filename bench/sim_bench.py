@@ -112,7 +112,7 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
         lines.append(
             f"{ablation}: mean utilization {100 * s['utilization_mean']:.1f} %, end-to-end {s['end_to_end']}/"
             f"{len(s['seeds'])} (upright {s['end_to_end_upright']}/{len(s['seeds'])}, {s['fell_over']} fell over), "
-            "per placement: planning {s['planning_seconds_median']:.2f} s, execution "
+            f"per placement: planning {s['planning_seconds_median']:.2f} s, execution "
             f"{s['execution_seconds_median']:.2f} s (medians), simulation {s['real_time_factor']:.1f}x real time"
         )
     a0 = summary.get("A0")

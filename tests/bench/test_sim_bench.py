@@ -34,7 +34,10 @@ def test_summary_checks_each_bar():
     assert a0["planning_seconds_median"] == 2.0 and a0["execution_seconds_median"] == 6.0
     assert abs(a0["real_time_factor"] - 90.0 / 18.0) < 1e-9  # simulated over executed seconds
     lines = "\n".join(summary_lines(summary))
-    assert "A0: mean utilization 94.0 %, end-to-end 3/5 (upright 2/5, 2 fell over), per placement" in lines
+    assert (
+        "A0: mean utilization 94.0 %, end-to-end 3/5 (upright 2/5, 2 fell over), per placement: planning 2.00 s, "
+        "execution 6.00 s (medians), simulation 5.0x real time"
+    ) in lines
     assert "bar A0 end-to-end >= 4 of 5 seeds (80 %): MISSED (60%)" in lines
     assert "bar A0 mean utilization >= 90 %: met" in lines
     assert "bar A2 utilization below A0: met" in lines
