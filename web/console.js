@@ -216,7 +216,7 @@ async function refreshResults() {
   const rows = runs.map((p, i) => {
     const tr = document.createElement("tr");
     tr.className = p.failure ? "failed" : "placed";
-    const cells = [i + 1, p.object_id, p.failure || (p.placed ? "placed" : "not placed"), mm(p.planned_xyz), mm(p.final_xyz),
+    const cells = [i + 1, p.object_id, outcome(p), mm(p.planned_xyz), mm(p.final_xyz),
       p.planner_seconds === undefined ? "–" : p.planner_seconds.toFixed(2),
       p.utilization === undefined ? "–" : `${(100 * p.utilization).toFixed(1)} %`];
     cells.forEach((text, j) => {
@@ -238,6 +238,14 @@ async function refreshResults() {
 }
 
 // --- events -------------------------------------------------------------------------------------
+// a placement in words: its failure, or placed (an object that fell over after release is placed,
+// as the paper counts it, but the operator should see it)
+function outcome(p) {
+  if (p.failure) return p.failure;
+  if (!p.placed) return "not placed";
+  return p.fell_over ? "placed, fell over" : "placed";
+}
+
 function addTimeline(text, failure = false) {
   const li = document.createElement("li");
   li.textContent = `${new Date().toLocaleTimeString()}  ${text}`;
@@ -271,7 +279,7 @@ function onEvent(e) {
       addTimeline(`object ${e.k + 1}: ${e.phase} ${e.failure ? `failed: ${e.failure}` : "done"}`, Boolean(e.failure));
       break;
     case "placement":
-      addTimeline(`object ${e.k + 1} (${e.placement.object_id}): ${e.placement.failure || "placed"}`, Boolean(e.placement.failure));
+      addTimeline(`object ${e.k + 1} (${e.placement.object_id}): ${outcome(e.placement)}`, Boolean(e.placement.failure));
       refreshOrders().catch(showError);
       break;
   }

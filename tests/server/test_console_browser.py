@@ -108,7 +108,7 @@ def test_a_supervised_optimized_order_completes_from_the_browser(console, page):
     # the results table is the run, row by row, with the utilisation after each placement
     rows = [[c.inner_text() for c in r.locator("td").all()] for r in page.locator("#results tbody tr").all()]
     assert [r[1] for r in rows] == [p["object_id"] for p in runs] == list(SEQUENCES["optimized"])
-    assert [r[2] for r in rows] == [p["failure"] or "placed" for p in runs]
+    assert [r[2] for r in rows] == [p["failure"] or ("placed, fell over" if p["fell_over"] else "placed") for p in runs]
     assert [r[6] for r in rows] == [f"{100 * p['utilization']:.1f} %" for p in runs]
     assert f"utilisation {100 * order['summary']['utilization']:.1f} %" in page.inner_text("#summary")
     assert order["summary"]["objects_packed"] >= 5
