@@ -112,8 +112,8 @@ execution:                          # the skills (robot/skills.py), shared by th
   push_standoff: 0.006              # m: gap between finger and object before a push
   push_height_fraction: 0.3         # push contact height as a fraction of the object's height
   disturbance_distance: 0.010       # m: a placed object moving more is disturbed
-  disturbance_angle: 0.17453292519943295  # rad (10 deg): a placed object tilting more is disturbed, and so is
-                                    # a released one resting more off its planned orientation
+  disturbance_angle: 0.17453292519943295  # rad (10 deg): a placed object tilting more is disturbed; a released
+                                    # one resting more off its planned orientation fell over (recorded, not a failure)
   hold_fraction: 0.8                # the object must rise this fraction of the lift to count as grasped
 
 sim:                                # the pybullet station (robot/sim)

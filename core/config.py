@@ -313,7 +313,8 @@ class ExecutionConfig(_Model):
     #: push contact height as a fraction of the object's height (low pushes, high tips)
     push_height_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.3
     #: a placed object that moves or tilts more than this is disturbed (metres, radians); a released
-    #: object that comes to rest turned over from its planned orientation by more than the angle, too
+    #: object that comes to rest turned over from its planned orientation by more than the angle
+    #: fell over (Placement.fell_over: recorded, not a failure, as the paper counts end to end)
     disturbance_distance: Positive = 0.010
     disturbance_angle: Positive = 0.17453292519943295
     #: object z must rise at least this fraction of the lift for the grasp to count as holding
