@@ -111,10 +111,7 @@ def build_report(out: str | Path, config: DensepackConfig, *, log: Callable[[str
         return {"stats": {}, "bars": []}
     stats = all_stats(records)
     bars = bar_checks(stats)
-    catalogs = {
-        path: load_catalog(catalog_file(path), config.container, config.gripper, config.geometry.cloud_spacing)
-        for path in {r["catalog_path"] for r in records}
-    }
+    catalogs = {path: load_catalog(catalog_file(path), config) for path in {r["catalog_path"] for r in records}}
     bars_png = config_bars({k: v for k, v in stats.items() if k != "Overall"}, out / "config_bars.png")
     grid_png = packings_grid(records, catalogs, config, out / "packings.png")
     header = ["# The paper's experiments in simulation", "", *made_by(store.invocations())]

@@ -44,9 +44,7 @@ def _catalog(path: str, config: DensepackConfig) -> Catalog:
     """Each worker loads a catalog once (its clouds, grasps) and keeps it for the next trials."""
     key = (path, config.model_dump_json())
     if key not in _CATALOGS:
-        _CATALOGS[key] = load_catalog(
-            catalog_file(path), config.container, config.gripper, config.geometry.cloud_spacing
-        )
+        _CATALOGS[key] = load_catalog(catalog_file(path), config)
     return _CATALOGS[key]
 
 

@@ -89,7 +89,7 @@ def _names_from(allowed: Iterable[str], what: str) -> Callable[[str], tuple[str,
 
 def _catalog(args: argparse.Namespace, config):
     path = args.catalog or (YCB if getattr(args, "sequence", None) == "ycb" else PRINTED)
-    return load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
+    return load_catalog(path, config)
 
 
 def _with_perception(config: DensepackConfig, source: str | None) -> DensepackConfig:
@@ -167,7 +167,7 @@ def cmd_pack(args: argparse.Namespace) -> int:
 
 def cmd_catalog_show(args: argparse.Namespace) -> int:
     config = load_config(args.config)
-    catalog = load_catalog(args.path, config.container, config.gripper, config.geometry.cloud_spacing)
+    catalog = load_catalog(args.path, config)
     print(f"{'id':<18} {'extents (mm)':<22} {'volume cm3':>10} {'grasp':>10} {'tcp xyz (mm)':<24} {'jaw mm':>7}")
     rows = catalog_summary(catalog)
     for r in rows:
@@ -188,7 +188,7 @@ def cmd_bench_planner(args: argparse.Namespace) -> int:
     from bench.planner_bench import CONFIGS, HEADER, OTHER_START, OTHER_Z, run_planner_bench
 
     config = load_config(args.config)
-    catalog = load_catalog(args.catalog or PRINTED, config.container, config.gripper, config.geometry.cloud_spacing)
+    catalog = load_catalog(args.catalog or PRINTED, config)
     configs = (*CONFIGS, *((OTHER_Z,) if args.other_z else ()), *((OTHER_START,) if args.other_start else ()))
     print(HEADER)
     run_planner_bench(catalog, config, args.sequences, configs, seeds=args.seeds, json_path=args.json)
@@ -199,7 +199,7 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     from bench.sim_bench import HEADER, run_sim_bench
 
     config = _with_perception(load_config(args.config), args.perception)
-    catalog = load_catalog(args.catalog or PRINTED, config.container, config.gripper, config.geometry.cloud_spacing)
+    catalog = load_catalog(args.catalog or PRINTED, config)
     print(HEADER)
     run_sim_bench(
         catalog,
@@ -229,10 +229,7 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
     from bench.perception_bench import run_perception_bench
 
     config = load_config(args.config)
-    catalogs = {
-        name: load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
-        for name, path in (("printed", PRINTED), ("ycb", YCB))
-    }
+    catalogs = {name: load_catalog(path, config) for name, path in (("printed", PRINTED), ("ycb", YCB))}
     run_perception_bench(catalogs, config, trials=args.trials, seed=args.seed, json_path=args.json)
     return 0
 
@@ -247,10 +244,7 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
     if not args.report_only:
         # the user's set takes the printed-like set's place; the YCB table is left out
         paths = {"printed": Path(args.catalog)} if args.catalog else {"printed": PRINTED, "ycb": YCB}
-        catalogs = {
-            k: load_catalog(p, config.container, config.gripper, config.geometry.cloud_spacing)
-            for k, p in paths.items()
-        }
+        catalogs = {k: load_catalog(p, config) for k, p in paths.items()}
         trials = paper_trials(config, catalogs, trials=args.trials, quick=args.quick)
         workers = args.workers or os.cpu_count() or 1
         command = "densepack " + shlex.join(sys.argv[1:] if args.argv is None else args.argv)

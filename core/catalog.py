@@ -28,7 +28,7 @@ import trimesh
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from core.config import ContainerConfig, GripperConfig
+from core.config import ContainerConfig, DensepackConfig, load_config
 from core.geometry import pose_matrix, xyz_rpy_to_matrix
 from core.gripper import FinRayGripper, sample_surface
 
@@ -121,15 +121,15 @@ class Catalog:
         return [self.objects[i] for i in ids]
 
 
-def load_catalog(
-    path: str | Path,
-    container: ContainerConfig | None = None,
-    gripper: GripperConfig | None = None,
-    cloud_spacing: float = 0.003,
-) -> Catalog:
+def load_catalog(path: str | Path, config: DensepackConfig | None = None) -> Catalog:
+    """Read a catalog.yaml. `config` (default: `config/default.yaml`, the file the CLI reads
+    when given none) sets the container its objects must fit, the gripper whose jaws grasp them
+    and the spacing of their surface clouds: the catalog loaded here is the one that `densepack
+    pack` with the same config plans with."""
     path = Path(path)
-    container = container or ContainerConfig()
-    hand = FinRayGripper(gripper or GripperConfig())
+    config = config or load_config()
+    container, spacing = config.container, config.geometry.cloud_spacing
+    hand = FinRayGripper(config.gripper)
     try:
         raw = yaml.safe_load(path.read_text())
     except FileNotFoundError:
@@ -150,7 +150,7 @@ def load_catalog(
             raise CatalogError(f"{where}: {detail}") from None
         if entry.id in objects:
             raise CatalogError(f"{where}: duplicate id {entry.id!r}")
-        objects[entry.id] = _load_object(entry, path.parent, where, container, hand, cloud_spacing)
+        objects[entry.id] = _load_object(entry, path.parent, where, container, hand, spacing)
     return Catalog(path, objects)
 
 

@@ -162,7 +162,7 @@ class PhysicsEpisode:
     ) -> PhysicsEpisode:
         """A station ready for an order of the catalog at `catalog_path` (what a station process
         builds), with the placements an interrupted run already made put back."""
-        catalog = load_catalog(catalog_path, config.container, config.gripper, config.geometry.cloud_spacing)
+        catalog = load_catalog(catalog_path, config)
         episode = cls(catalog, config, seed=seed)
         episode.begin(items)
         episode.restore(finished)

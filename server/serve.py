@@ -77,7 +77,7 @@ def build(
     """The console on the configured station (or `loop_factory`'s); the 3D view on
     `server.viewer_port` unless that is null."""
     path = catalog_path or config.server.catalog or DEFAULT_CATALOG
-    catalog = load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
+    catalog = load_catalog(path, config)
     store = Store(database_url(config))
     runner = Runner(store, loop_factory or station_factory(path, config))
     view = None

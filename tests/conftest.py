@@ -60,7 +60,7 @@ def config() -> DensepackConfig:
 
 def _shipped(config: DensepackConfig, name: str) -> Catalog:
     path = ROOT / "core" / "objects" / name / "catalog.yaml"
-    return load_catalog(path, config.container, config.gripper, config.geometry.cloud_spacing)
+    return load_catalog(path, config)
 
 
 @pytest.fixture(scope="session")

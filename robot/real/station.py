@@ -103,7 +103,7 @@ class RealStation:
         from robot.real.realsense import RealSenseCamera
 
         hw = config.hardware
-        catalog = load_catalog(catalog_path, config.container, config.gripper, config.geometry.cloud_spacing)
+        catalog = load_catalog(catalog_path, config)
         station = cls(
             catalog,
             config,

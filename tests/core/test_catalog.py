@@ -3,7 +3,7 @@ import pytest
 import trimesh
 
 from core.catalog import CatalogError, CatalogWarning, load_catalog
-from core.config import GripperConfig
+from core.config import load_config
 
 
 def write_catalog(tmp_path, entries, meshes):
@@ -97,6 +97,32 @@ class TestGeneratedGrasp:
         assert not g.generated and g.width == 0.05 and g.T_obj_tcp[2, 3] == pytest.approx(0.02)
 
 
+class TestConfig:
+    def test_without_a_config_a_catalog_loads_as_the_cli_loads_it(self, tmp_path):
+        # the CLI reads config/default.yaml when given none; a script calling load_catalog(path)
+        # must get the same clouds and grasps, or it plans different episodes
+        entry = {"id": "b", "mesh": "meshes/b.stl", "mass": 0.1, "friction": 0.5}
+        path = write_catalog(tmp_path, [entry], {"b.stl": box(0.06, 0.04, 0.03)})
+        alone, with_config = load_catalog(path)["b"], load_catalog(path, load_config())["b"]
+        assert np.array_equal(alone.cloud, with_config.cloud)
+        assert np.array_equal(alone.grasp.T_obj_tcp, with_config.grasp.T_obj_tcp)
+
+    def test_the_config_sets_cloud_spacing_gripper_and_container(self, tmp_path):
+        entry = {"id": "b", "mesh": "meshes/b.stl", "mass": 0.1, "friction": 0.5}
+        path = write_catalog(tmp_path, [entry], {"b.stl": box(0.06, 0.04, 0.03)})
+        base = load_config()
+        coarse = base.model_copy(update={"geometry": base.geometry.model_copy(update={"cloud_spacing": 0.008})})
+        assert len(load_catalog(path, coarse)["b"].cloud) < len(load_catalog(path)["b"].cloud) / 2
+        narrow = base.model_copy(update={"gripper": base.gripper.model_copy(update={"max_opening": 0.03})})
+        with pytest.raises(
+            CatalogError, match=r"object 'b'.*narrowest horizontal extent \(40.0 mm\) exceeds .* 30.0 mm"
+        ):
+            load_catalog(path, narrow)
+        small = base.model_copy(update={"container": base.container.model_copy(update={"inner": (0.02, 0.3, 0.1)})})
+        with pytest.raises(CatalogError, match=r"object 'b'.*larger than the container \(20 x 300"):
+            load_catalog(path, small)
+
+
 class TestCatalogErrors:
     def test_missing_mesh_names_the_entry(self, tmp_path):
         path = write_catalog(tmp_path, [{"id": "ghost", "mesh": "meshes/ghost.stl", "mass": 1, "friction": 1}], {})
@@ -131,7 +157,7 @@ class TestCatalogErrors:
         }
         path = write_catalog(tmp_path, [entry], {"w.stl": box(0.05, 0.05, 0.05)})
         with pytest.raises(CatalogError, match=r"object 'wide'.*grasp width 120.0 mm exceeds"):
-            load_catalog(path, gripper=GripperConfig())
+            load_catalog(path)
 
     def test_no_graspable_extent(self, tmp_path):
         path = write_catalog(

@@ -20,12 +20,7 @@ def _build_station(cache_dir: str) -> int:
     """A fresh world with every printed object (the concave ones go through CoACD) and the marker."""
     base = load_config(ROOT / "config" / "default.yaml")
     config = base.model_copy(update={"sim": base.sim.model_copy(update={"cache_dir": cache_dir})})
-    catalog = load_catalog(
-        ROOT / "core" / "objects" / "printed" / "catalog.yaml",
-        config.container,
-        config.gripper,
-        config.geometry.cloud_spacing,
-    )
+    catalog = load_catalog(ROOT / "core" / "objects" / "printed" / "catalog.yaml", config)
     world = SimWorld(config, seed=0)
     try:
         add_marker(world, config.perception.marker)
