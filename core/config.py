@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "config" / "default.yaml"
 
@@ -125,7 +125,27 @@ class CMAConfig(_Model):
     #: extra rounds of `restarts` instances, fresh seeds, when a round finds nothing feasible
     infeasible_retries: Annotated[int, Field(ge=0)] = 1
     seed: Annotated[int, Field(ge=0)] = 0
+    #: torch device of the batched objective (planner, push, scene fields)
     device: Literal["cpu", "cuda"] = "cpu"
+
+    @field_validator("device")
+    @classmethod
+    def _device_present(cls, device: str) -> str:
+        """'cuda' where torch cannot reach a GPU fails here, by its key, not in the first search."""
+        if device == "cuda":
+            import torch  # imported only for this check: loading a CPU config stays light
+
+            if not torch.backends.cuda.is_built():
+                release = torch.__version__.split("+")[0]
+                raise ValueError(
+                    f"'cuda' requested, but this torch ({torch.__version__}) is built without CUDA: "
+                    f"install a CUDA build of torch {release}, or set cpu"
+                )
+            if not torch.cuda.is_available():
+                raise ValueError(
+                    "'cuda' requested, but torch sees no CUDA device (driver, CUDA_VISIBLE_DEVICES): set cpu"
+                )
+        return device
 
 
 class HMGrid(_Model):

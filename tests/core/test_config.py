@@ -1,4 +1,5 @@
 import pytest
+import torch
 
 from core.config import ConfigError, config_from_dict, load_config
 
@@ -45,3 +46,13 @@ def test_default_yaml_documents_exactly_the_schema_defaults():
     from core.config import DensepackConfig
 
     assert load_config() == DensepackConfig()
+
+
+def test_cuda_is_refused_by_its_key_where_torch_cannot_reach_a_gpu():
+    if torch.cuda.is_available():
+        assert config_from_dict({"cma": {"device": "cuda"}}).cma.device == "cuda"
+        return
+    why = "built without CUDA" if not torch.backends.cuda.is_built() else "sees no CUDA device"
+    refused = rf"config key 'cma\.device': Value error, 'cuda' requested, but .*{why}.*set cpu"
+    with pytest.raises(ConfigError, match=refused):
+        config_from_dict({"cma": {"device": "cuda"}})
