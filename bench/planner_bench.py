@@ -1,7 +1,8 @@
 """`densepack bench planner`: the three planners and ablations A1-A3 on the paper's sequences.
 
 Runs kinematic episodes in one process and prints utilisation, objects packed, median and max
-planner seconds per object, and the process's peak memory.
+planner seconds per object, and the process's peak memory, then checks the planner's bars
+(`bar_lines`) on what ran.
 """
 
 from __future__ import annotations
@@ -28,6 +29,13 @@ CONFIGS: tuple[tuple[str, str, str], ...] = (
     ("A2 no push", "cma", "A2"),
     ("A3 no gripper", "cma", "A3"),
 )
+#: the planner's bars: CMA-ES median seconds per object, CMA / HM_High seconds, peak memory (MB),
+#: and how far CMA's utilisation must lie above HM_High's on Optimized (fraction)
+BAR_SECONDS = 1.0
+BAR_RATIO = 1.5
+BAR_PEAK_MB = 1500.0
+BAR_MARGIN = 0.05
+
 #: CMA with the other z grounding rule than the config's, for comparison
 OTHER_Z = ("CMA other z*", "cma", "A0")
 #: CMA with the other restart start than the config's (scan or the paper's random means)
@@ -142,5 +150,40 @@ def summary_lines(rows: list[dict[str, Any]]) -> str:
                 f"{seq}: CMA {100 * a['utilization']:.1f} vs HM_High {100 * h['utilization']:.1f} "
                 f"({100 * (a['utilization'] - h['utilization']):+.1f} pts), HM_Low {100 * lo['utilization']:.1f}"
             )
-    out.append(f"peak memory {peak_memory_mb():.0f} MB")
+    peak = peak_memory_mb()
+    out.append(f"peak memory {peak:.0f} MB")
+    out.extend(bar_lines(rows, peak))
     return "\n".join(out)
+
+
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "MISSED"
+
+
+def bar_lines(rows: list[dict[str, Any]], peak_mb: float) -> list[str]:
+    """The planner's bars, each checked where the rows it needs ran (means over their seeds; the
+    utilisation bars hang on a placement, so judge them over many seeds)."""
+    by = {(r["sequence"], r["config"]): r for r in rows}
+    cma = [r["planner_s_median"] for r in rows if r["config"] == "CMA (A0)"]
+    hmh = [r["planner_s_median"] for r in rows if r["config"] == "HM_High"]
+    out = []
+    if cma:
+        c = statistics.median(cma)
+        out.append(f"bar CMA-ES median <= {BAR_SECONDS:.1f} s/object: {_verdict(c <= BAR_SECONDS)} ({c:.2f} s)")
+        if hmh:
+            ratio = c / statistics.median(hmh)
+            out.append(f"bar CMA / HM_High <= {BAR_RATIO}: {_verdict(ratio <= BAR_RATIO)} ({ratio:.1f})")
+    out.append(f"bar peak memory <= {BAR_PEAK_MB:.0f} MB: {_verdict(peak_mb <= BAR_PEAK_MB)} ({peak_mb:.0f} MB)")
+    for seq in dict.fromkeys(r["sequence"] for r in rows):
+        a, h, lo = by.get((seq, "CMA (A0)")), by.get((seq, "HM_High")), by.get((seq, "HM_Low"))
+        margin = BAR_MARGIN if seq == "optimized" else 0.0
+        if a and h:
+            gap = a["utilization"] - h["utilization"]
+            need = f" + {100 * margin:.0f}" if margin else ""
+            out.append(f"bar {seq}: CMA >= HM_High{need}: {_verdict(gap >= margin - 1e-9)} ({100 * gap:+.1f} pts)")
+        if seq == "optimized" and h and lo:
+            out.append(
+                f"bar optimized: HM_High >= HM_Low: {_verdict(h['utilization'] >= lo['utilization'] - 1e-9)} "
+                f"({100 * (h['utilization'] - lo['utilization']):+.1f} pts)"
+            )
+    return out

@@ -1,4 +1,12 @@
-from bench.planner_bench import OTHER_START, OTHER_Z, format_row, row_config, run_planner_bench, summary_lines
+from bench.planner_bench import (
+    OTHER_START,
+    OTHER_Z,
+    bar_lines,
+    format_row,
+    row_config,
+    run_planner_bench,
+    summary_lines,
+)
 
 
 def test_bench_rows_carry_the_reported_figures(printed, config):
@@ -24,3 +32,32 @@ def test_the_comparison_rows_run_under_the_other_setting_and_say_which(config):
     cfg, label = row_config(OTHER_Z[0], config)
     assert (cfg.heightmap.grounding, label) == ("per_cell", "CMA per_cell z*") and cfg.cma == config.cma
     assert row_config("HM_High", config) == (config, "HM_High")
+
+
+def test_the_bars_are_checked_on_the_rows_that_ran():
+    def row(seq, config, util, seconds):
+        return {"sequence": seq, "config": config, "utilization": util, "planner_s_median": seconds}
+
+    rows = [
+        row("optimized", "CMA (A0)", 0.98, 0.80),
+        row("optimized", "HM_Low", 0.84, 0.02),
+        row("optimized", "HM_High", 0.92, 0.05),
+        row("random2", "CMA (A0)", 0.807, 0.78),
+        row("random2", "HM_High", 0.836, 0.05),
+    ]
+    assert bar_lines(rows, 951.0) == [
+        "bar CMA-ES median <= 1.0 s/object: met (0.79 s)",
+        "bar CMA / HM_High <= 1.5: MISSED (15.8)",
+        "bar peak memory <= 1500 MB: met (951 MB)",
+        "bar optimized: CMA >= HM_High + 5: met (+6.0 pts)",
+        "bar optimized: HM_High >= HM_Low: met (+8.0 pts)",
+        "bar random2: CMA >= HM_High: MISSED (-2.9 pts)",
+    ]
+    # 4 points over HM_High is short of Optimized's margin; a bar whose rows did not run is left out
+    short = bar_lines([row("optimized", "CMA (A0)", 0.96, 1.2), row("optimized", "HM_High", 0.92, 1.0)], 1600.0)
+    assert short == [
+        "bar CMA-ES median <= 1.0 s/object: MISSED (1.20 s)",
+        "bar CMA / HM_High <= 1.5: met (1.2)",
+        "bar peak memory <= 1500 MB: MISSED (1600 MB)",
+        "bar optimized: CMA >= HM_High + 5: MISSED (+4.0 pts)",
+    ]
