@@ -134,13 +134,10 @@ def format_row(r: dict[str, Any]) -> str:
 def summary_lines(rows: list[dict[str, Any]]) -> str:
     by = {(r["sequence"], r["config"]): r for r in rows}
     out = ["", "summary"]
-    cma = [r["planner_s_median"] for r in rows if r["config"] == "CMA (A0)"]
-    hmh = [r["planner_s_median"] for r in rows if r["config"] == "HM_High"]
-    hml = [r["planner_s_median"] for r in rows if r["config"] == "HM_Low"]
-    if cma and hmh:
-        c, h = statistics.median(cma), statistics.median(hmh)
+    c, h = _median_seconds(rows, "CMA (A0)"), _median_seconds(rows, "HM_High")
+    if c is not None and h is not None:
         out.append(
-            f"CMA median s/obj {c:.3f}; HM_High {h:.3f}; HM_Low {statistics.median(hml):.3f}; "
+            f"CMA median s/obj {c:.3f}; HM_High {h:.3f}; HM_Low {_median_seconds(rows, 'HM_Low'):.3f}; "
             f"CMA / HM_High = {c / h:.2f}"
         )
     for seq in dict.fromkeys(r["sequence"] for r in rows):
@@ -156,6 +153,12 @@ def summary_lines(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+def _median_seconds(rows: list[dict[str, Any]], config: str) -> float | None:
+    """Median over a configuration's rows of their median planner seconds; None where it did not run."""
+    seconds = [r["planner_s_median"] for r in rows if r["config"] == config]
+    return statistics.median(seconds) if seconds else None
+
+
 def _verdict(ok: bool) -> str:
     return "met" if ok else "MISSED"
 
@@ -164,14 +167,12 @@ def bar_lines(rows: list[dict[str, Any]], peak_mb: float) -> list[str]:
     """The planner's bars, each checked where the rows it needs ran (means over their seeds; the
     utilisation bars hang on a placement, so judge them over many seeds)."""
     by = {(r["sequence"], r["config"]): r for r in rows}
-    cma = [r["planner_s_median"] for r in rows if r["config"] == "CMA (A0)"]
-    hmh = [r["planner_s_median"] for r in rows if r["config"] == "HM_High"]
+    c, h_s = _median_seconds(rows, "CMA (A0)"), _median_seconds(rows, "HM_High")
     out = []
-    if cma:
-        c = statistics.median(cma)
+    if c is not None:
         out.append(f"bar CMA-ES median <= {BAR_SECONDS:.1f} s/object: {_verdict(c <= BAR_SECONDS)} ({c:.2f} s)")
-        if hmh:
-            ratio = c / statistics.median(hmh)
+        if h_s is not None:
+            ratio = c / h_s
             out.append(f"bar CMA / HM_High <= {BAR_RATIO}: {_verdict(ratio <= BAR_RATIO)} ({ratio:.1f})")
     out.append(f"bar peak memory <= {BAR_PEAK_MB:.0f} MB: {_verdict(peak_mb <= BAR_PEAK_MB)} ({peak_mb:.0f} MB)")
     for seq in dict.fromkeys(r["sequence"] for r in rows):
