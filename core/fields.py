@@ -63,6 +63,37 @@ class DistanceField:
         return torch.where(out_dist > 0, centre + out_dist, value)
 
 
+#: edge, in cells, of the blocks that `_cells_within` tests whole before any cell of them is queried
+_BLOCK = 4
+
+
+def _cells_within(tree: cKDTree, axes: list[np.ndarray], cell: float, reach: float, workers: int) -> np.ndarray:
+    """Flat indices (C order) of a superset of the grid cells whose centre lies within
+    `reach` of some tree point: every cell of each _BLOCK^3 block whose centre lies within reach
+    plus the block's half-diagonal. The others need no query: nothing lies within reach of them."""
+    shape = [len(a) for a in axes]
+    blocks = [np.arange(0, n, _BLOCK) for n in shape]
+    # a block's own centre, of its cells that exist (the last block of an axis may be short)
+    last = [np.minimum(b + _BLOCK, n) - 1 for b, n in zip(blocks, shape, strict=True)]
+    centres = [(a[b] + a[e]) / 2 for a, b, e in zip(axes, blocks, last, strict=True)]
+    bc = np.stack(np.meshgrid(*centres, indexing="ij"), -1).reshape(-1, 3)
+    half_diagonal = _BLOCK * cell * np.sqrt(3) / 2
+    d, _ = tree.query(bc, k=1, distance_upper_bound=reach + half_diagonal, workers=workers)
+    hit = np.flatnonzero(np.isfinite(d))
+    if len(hit) == 0:
+        return np.zeros(0, dtype=np.int64)
+    nb = [len(b) for b in blocks]
+    bi, bj, bk = np.unravel_index(hit, nb)
+    off = np.arange(_BLOCK)
+    i, j, k = np.broadcast_arrays(
+        bi[:, None, None, None] * _BLOCK + off[:, None, None],
+        bj[:, None, None, None] * _BLOCK + off[None, :, None],
+        bk[:, None, None, None] * _BLOCK + off[None, None, :],
+    )
+    ok = (i < shape[0]) & (j < shape[1]) & (k < shape[2])
+    return (i[ok] * shape[1] + j[ok]) * shape[2] + k[ok]
+
+
 def sphere_distance_field(
     centers: np.ndarray,
     radii: np.ndarray,
@@ -76,23 +107,27 @@ def sphere_distance_field(
     """Distance to the union of spheres, min_j (|x - c_j| - r_j), over the box [lo, hi].
 
     centers: (M, 3), radii: (M,) metres. Cells farther than `cutoff` from every centre store
-    the cutoff (nothing near can penetrate). M = 0 gives a field of FAR.
+    the cutoff (nothing near can penetrate), and are found by blocks without a query of their
+    own. M = 0 gives a field of FAR.
     """
     pad = outside == "far"
     if pad:
         lo, hi = lo - cell, hi + cell
     shape = tuple(int(v) for v in np.maximum(np.ceil((hi - lo) / cell), 1).astype(int))
     nx, ny, nz = shape
-    g = np.stack(
-        np.meshgrid(*(lo[a] + (np.arange(shape[a]) + 0.5) * cell for a in range(3)), indexing="ij"), -1
-    ).reshape(-1, 3)
-    data = np.zeros((len(g), 4))
+    axes = [lo[a] + (np.arange(shape[a]) + 0.5) * cell for a in range(3)]
+    data = np.zeros((nx * ny * nz, 4))
     data[:, 0] = FAR
     if len(centers):
+        data[:, 0] = cutoff
         k = min(8, len(centers))
         tree = cKDTree(centers)
         # as many threads as torch may use: the bench's single-threaded workers stay single
-        d, j = tree.query(g, k=k, distance_upper_bound=cutoff, workers=torch.get_num_threads())
+        workers = torch.get_num_threads()
+        cells = _cells_within(tree, axes, cell, cutoff, workers)
+        ijk = np.unravel_index(cells, shape)
+        g = np.stack([axes[a][ijk[a]] for a in range(3)], -1)
+        d, j = tree.query(g, k=k, distance_upper_bound=cutoff, workers=workers)
         d, j = d.reshape(len(g), k), j.reshape(len(g), k)
         valid = np.isfinite(d)
         jj = np.where(valid, j, 0)
@@ -100,18 +135,20 @@ def sphere_distance_field(
         best = np.argmin(sd, axis=1)
         rows = np.arange(len(g))
         near = np.isfinite(sd[rows, best])
-        data[:, 0] = np.where(near, sd[rows, best], cutoff)
         c = centers[jj[rows, best]]
         v = g - c
         n = np.linalg.norm(v, axis=1, keepdims=True)
         grad = np.where(n > 1e-9, v / np.maximum(n, 1e-9), 0.0)
-        data[:, 1:] = np.where(near[:, None], grad, 0.0) * cell
+        data[cells, 0] = np.where(near, sd[rows, best], cutoff)
+        data[cells, 1:] = np.where(near[:, None], grad, 0.0) * cell
     if pad:
         border = np.zeros(shape, dtype=bool)
         border[[0, -1], :, :] = border[:, [0, -1], :] = border[:, :, [0, -1]] = True
         data[border.ravel()] = (FAR, 0.0, 0.0, 0.0)
-    index = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), -1).reshape(-1, 3)
-    data[:, 0] -= (data[:, 1:] * (index + 0.5)).sum(axis=1)
+    # the expansion at the grid origin; cells without a gradient subtract nothing
+    moved = np.flatnonzero(data[:, 1:].any(axis=1))
+    index = np.stack(np.unravel_index(moved, shape), -1)
+    data[moved, 0] -= (data[moved, 1:] * (index + 0.5)).sum(axis=1)
     return DistanceField(
         origin=torch.tensor(lo, dtype=torch.float32, device=device),
         cell=cell,

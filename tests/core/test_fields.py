@@ -53,3 +53,25 @@ def test_an_extended_field_adds_the_distance_to_its_box():
     want = _exact(edge_centre)[0] + 0.03
     got = float(field.query(torch.tensor(q, dtype=torch.float32))[0])
     assert abs(got - want) < 1e-5
+
+
+def test_cells_beyond_the_cutoff_hold_it_and_every_other_cell_its_distance():
+    # the cells left unqueried are found by blocks: a block test too tight would leave a cell
+    # within the cutoff holding the cutoff
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(LO + 0.015, HI - 0.015, size=(6, 3))
+    radii = rng.uniform(0.002, 0.006, size=6)
+    cutoff = 0.012
+    field = sphere_distance_field(centres, radii, LO, HI, CELL, cutoff=cutoff)
+    axes = [o + (np.arange(n) + 0.5) * CELL for o, n in zip(field._origin, field.shape, strict=True)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    got = field.query(torch.tensor(g, dtype=torch.float32)).numpy()  # a cell centre reads its own cell exactly
+    dist = np.linalg.norm(g[:, None] - centres[None], axis=-1)
+    want = np.where(dist < cutoff, dist - radii, np.inf).min(axis=1)
+    want[~np.isfinite(want)] = cutoff
+    inner = np.zeros(field.shape, dtype=bool)
+    inner[1:-1, 1:-1, 1:-1] = True  # the one-cell border reads FAR
+    inner = inner.ravel()
+    assert np.abs(got[inner] - want[inner]).max() < 1e-6
+    assert np.all(got[~inner] == FAR)
+    assert 0.05 < (want[inner] < cutoff).mean() < 0.5  # both kinds of cell are there
