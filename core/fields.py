@@ -117,9 +117,8 @@ def sphere_distance_field(
     nx, ny, nz = shape
     axes = [lo[a] + (np.arange(shape[a]) + 0.5) * cell for a in range(3)]
     data = np.zeros((nx * ny * nz, 4))
-    data[:, 0] = FAR
+    data[:, 0] = cutoff if len(centers) else FAR
     if len(centers):
-        data[:, 0] = cutoff
         k = min(8, len(centers))
         tree = cKDTree(centers)
         # as many threads as torch may use: the bench's single-threaded workers stay single

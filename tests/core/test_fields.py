@@ -63,9 +63,9 @@ def test_cells_beyond_the_cutoff_hold_it_and_every_other_cell_its_distance():
     radii = rng.uniform(0.002, 0.006, size=6)
     cutoff = 0.012
     field = sphere_distance_field(centres, radii, LO, HI, CELL, cutoff=cutoff)
-    axes = [o + (np.arange(n) + 0.5) * CELL for o, n in zip(field._origin, field.shape, strict=True)]
+    axes = [o + (np.arange(n) + 0.5) * CELL for o, n in zip(field.origin.tolist(), field.shape, strict=True)]
     g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    got = field.query(torch.tensor(g, dtype=torch.float32)).numpy()  # a cell centre reads its own cell exactly
+    got = field.query(torch.tensor(g, dtype=torch.float32)).numpy()  # a cell centre reads its cell's own value
     dist = np.linalg.norm(g[:, None] - centres[None], axis=-1)
     want = np.where(dist < cutoff, dist - radii, np.inf).min(axis=1)
     want[~np.isfinite(want)] = cutoff
