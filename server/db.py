@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
-from sqlalchemy import JSON, ForeignKey, String, create_engine, event, select
-from sqlalchemy.engine import Engine
+from sqlalchemy import JSON, ForeignKey, String, create_engine, event, select, update
+from sqlalchemy.engine import CursorResult, Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 #: order statuses; queued and running orders come back after a restart
@@ -115,6 +115,21 @@ class Store:
             order.status, order.detail = status, detail
             if summary is not None:
                 order.summary = summary
+
+    def claim(self, order_id: int, *, detail: str = "") -> bool:
+        """Queued -> running in one statement; False when the order is no longer queued."""
+        return self._move(order_id, QUEUED, RUNNING, detail)
+
+    def cancel_queued(self, order_id: int) -> bool:
+        """Queued -> cancelled in one statement; False when the order is no longer queued."""
+        return self._move(order_id, QUEUED, "cancelled", "")
+
+    def _move(self, order_id: int, old: str, new: str, detail: str) -> bool:
+        with self.session() as s, s.begin():
+            moved = s.execute(
+                update(Order).where(Order.id == order_id, Order.status == old).values(status=new, detail=detail)
+            )
+            return bool(cast(CursorResult[Any], moved).rowcount)
 
     def next_queued(self) -> Order | None:
         with self.session() as s:

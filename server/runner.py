@@ -13,8 +13,8 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from robot.loop import SceneView
-from server.db import FINISHED, RUNNING, Order, Store
-from server.station import Mode, PlacementLoop, State, Station
+from server.db import Order, Store
+from server.station import ActionRefused, Mode, PlacementLoop, State, Station
 
 
 class OrderLoop(PlacementLoop, Protocol):
@@ -38,6 +38,9 @@ class Runner:
         self.listeners: list[Callable[[dict[str, Any]], None]] = []
         self.station: Station | None = None
         self.order_id: int | None = None
+        # which order runs and its station, as the worker and a cancel from the API both see them
+        self._lock = threading.Lock()
+        self._abort_on_start = False  # the running order was cancelled before its station existed
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -65,17 +68,25 @@ class Runner:
         return station.loop.scene() if station is not None and self.order_id is not None else None
 
     def cancel(self, order_id: int) -> str:
-        """Cancel a queued order, or abort the running one; the resulting status."""
-        order = self.store.order(order_id)
-        if order is None:
+        """Cancel a queued order, or abort the running one; the resulting status. ValueError
+        when the order has already finished."""
+        if self.store.order(order_id) is None:
             raise KeyError(order_id)
-        if order.status in FINISHED:
-            raise ValueError(f"order {order_id} is already {order.status}")
-        if order_id == self.order_id and self.station is not None:
-            self.station.act("abort")
-            return "aborting"
-        self.store.set_status(order_id, "cancelled")
-        return "cancelled"
+        with self._lock:
+            if order_id != self.order_id:
+                if self.store.cancel_queued(order_id):
+                    return "cancelled"
+                order = self.store.order(order_id)
+                raise ValueError(f"order {order_id} is already {order.status if order else 'gone'}")
+            station = self.station
+            if station is None:  # its station is still being built: it is aborted as soon as it exists
+                self._abort_on_start = True
+                return "aborting"
+        try:
+            station.act("abort")
+        except ActionRefused as err:  # it ended a moment ago
+            raise ValueError(f"order {order_id} cannot be aborted: {err}") from None
+        return "aborting"
 
     def _emit(self, order_id: int, loop: OrderLoop, event: dict[str, Any]) -> None:
         if event["type"] == "placement":  # the results table shows utilisation after each one
@@ -95,27 +106,44 @@ class Runner:
                 self._wake.wait(0.5)
                 self._wake.clear()
                 continue
-            self._run(order)
+            try:
+                self._run(order)
+            except Exception:  # the queue must outlive any one order (a store error, a bug)
+                log.exception("order %s could not be run", order.id)
+                self._stop.wait(0.5)
 
     def _run(self, order: Order) -> None:
         finished = self.store.placements(order.id)
-        self.store.set_status(order.id, RUNNING, detail=order.detail)
-        self.order_id = order.id
-        loop = self.loop_factory(order, finished)
+        with self._lock:
+            if not self.store.claim(order.id, detail=order.detail):
+                return  # cancelled since it was read from the queue
+            # no station until this order's exists: the previous one's state is not this order's
+            self.station, self.order_id, self._abort_on_start = None, order.id, False
+        loop: OrderLoop | None = None
         try:
-            self.station = Station(
+            loop = self.loop_factory(order, finished)
+            station = Station(
                 loop,
                 len(order.items),
                 Mode(order.mode),
                 seed=self.seed + order.id,
-                start=len(finished),
+                finished=finished,
                 on_event=lambda e: self._emit(order.id, loop, e),
             )
-            end = self.station.run()
+            with self._lock:
+                self.station = station
+                abort = self._abort_on_start
+            if abort:
+                station.act("abort")
+            end = station.run()
             status = {State.DONE: "done", State.FAILED: "failed", State.ABORTED: "aborted"}[end]
             self.store.set_status(order.id, status, summary=loop.summary())
         except Exception as err:  # a bug or a device fault the loop did not turn into StationFault
-            self.store.set_status(order.id, "failed", detail=f"station error: {err}")
+            what = err.args[0] if isinstance(err, KeyError) and err.args else err  # KeyError's repr quotes
+            where = "station error" if loop is not None else "the station could not start"
+            self.store.set_status(order.id, "failed", detail=f"{where}: {what}")
         finally:
-            loop.close()
-            self.order_id = None
+            if loop is not None:
+                loop.close()
+            with self._lock:
+                self.order_id = None

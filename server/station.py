@@ -15,7 +15,7 @@ order at the next boundary and asks the loop to stop the robot at once.
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -124,12 +124,14 @@ class Station:
         mode: Mode = Mode.AUTO,
         *,
         seed: int = 0,
-        start: int = 0,
+        finished: Sequence[dict[str, Any]] = (),
         on_event: Callable[[dict[str, Any]], None] | None = None,
         wait_on_fault: bool = True,
     ) -> None:
         self.loop, self.n, self.mode, self.seed = loop, n_objects, mode, seed
-        self.start = start  # an interrupted order resumes at its first unfinished object
+        # an interrupted order resumes at its first unfinished object; what it finished before
+        # counts in its outcome
+        self.start = len(finished)
         #: the console waits for the operator after a fault; a headless run ends the order
         self.wait_on_fault = wait_on_fault
         self.on_event = on_event or (lambda e: None)
@@ -138,7 +140,7 @@ class Station:
         self.phase: str | None = None
         self.fault: str | None = None
         self.last_plan: dict[str, Any] | None = None
-        self.placements: list[dict[str, Any]] = []
+        self.placements: list[dict[str, Any]] = list(finished)
         self._cond = threading.Condition()
         self._held = False  # the worker waits for step (step mode) or approval
         self._step_granted = False
@@ -182,6 +184,8 @@ class Station:
             elif action is Action.PAUSE:
                 self._pause_requested = True
             elif action is Action.RESUME:
+                if self._resume_requested:  # a second click before the worker moved on
+                    raise ActionRefused(action, state, "already resuming")
                 self._resume_requested = True
             elif action is Action.ABORT:
                 self._abort_requested = True
@@ -196,6 +200,10 @@ class Station:
             if to not in TRANSITIONS[self.state]:
                 raise RuntimeError(f"illegal transition {self.state.value} -> {to.value}")
             previous, self.state = self.state, to
+            if previous in (State.PAUSED, State.FAULTED):
+                # the resume is spent with the state it got out of, under the same lock, so a
+                # stray one cannot carry over into the next pause or fault
+                self._resume_requested = False
             self._cond.notify_all()
         self.on_event(
             {"type": "state", "from": previous.value, "to": to.value, "k": self.k, "phase": self.phase, **detail}
@@ -217,7 +225,6 @@ class Station:
                 self._go(State.PAUSED)
                 with self._cond:
                     self._cond.wait_for(lambda: self._resume_requested or self._abort_requested)
-                    self._resume_requested = False
                 if self._abort_requested:
                     raise Aborted
                 resumed, self._paused_in = self._paused_in, None
@@ -305,7 +312,6 @@ class Station:
                         raise Aborted from None
                     with self._cond:
                         self._cond.wait_for(lambda: self._resume_requested or self._abort_requested)
-                        self._resume_requested = False
                     if self._abort_requested:
                         raise Aborted from None
                     self.fault, after_fault = None, True  # resume: this object again, re-perceived

@@ -156,3 +156,69 @@ def test_after_a_restart_an_interrupted_order_resumes_at_its_first_unfinished_ob
     assert finished == [{"k": 0, "failure": None}]
     assert [c for c in loop.calls if c[0] == "perceive"] == [("perceive", 1), ("perceive", 2)]
     assert [p["k"] for p in store.placements(order.id)] == [0, 1, 2]
+
+
+def test_an_order_whose_station_cannot_start_fails_and_the_queue_goes_on(served):
+    client, _, runner, loops = served
+
+    def factory(order, finished):
+        if order.items == ["teapot"]:  # e.g. queued under another catalog before a restart
+            raise KeyError("unknown object id(s) teapot; known ids: duck_1, ...")
+        loops.append(ScriptedLoop())
+        return loops[-1]
+
+    runner.loop_factory = factory
+    first = client.post("/api/orders", json={"items": ["l_1"]}).json()
+    # the API checks items against the catalog: the bad order is written as a restart would find it
+    bad = runner.store.add_order(["teapot"], "given", "auto")
+    after = client.post("/api/orders", json={"items": ["duck_1"]}).json()
+    failed = _wait_status(client, bad.id, {"failed", "done"})
+    assert failed["status"] == "failed"
+    assert failed["detail"] == "the station could not start: unknown object id(s) teapot; known ids: duck_1, ..."
+    assert _wait_status(client, after["id"], {"done", "failed"})["status"] == "done"
+    assert client.get(f"/api/orders/{first['id']}").json()["status"] == "done"
+    assert client.get("/api/health").json()["station"] == "idle"
+
+
+def test_a_cancel_while_the_station_is_being_built_aborts_the_order(served):
+    client, _, runner, loops = served
+    first = client.post("/api/orders", json={"items": ["l_1"]}).json()
+    _wait_status(client, first["id"], {"done"})
+    building, release = threading.Event(), threading.Event()
+
+    def slow_factory(order, finished):
+        building.set()
+        release.wait(5)  # a station process takes seconds to start
+        loops.append(ScriptedLoop())
+        return loops[-1]
+
+    runner.loop_factory = slow_factory
+    second = client.post("/api/orders", json={"items": ["duck_1"]}).json()
+    assert building.wait(5)
+    # the finished order's station is not shown as this one's
+    assert client.get("/api/station").json()["state"] == "idle"
+    assert client.post(f"/api/orders/{second['id']}/cancel").status_code == 200
+    release.set()
+    assert _wait_status(client, second["id"], {"aborted", "done", "failed"})["status"] == "aborted"
+    assert not any(c[0] == "perceive" for c in loops[-1].calls)
+    assert client.post(f"/api/orders/{second['id']}/cancel").status_code == 409
+
+
+def test_a_resumed_order_that_failed_an_object_before_the_restart_ends_failed(tmp_path):
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    order = store.add_order(["support", "duck_1"], "given", "auto")
+    store.set_status(order.id, "running")
+    failed = {"k": 0, "failure": "optimizer-infeasible"}
+    store.record_event(order.id, {"type": "placement", "k": 0, "placement": failed})
+    runner = Runner(Store(url), lambda o, finished: ScriptedLoop())
+    runner.start()
+    try:
+        deadline = time.monotonic() + 10
+        while store.order(order.id).status not in ("done", "failed"):
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+    finally:
+        runner.stop()
+    assert store.order(order.id).status == "failed"
+    assert [p["k"] for p in store.placements(order.id)] == [0, 1]

@@ -156,3 +156,27 @@ def test_a_station_fault_waits_for_the_operator_and_resume_re_perceives_the_same
     assert station.state is State.DONE
     assert [c for c in loop.calls if c[0] == "perceive"] == [("perceive", 0), ("perceive", 0), ("perceive", 1)]
     assert len(station.placements) == 2
+
+
+def test_a_second_resume_is_refused_and_the_next_fault_still_waits_for_the_operator():
+    loop = ScriptedLoop(faults={("release", 0): True, ("release", 1): True})
+    station = Station(loop, 2)
+    worker = _start(station)
+    _until(station, State.FAULTED)
+    with station._cond:  # a double click, both before the worker can move on
+        station.act("resume")
+        with pytest.raises(ActionRefused, match="cannot resume while faulted: already resuming"):
+            station.act("resume")
+    _until(station, State.FAULTED)
+    time.sleep(0.2)
+    assert station.snapshot().state is State.FAULTED and station.k == 1
+    station.act("resume")
+    worker.join(5)
+    assert station.state is State.DONE and len(station.placements) == 2
+
+
+def test_an_order_resumed_after_a_failed_object_ends_failed():
+    finished = [{"k": 0, "failure": "optimizer-infeasible"}]
+    station = Station(ScriptedLoop(), 2, finished=finished)
+    assert station.run() is State.FAILED
+    assert [p["k"] for p in station.placements] == [0, 1]
