@@ -17,7 +17,7 @@ from typing import Any
 
 from core.catalog import Catalog
 from core.config import DensepackConfig
-from core.episode import run_episode
+from core.episode import BodyCache, run_episode
 from core.sequencing import SEQUENCES
 
 CONFIGS: tuple[tuple[str, str, str], ...] = (
@@ -70,12 +70,21 @@ def run_planner_bench(
 ) -> list[dict[str, Any]]:
     """One row per (sequence, configuration): means over seeds, seconds over all placements."""
     rows = []
+    bodies = BodyCache(config)  # the rows' configs differ only in search and z rule, not in bodies
     for seq in sequences:
         for label, planner, ablation in configs:
             cfg, name = row_config(label, config)
             t0 = time.perf_counter()
             runs = [
-                run_episode(catalog, list(SEQUENCES[seq]), cfg, planner=planner, ablation=ablation, seed=s)  # type: ignore[arg-type]
+                run_episode(
+                    catalog,
+                    list(SEQUENCES[seq]),
+                    cfg,
+                    planner=planner,
+                    ablation=ablation,
+                    seed=s,
+                    bodies=bodies,  # type: ignore[arg-type]
+                )
                 for s in seeds
             ]
             secs = [t for r in runs for t in r.summary["planner_seconds"]]
@@ -134,18 +143,17 @@ def format_row(r: dict[str, Any]) -> str:
 def summary_lines(rows: list[dict[str, Any]]) -> str:
     by = {(r["sequence"], r["config"]): r for r in rows}
     out = ["", "summary"]
-    c, h = _median_seconds(rows, "CMA (A0)"), _median_seconds(rows, "HM_High")
+    c, h, lo_s = (_median_seconds(rows, name) for name in ("CMA (A0)", "HM_High", "HM_Low"))
     if c is not None and h is not None:
-        out.append(
-            f"CMA median s/obj {c:.3f}; HM_High {h:.3f}; HM_Low {_median_seconds(rows, 'HM_Low'):.3f}; "
-            f"CMA / HM_High = {c / h:.2f}"
-        )
+        low = f"HM_Low {lo_s:.3f}; " if lo_s is not None else ""
+        out.append(f"CMA median s/obj {c:.3f}; HM_High {h:.3f}; {low}CMA / HM_High = {c / h:.2f}")
     for seq in dict.fromkeys(r["sequence"] for r in rows):
-        a, h, lo = by.get((seq, "CMA (A0)")), by.get((seq, "HM_High")), by.get((seq, "HM_Low"))
-        if a and h and lo:
+        a, hi, lo = by.get((seq, "CMA (A0)")), by.get((seq, "HM_High")), by.get((seq, "HM_Low"))
+        if a and hi:
+            low = f", HM_Low {100 * lo['utilization']:.1f}" if lo else ""
             out.append(
-                f"{seq}: CMA {100 * a['utilization']:.1f} vs HM_High {100 * h['utilization']:.1f} "
-                f"({100 * (a['utilization'] - h['utilization']):+.1f} pts), HM_Low {100 * lo['utilization']:.1f}"
+                f"{seq}: CMA {100 * a['utilization']:.1f} vs HM_High {100 * hi['utilization']:.1f} "
+                f"({100 * (a['utilization'] - hi['utilization']):+.1f} pts){low}"
             )
     peak = peak_memory_mb()
     out.append(f"peak memory {peak:.0f} MB")

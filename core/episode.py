@@ -25,7 +25,7 @@ from core.metrics import fill_density, inside_container, utilisation
 from core.objective import Objective
 from core.planner import Accept, PlanResult, Progress, plan_cma
 from core.push import PushOutcome, consolidate
-from core.scene import ContainerState, PlanningBody, build_body, build_container_state
+from core.scene import ContainerState, PlanningBody, body_inputs, build_body, build_container_state
 
 
 @dataclass
@@ -121,19 +121,28 @@ class EpisodeResult:
 
 
 class BodyCache:
-    """Planning bodies are built once per object and variant (ablation), then reused."""
+    """Planning bodies are built once per object and variant (ablation), then reused. One cache
+    may serve many episodes (a benchmark's), under any config that `serves`: one that agrees on
+    what a body is built from (`core.scene.body_inputs`) and on the device."""
 
     def __init__(self, config: DensepackConfig) -> None:
         self.config = config
-        self._cache: dict[tuple[str, bool, bool], PlanningBody] = {}
+        self.builds = 0
+        # the object is kept beside its body: an object of the same id from another catalog is rebuilt
+        self._cache: dict[tuple[str, bool, bool], tuple[CatalogObject, PlanningBody]] = {}
+
+    def serves(self, config: DensepackConfig) -> bool:
+        return body_inputs(config) == body_inputs(self.config) and config.cma.device == self.config.cma.device
 
     def get(self, obj: CatalogObject, *, prism: bool = False, with_gripper: bool = True) -> PlanningBody:
         key = (obj.id, prism, with_gripper)
-        if key not in self._cache:
-            self._cache[key] = build_body(
-                obj, self.config, prism=prism, with_gripper=with_gripper, device=self.config.cma.device
-            )
-        return self._cache[key]
+        hit = self._cache.get(key)
+        if hit is not None and hit[0] is obj:
+            return hit[1]
+        body = build_body(obj, self.config, prism=prism, with_gripper=with_gripper, device=self.config.cma.device)
+        self._cache[key] = (obj, body)
+        self.builds += 1
+        return body
 
 
 def without_stability_rule(config: DensepackConfig) -> DensepackConfig:
@@ -230,11 +239,19 @@ def run_episode(
     ablation: Ablation = "A0",
     seed: int = 0,
     on_placement: Callable[[Placement], None] | None = None,
+    bodies: BodyCache | None = None,
 ) -> EpisodeResult:
-    """Pack `order` (catalog ids) kinematically; unknown ids fail before anything is planned."""
+    """Pack `order` (catalog ids) kinematically; unknown ids fail before anything is planned.
+    `bodies`: a cache shared with other episodes (a benchmark's), which must serve `config`."""
     check_choices(planner, ablation)
     objects = catalog.resolve(order)
-    bodies = BodyCache(config)
+    if bodies is None:
+        bodies = BodyCache(config)
+    elif not bodies.serves(config):
+        raise ValueError(
+            "the body cache was built under another geometry, gripper, release opening or device "
+            "than this episode's config"
+        )
     push_on = config.push.enabled and ablation != "A2"
     placed: list[tuple[CatalogObject, np.ndarray]] = []
     placements: list[Placement] = []

@@ -124,6 +124,12 @@ class PlanningBody:
         return np.r_[self.obj_hull, self.support_samples]
 
 
+def body_inputs(config: DensepackConfig) -> tuple[object, ...]:
+    """The config parts a planning body is built from (every one `build_body` reads): bodies built
+    under configs that agree here are the same, bit for bit."""
+    return (config.geometry, config.gripper, config.execution.release_opening)
+
+
 def build_body(
     obj: CatalogObject,
     config: DensepackConfig,

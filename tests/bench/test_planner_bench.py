@@ -61,3 +61,14 @@ def test_the_bars_are_checked_on_the_rows_that_ran():
         "bar peak memory <= 1500 MB: MISSED (1600 MB)",
         "bar optimized: CMA >= HM_High + 5: MISSED (+4.0 pts)",
     ]
+
+
+def test_the_summary_reads_the_rows_that_ran_without_hm_low():
+    rows = [
+        {"sequence": "random2", "config": "CMA (A0)", "utilization": 0.822, "planner_s_median": 0.79},
+        {"sequence": "random2", "config": "HM_High", "utilization": 0.836, "planner_s_median": 0.05},
+    ]
+    lines = summary_lines(rows).splitlines()
+    assert "CMA median s/obj 0.790; HM_High 0.050; CMA / HM_High = 15.80" in lines
+    assert "random2: CMA 82.2 vs HM_High 83.6 (-1.4 pts)" in lines
+    assert "bar random2: CMA >= HM_High: MISSED (-1.4 pts)" in lines

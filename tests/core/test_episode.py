@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import numpy as np
@@ -109,3 +110,36 @@ def test_an_object_that_fits_nowhere_is_charged_for_both_searches(printed, confi
     assert plan.evaluations == first.evaluations + second.evaluations
     assert plan.generations == first.generations + second.generations
     assert plan.seconds > first.seconds
+
+
+def _choices(result):
+    """What an episode decided, without its wall seconds."""
+    return [(p.object_id, p.placed, p.failure, p.final_xyz, p.final_rpy, p.score) for p in result.placements]
+
+
+def test_a_shared_body_cache_builds_each_body_once_and_changes_no_placement(printed, config):
+    order = ["duck_1", "l_1", "vase_1"]
+    bodies = BodyCache(config)
+    run_episode(printed, order, config, planner="hm-low", bodies=bodies)
+    built = bodies.builds  # with and without the gripper (the push), per object
+    assert built == 2 * len(order)
+    again = run_episode(printed, order[::-1], config, planner="hm-low", bodies=bodies)
+    assert bodies.builds == built
+    fresh = run_episode(printed, order[::-1], config, planner="hm-low")
+    assert _choices(again) == _choices(fresh)
+    assert again.summary["objects_packed"] == 3
+
+
+def test_a_body_cache_refuses_an_episode_whose_bodies_it_would_get_wrong(printed, config):
+    g = config.geometry
+    other = config.model_copy(update={"geometry": g.model_copy(update={"leaf_size": g.leaf_size + 2})})
+    with pytest.raises(ValueError, match="body cache was built under another geometry"):
+        run_episode(printed, ["duck_1"], other, bodies=BodyCache(config))
+    # an object of the same id from another catalog gets its own body
+    bodies = BodyCache(config)
+    bodies.get(printed["duck_1"])
+    bodies.get(dataclasses.replace(printed["duck_1"]))
+    assert bodies.builds == 2
+    # a config that differs only in search shares the bodies
+    c = config.cma
+    assert BodyCache(config).serves(config.model_copy(update={"cma": c.model_copy(update={"start": "random"})}))
