@@ -366,7 +366,10 @@ class PhysicsEpisode:
         if self.config.push.enabled and self.ablation != "A2":
             if self.config.push.perceive_released:  # release drift must not become a shove
                 T_ws_base = np.linalg.inv(self.world.T_base_ws)
-                believed = T_ws_base @ self.perception.locate(a.obj, self.world.T_base_ws @ believed)
+                try:
+                    believed = T_ws_base @ self.perception.locate(a.obj, self.world.T_base_ws @ believed)
+                except CameraFault as err:  # as the real station: the belief stands, perceive faults
+                    a.detail = f"could not re-locate the released object ({err}); its expected pose is kept"
             a.pushes = consolidation_push(self.station, self.bodies.get(a.obj, with_gripper=False), believed, a.state)
         self.perception.remember(a.obj, self.world.T_base_ws @ pushed(believed, a.pushes))
         self.arm.home(self.config.execution.joint_speed)  # out of the cameras' view: see _pick

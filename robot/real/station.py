@@ -98,18 +98,19 @@ class RealStation:
     ) -> RealStation:
         """The station for an order, on the devices config.hardware names (connected on first use,
         so a device that does not answer faults the order rather than failing it)."""
-        from robot.real.netft import NetFTSensor
+        from robot.real.netft import NetFTSensor, WristRotation
         from robot.real.panda import FrankyArm, FrankyGripper
         from robot.real.realsense import RealSenseCamera
 
         hw = config.hardware
         catalog = load_catalog(catalog_path, config)
+        arm = FrankyArm(hw.panda, config.gripper)
         station = cls(
             catalog,
             config,
-            FrankyArm(hw.panda, config.gripper),
+            arm,
             FrankyGripper(hw.panda, config.gripper),
-            NetFTSensor(hw.ft),
+            NetFTSensor(hw.ft, rotation=WristRotation(arm, arm.T_flange_tcp, hw.ft.mount_rpy)),
             [RealSenseCamera(c) for c in hw.cameras],
             seed=seed,
         )
@@ -312,7 +313,9 @@ class RealStation:
         believed = self._believed()
         try:
             T_base = self.perception.locate(self.objects[k], self.T_base_ws @ believed)
-        except PerceptionError as err:
+        except (PerceptionError, CameraFault) as err:
+            # the object is already down: its record is kept on the belief, and a camera still
+            # dead faults the station at the next perceive step
             self._detail = f"could not re-locate the released object ({err}); its expected pose is kept"
             return believed
         return np.linalg.inv(self.T_base_ws) @ T_base

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robot.base import DeviceError
+from robot.base import CameraFault, DeviceError
 from robot.episode import stage_object
 from robot.loop import PHASES, StationFault
 from robot.real.station import RealStation
@@ -86,3 +86,16 @@ def test_a_reflex_faults_the_station_and_resume_recovers_the_arm(cell, printed, 
     assert station.perceive(0) is None
     assert np.allclose(station.arm.tcp_pose()[:3, 3], home[:3, 3], atol=0.003)
     assert station.gripper.width() > 0.07
+
+    # the cameras die once the object is down: its record keeps the expected pose, named so
+    assert station.plan(0, 0, lambda p: None).feasible
+
+    def dead(*args, **kwargs):
+        raise CameraFault("camera 'd455' gave no frame within 2.0 s")
+
+    monkeypatch.setattr(station.perception, "locate", dead)
+    for phase in PHASES:
+        assert station.execute(0, phase) is None, station._detail
+    record = station.verify(0, None)
+    assert record["placed"] and record["failure"] is None
+    assert "could not re-locate the released object (camera 'd455' gave no frame" in record["detail"]
