@@ -228,6 +228,8 @@ hardware:                           # the real station (robot/real); addresses l
     counts_per_torque: 1000000.0
     rate: 100.0
     timeout: 1.0
+    max_age: 0.2                    # s, a newest sample older than this is a silent box
+    mount_rpy: [0.0, 0.0, 0.0]      # rad, the sensor frame in the flange frame
     bias_samples: 20
   cameras: []                       # RealSense cameras by serial (or playback file)
 

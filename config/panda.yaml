@@ -27,6 +27,7 @@ hardware:
     counts_per_torque: 1000000    # (cfgcpt)
     rate: 100                     # Hz, as set on the box's RDT output rate
     timeout: 1.0
+    mount_rpy: [0.0, 0.0, 0.0]    # rad: the sensor frame on the flange, as your adapter mounts it
   cameras:
     - name: d415
       serial: "000000000000"      # printed on the camera; `rs-enumerate-devices` lists them

@@ -417,6 +417,12 @@ class NetFTConfig(_Model):
     rate: Positive = 100.0
     #: seconds without a sample before the box counts as not answering
     timeout: Positive = 1.0
+    #: seconds: a latest sample older than this is a box gone silent, not a reading (the force
+    #: guards read it: 0.2 s is 6 cm of the 0.3 m/s carry)
+    max_age: Positive = 0.2
+    #: the sensor frame in the flange frame, roll-pitch-yaw (rad), as the adapter mounts it:
+    #: the station turns each sample into `base` with it and the arm's pose
+    mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: samples averaged by bias()
     bias_samples: Annotated[int, Field(ge=1)] = 20
 

@@ -16,12 +16,13 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from core.config import NetFTConfig
-from robot.base import Device, DeviceError, Wrench, requires_connection
+from robot.base import Arm, Device, DeviceError, Wrench, requires_connection
 
 HEADER = 0x1234
 CMD_STOP = 0x0000
@@ -41,6 +42,26 @@ def parse_record(data: bytes) -> tuple[int, int, int, np.ndarray]:
         raise ValueError(f"RDT record must be {RECORD.size} bytes, got {len(data)}")
     rdt, ft, status, *counts = RECORD.unpack(data)
     return rdt, ft, status, np.array(counts, np.float64)
+
+
+class WristRotation:
+    """R_base_sensor as a sample arrives, for a sensor between flange and hand: the arm's tcp
+    orientation, back to the flange, then the sensor's mount. The guards and the bias work in
+    `base`, where the hand's weight does not turn with the tool (in the sensor frame, 1.1 kg of
+    hand and object tilted by 45 degrees reads as 8 N, the descent guard's threshold). While the arm's state
+    cannot be read (not yet connected, a reflex) the last good rotation stands: the arm then
+    refuses to move anyway."""
+
+    def __init__(self, arm: Arm, T_flange_tcp: np.ndarray, mount_rpy: Sequence[float]) -> None:
+        self.arm = arm
+        R_flange_sensor = Rotation.from_euler("xyz", mount_rpy).as_matrix()
+        self.R_tcp_sensor = np.linalg.inv(T_flange_tcp)[:3, :3] @ R_flange_sensor
+        self.last = np.eye(3)
+
+    def __call__(self) -> np.ndarray:
+        with contextlib.suppress(DeviceError):
+            self.last = self.arm.tcp_pose()[:3, :3] @ self.R_tcp_sensor
+        return self.last
 
 
 class NetFTSensor(Device):
@@ -140,10 +161,18 @@ class NetFTSensor(Device):
 
     @requires_connection
     def read(self) -> Wrench:
-        """The latest sample, bias removed."""
+        """The latest sample, bias removed; DeviceError when it is older than `max_age` (a guard
+        must not go on reading the last force a silent box sent)."""
         self._wait_for(1, self.config.timeout)
         with self._cond:
-            return self._stream[-1] - self._bias
+            latest = self._stream[-1]
+        age = time.monotonic() - latest.t
+        if age > self.config.max_age:
+            raise DeviceError(
+                f"{self.name} stopped streaming: the newest sample is {age:.2f} s old "
+                f"({self.lost_packets} packets lost so far)"
+            )
+        return latest - self._bias
 
     @requires_connection
     def samples(self, count: int) -> list[Wrench]:

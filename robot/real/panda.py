@@ -10,9 +10,10 @@ connection raises DeviceError with the robot's message; `recover()` clears it.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,17 @@ def _franky() -> Any:  # imported on use: the simulator does not need libfranka
     except ImportError:
         raise DeviceError("franky-control is not installed: pip install 'densepack[hardware]'") from None
     return franky
+
+
+@contextlib.contextmanager
+def franky_errors(name: str) -> Iterator[None]:
+    """libfranka's exceptions (a network drop, a refused command) as the DeviceError the
+    station turns into a fault for the operator."""
+    franky = _franky()
+    try:
+        yield
+    except franky.Exception as err:
+        raise DeviceError(f"{name}: {err}") from None
 
 
 class FrankyArm(Device):
@@ -77,8 +89,14 @@ class FrankyArm(Device):
 
     @requires_connection
     def tcp_pose(self) -> np.ndarray:
-        O_T_EE = np.asarray(self.robot.current_cartesian_state.pose.end_effector_pose.matrix)
-        return O_T_EE @ self._T_ee_tcp()
+        with self._device_errors():
+            O_T_EE = np.asarray(self.robot.current_cartesian_state.pose.end_effector_pose.matrix)
+            return O_T_EE @ self._T_ee_tcp()
+
+    @contextlib.contextmanager
+    def _device_errors(self) -> Iterator[None]:
+        with franky_errors(self.name):
+            yield
 
     def reachable(self, T_base_tcp: np.ndarray) -> bool:
         """Inside the configured workspace box (the robot's own IK decides the rest)."""
@@ -91,21 +109,30 @@ class FrankyArm(Device):
         return all(self.reachable(T) for T in poses)
 
     # --- motion ---------------------------------------------------------------------------------
-    def _run(self, motion: Any, guard: Guard | None, goal: np.ndarray | None) -> MotionResult:
+    def _run(self, motion: Any, guard: Guard | None, goal: np.ndarray | None, reactive: bool = False) -> MotionResult:
+        """Run `motion` polling `guard`; `reactive`: it carries a force reaction (move_linear)."""
         franky = _franky()
         if self._stopped.is_set():
             raise MotionStopped(f"{self.name}: stopped; motions are refused until clear_stop()")
         t0 = time.monotonic()
         stopped = aborted = False
+
+        def halt() -> None:  # a stop motion takes over from the running one (franky queues it seamlessly)
+            joint = isinstance(motion, franky.JointMotion)
+            self.robot.move(franky.JointStopMotion() if joint else franky.CartesianStopMotion())
+
         try:
             self.robot.move(motion, asynchronous=True)
             # join with a timeout of one sensor period: the guard and the stop are checked between
             while not self.robot.join_motion(1.0 / self.config.guard_rate):
                 aborted = self._stopped.is_set()
-                if aborted or (guard is not None and guard()):
-                    # a stop motion takes over from the running one (franky queues it seamlessly)
-                    stop = franky.JointStopMotion() if isinstance(motion, franky.JointMotion) else None
-                    self.robot.move(stop or franky.CartesianStopMotion())
+                try:
+                    tripped = guard is not None and guard()
+                except Exception:  # a guard that cannot read (a silent sensor) must not let the arm go on
+                    halt()
+                    raise
+                if aborted or tripped:
+                    halt()
                     stopped = True
                     break
         except franky.Exception as err:
@@ -114,6 +141,8 @@ class FrankyArm(Device):
             raise MotionStopped(f"{self.name}: stopped by an abort")
         T = self.tcp_pose()
         reached = not stopped and (goal is None or float(np.linalg.norm(T[:3, 3] - goal[:3, 3])) < 0.002)
+        if reactive and not reached:
+            stopped = True  # the robot's own force reaction ended it short of the goal: a guard stop too
         return MotionResult(reached, stopped, T, time.monotonic() - t0)
 
     def _check(self, T_base_tcp: np.ndarray, speed: float) -> None:
@@ -144,7 +173,7 @@ class FrankyArm(Device):
                 fast = threshold * self.config.reaction_margin
                 condition = (measures[axis] > fast) | (measures[axis] < -fast)
                 motion.add_reaction(franky.Reaction(condition, franky.CartesianStopMotion()))
-        return self._run(motion, guard, T_base_tcp)
+        return self._run(motion, guard, T_base_tcp, reactive=limit is not None)
 
     @requires_connection
     def move_to(
@@ -172,10 +201,12 @@ class FrankyArm(Device):
 
     @requires_connection
     def recover(self) -> None:
-        self.robot.recover_from_errors()
+        with self._device_errors():
+            self.robot.recover_from_errors()
 
     def joint_positions(self) -> np.ndarray:
-        return np.asarray(self.robot.current_joint_positions)
+        with self._device_errors():
+            return np.asarray(self.robot.current_joint_positions)
 
 
 class FrankyGripper(Device):
@@ -203,16 +234,27 @@ class FrankyGripper(Device):
 
     @requires_connection
     def open(self, width: float) -> None:
-        self.hand.move(min(width, self.gripper_config.max_opening), self.config.gripper_speed)
+        """DeviceError when the hand does not get there: a release that did not open must not
+        be taken for one (the retract would lift the object back out)."""
+        target = min(width, self.gripper_config.max_opening)
+        with franky_errors(self.name):
+            moved = self.hand.move(target, self.config.gripper_speed)
+        if not moved:
+            raise DeviceError(f"{self.name}: did not open to {target * 1000:.0f} mm (at {self.width() * 1000:.0f} mm)")
 
     @requires_connection
     def grasp(self, width: float, force: float) -> bool:
-        return bool(self.hand.grasp(width, self.config.gripper_speed, force, epsilon_inner=0.01, epsilon_outer=0.01))
+        with franky_errors(self.name):
+            return bool(
+                self.hand.grasp(width, self.config.gripper_speed, force, epsilon_inner=0.01, epsilon_outer=0.01)
+            )
 
     @requires_connection
     def is_holding(self) -> bool:
-        return bool(self.hand.is_grasped)
+        with franky_errors(self.name):
+            return bool(self.hand.is_grasped)
 
     @requires_connection
     def width(self) -> float:
-        return float(self.hand.width)
+        with franky_errors(self.name):
+            return float(self.hand.width)

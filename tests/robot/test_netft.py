@@ -7,10 +7,11 @@ import time
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from core.config import NetFTConfig
-from robot.base import DeviceError, ForceTorqueSensor, NotConnectedError
-from robot.real.netft import CMD_START_STREAMING, CMD_STOP, NetFTSensor, parse_record, request
+from robot.base import DeviceError, ForceTorqueSensor, NotConnectedError, Wrench
+from robot.real.netft import CMD_START_STREAMING, CMD_STOP, NetFTSensor, WristRotation, parse_record, request
 from robot.skills import force_guard
 from tests.robot.fake_rdt import FakeNetFT
 
@@ -116,3 +117,44 @@ def test_a_box_that_does_not_answer_fails_to_connect_within_the_timeout():
         quiet.close()
     with pytest.raises(DeviceError, match=r"hardware\.ft\.host is not set"):
         NetFTSensor(NetFTConfig()).connect()
+
+
+def test_a_box_gone_silent_mid_motion_is_an_error_not_the_last_force():
+    box = FakeNetFT(_steady((0.0, 0.0, -6.0)), rate=RATE, silent_after=50)
+    sensor = NetFTSensor(_config(box.port, max_age=0.05))
+    try:
+        sensor.connect()
+        assert sensor.read().force[2] == pytest.approx(-6.0)
+        time.sleep(0.3)  # the cable is pulled: no sample since
+        guard = force_guard(sensor, Wrench(np.zeros(3), np.zeros(3), 0.0), 3.0, (2,))
+        with pytest.raises(DeviceError, match=r"stopped streaming: the newest sample is 0\.\d\d s old"):
+            guard()
+    finally:
+        sensor.disconnect()
+        box.close()
+
+
+def test_the_wrist_rotation_turns_samples_into_base():
+    T_flange_tcp = np.eye(4)
+    T_flange_tcp[:3, :3] = Rotation.from_euler("z", -45, degrees=True).as_matrix()
+
+    class DownArm:  # the tool pointing straight down
+        name = "arm"
+
+        def tcp_pose(self):
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_euler("x", 180, degrees=True).as_matrix()
+            return T
+
+    # the adapter turns the sensor 45 degrees about the flange's z: its x is the tcp's y
+    rotation = WristRotation(DownArm(), T_flange_tcp, (0.0, 0.0, np.pi / 4))
+    # the sensor's z points down: the hand's 10.8 N weight pushes along +z, and a 2 N pull
+    # along the sensor's x is one along -y in base
+    box = FakeNetFT(_steady((2.0, 0.0, 10.8)), rate=RATE)
+    sensor = NetFTSensor(_config(box.port), rotation=rotation)
+    try:
+        sensor.connect()
+        assert np.allclose(sensor.read().force, [0.0, -2.0, -10.8], atol=1e-5)
+    finally:
+        sensor.disconnect()
+        box.close()

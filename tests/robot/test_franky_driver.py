@@ -1,0 +1,121 @@
+"""The franky driver's failure paths, on a scripted stand-in for franky.Robot and franky.Gripper
+(franky-sim, in test_contract.py, cannot raise a reflex, drop the network or refuse the hand).
+The motions, reactions and exceptions are franky's own."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import franky
+import numpy as np
+import pytest
+
+from core.config import PandaConfig
+from robot.base import Device, DeviceError
+from robot.real.panda import FrankyArm, FrankyGripper
+
+
+class ScriptedRobot:
+    """Moves nowhere: `join_motion` says whether the motion has ended (after `ends_after` polls)."""
+
+    def __init__(self, at: np.ndarray, ends_after: int | None = None, state_error: bool = False) -> None:
+        self.at, self.ends_after, self.state_error = at, ends_after, state_error
+        self.motions: list[str] = []
+        self.polls = 0
+        self.state = SimpleNamespace(F_T_EE=SimpleNamespace(matrix=np.eye(4)))
+
+    @property
+    def current_cartesian_state(self):
+        if self.state_error:
+            raise franky.NetworkException("libfranka: connection lost")
+        return SimpleNamespace(pose=SimpleNamespace(end_effector_pose=SimpleNamespace(matrix=self.at)))
+
+    def move(self, motion, asynchronous=False):
+        self.motions.append(type(motion).__name__)
+
+    def join_motion(self, timeout):
+        self.polls += 1
+        return self.ends_after is not None and self.polls >= self.ends_after
+
+
+def _arm(robot: ScriptedRobot, sim_config) -> FrankyArm:
+    arm = FrankyArm(PandaConfig(host="127.0.0.1"), sim_config.gripper)
+    arm.robot = robot
+    Device.connect(arm)  # connected to the stand-in, not to a robot
+    return arm
+
+
+def _start_and_goal(arm: FrankyArm) -> tuple[np.ndarray, np.ndarray]:
+    start = np.eye(4)
+    start[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    start[:3, 3] = [0.5, 0.0, 0.2]
+    goal = start.copy()
+    goal[2, 3] = 0.1
+    return start @ np.linalg.inv(arm._T_ee_tcp()), goal
+
+
+def test_a_guard_that_cannot_read_stops_the_motion_before_the_error_goes_up(sim_config):
+    robot = ScriptedRobot(np.eye(4))
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+
+    def blind():
+        raise DeviceError("ATI Net F/T at 127.0.0.1:49152 stopped streaming: the newest sample is 0.31 s old")
+
+    with pytest.raises(DeviceError, match="stopped streaming"):
+        arm.move_linear(goal, 0.02, blind)
+    assert robot.motions == ["CartesianMotion", "CartesianStopMotion"]
+
+
+def test_a_stop_by_the_robots_own_force_reaction_is_a_guard_stop(sim_config):
+    robot = ScriptedRobot(np.eye(4), ends_after=1)  # the reaction ends it at once, short of the goal
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+
+    def guard():
+        return False  # between two polls: the wrist never read the contact
+
+    guard.force_limit = ((2,), 8.0)
+    result = arm.move_linear(goal, 0.02, guard)
+    assert not result.reached and result.stopped_by_guard
+    # without a reaction, a motion that ends where it should is reached and not stopped
+    robot.at = goal @ np.linalg.inv(arm._T_ee_tcp())
+    done = arm.move_linear(goal, 0.02)
+    assert done.reached and not done.stopped_by_guard
+
+
+def test_a_lost_connection_reading_the_pose_is_a_device_error(sim_config):
+    arm = _arm(ScriptedRobot(np.eye(4), state_error=True), sim_config)
+    with pytest.raises(DeviceError, match=r"Panda at 127\.0\.0\.1: libfranka: connection lost"):
+        arm.tcp_pose()
+
+
+class ScriptedHand:
+    def __init__(self, moves: bool | Exception) -> None:
+        self.moves, self.width, self.is_grasped = moves, 0.031, True
+
+    def move(self, width, speed):
+        if isinstance(self.moves, Exception):
+            raise self.moves
+        return self.moves
+
+    def grasp(self, *args, **kwargs):
+        raise franky.CommandException("libfranka gripper: command failed")
+
+
+def _hand(hand: ScriptedHand, sim_config) -> FrankyGripper:
+    gripper = FrankyGripper(PandaConfig(host="127.0.0.1"), sim_config.gripper)
+    gripper.hand = hand
+    Device.connect(gripper)
+    return gripper
+
+
+def test_a_hand_that_does_not_open_or_refuses_is_a_device_error(sim_config):
+    with pytest.raises(DeviceError, match=r"Franka Hand at 127\.0\.0\.1: did not open to 70 mm \(at 31 mm\)"):
+        _hand(ScriptedHand(False), sim_config).open(0.07)
+    refused = _hand(ScriptedHand(franky.CommandException("libfranka gripper: command failed")), sim_config)
+    with pytest.raises(DeviceError, match=r"Franka Hand at 127\.0\.0\.1: libfranka gripper: command failed"):
+        refused.open(0.07)
+    with pytest.raises(DeviceError, match="command failed"):
+        refused.grasp(0.03, 20.0)
+    _hand(ScriptedHand(True), sim_config).open(0.07)  # opened: no error
