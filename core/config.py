@@ -20,7 +20,39 @@ Count = Annotated[int, Field(ge=1)]
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # inf and nan are never a setting: `.inf` for a cell size crashed deep in the planner
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML whose mappings refuse a repeated key (PyYAML keeps the last one silently: a second
+    `cma:` block would drop the first's settings)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"repeated key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def read_yaml(path: Path, what: str) -> Any:
+    """A YAML file's data; a ValueError names the file and what is wrong with it (`what`: the
+    kind of file, for the message)."""
+    try:
+        return yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # a SafeLoader
+    except FileNotFoundError:
+        raise ValueError(f"{what} file not found: {path}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, not a {what} file") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file (a {what} is YAML)") from None
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read it ({err.strerror or err})") from None
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path}: not valid YAML: {err}") from None
 
 
 class ContainerConfig(_Model):
@@ -538,11 +570,11 @@ def load_config(path: str | Path | None = None) -> DensepackConfig:
     """Read and validate a YAML config; `None` reads `config/default.yaml`."""
     path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+        data = read_yaml(path, "config")
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if data is None:  # an empty file: the defaults
+        data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
     return config_from_dict(data, str(path))

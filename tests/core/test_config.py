@@ -42,6 +42,23 @@ def test_missing_file_and_bad_yaml(tmp_path):
         load_config(bad)
 
 
+def test_inf_nan_a_repeated_key_and_a_non_mapping_are_refused_by_name(tmp_path):
+    with pytest.raises(ConfigError, match=r"'heightmap\.cell': Input should be a finite number \(got inf\)"):
+        config_from_dict({"heightmap": {"cell": float("inf")}})
+    with pytest.raises(ConfigError, match=r"'container\.inner\.0': Input should be a finite number \(got nan\)"):
+        config_from_dict({"container": {"inner": [float("nan"), 0.3, 0.1]}})
+    twice = tmp_path / "twice.yaml"
+    twice.write_text("cma: {seed: 1}\nheightmap: {cell: 0.005}\ncma: {population: 64}\n")
+    with pytest.raises(ConfigError, match=r"twice\.yaml: not valid YAML: repeated key 'cma'"):
+        load_config(twice)
+    listed = tmp_path / "list.yaml"
+    listed.write_text("[]\n")
+    with pytest.raises(ConfigError, match="top level must be a mapping, got list"):
+        load_config(listed)
+    with pytest.raises(ConfigError, match="is a directory, not a config file"):
+        load_config(tmp_path)
+
+
 def test_default_yaml_documents_exactly_the_schema_defaults():
     from core.config import DensepackConfig
 
