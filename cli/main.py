@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -235,7 +236,6 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_paper(args: argparse.Namespace) -> int:
-    import os
     import shlex
 
     from bench.paper import build_report, paper_trials, run_paper
@@ -409,12 +409,40 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class OutputError(ValueError):
+    """An output path that cannot be written, found before the work that would fill it."""
+
+
+def check_output(path: str | None, option: str) -> None:
+    """Refuse an output path now rather than after an episode or a benchmark has run: its folder
+    must be makeable and writable, and a picture's suffix a format matplotlib writes."""
+    if path is None:
+        return
+    p = Path(path)
+    if option == "--png" and p.suffix:
+        from matplotlib.backend_bases import FigureCanvasBase
+
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if p.suffix[1:].lower() not in formats:
+            raise OutputError(f"{option} {path}: no picture format {p.suffix!r}; use one of {', '.join(formats)}")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"{option} {path}: cannot make its folder {p.parent} ({err.strerror or err})") from None
+    if p.is_dir():
+        raise OutputError(f"{option} {path}: is a directory")
+    if not os.access(p.parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise OutputError(f"{option} {path}: not writable")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = argv
     try:
+        for option in ("json", "png"):
+            check_output(getattr(args, option, None), f"--{option}")
         return int(args.func(args))
-    except (ConfigError, CatalogError) as err:
+    except (ConfigError, CatalogError, OutputError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

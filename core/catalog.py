@@ -19,18 +19,23 @@ The mesh frame's +z is taken as the object's up direction; it need not be centre
 from __future__ import annotations
 
 import warnings
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import trimesh
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from scipy.spatial import QhullError
+from scipy.spatial.transform import Rotation
 
-from core.config import ContainerConfig, DensepackConfig, load_config
+from core.config import ContainerConfig, DensepackConfig, load_config, read_yaml
 from core.geometry import pose_matrix, xyz_rpy_to_matrix
 from core.gripper import FinRayGripper, sample_surface
+
+#: (m) a mesh thinner than this along any axis spans no volume to pack
+MIN_EXTENT = 0.0005
 
 #: generated grasps keep the fingertips this far (m) above the object's lowest point, so the
 #: fingers' sphere tree clears the surface the object is set down on
@@ -45,16 +50,20 @@ class CatalogWarning(UserWarning):
     """Something in a catalog entry that loads but deserves a look."""
 
 
+#: what an id may hold: an order lists ids separated by commas, a URL path names one
+ID_PATTERN = r"^[A-Za-z0-9_.\-]+$"
+
+
 class GraspEntry(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     xyz: tuple[float, float, float]
     rpy: tuple[float, float, float]
-    width: float = Field(ge=0)
+    width: float = Field(gt=0)
 
 
 class ObjectEntry(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    id: str = Field(min_length=1)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    id: str = Field(min_length=1, pattern=ID_PATTERN)
     mesh: str
     scale: float = Field(default=1.0, gt=0)
     mass: float = Field(gt=0)
@@ -63,7 +72,7 @@ class ObjectEntry(BaseModel):
 
 
 class CatalogFile(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     objects: list[ObjectEntry] = Field(min_length=1)
 
 
@@ -113,11 +122,24 @@ class Catalog:
     def ids(self) -> list[str]:
         return list(self.objects)
 
-    def resolve(self, ids: list[str]) -> list[CatalogObject]:
-        """Look up an order; unknown ids raise one error listing them and the known ones."""
+    def order_problem(self, ids: list[str]) -> str | None:
+        """What is wrong with an order of catalog ids, in words; None if nothing is."""
         unknown = [i for i in ids if i not in self.objects]
         if unknown:
-            raise KeyError(f"unknown object id(s) {', '.join(unknown)}; known ids: {', '.join(self.ids)}")
+            return f"unknown object id(s) {', '.join(unknown)}; known ids: {', '.join(self.ids)}"
+        repeated = [i for i, n in Counter(ids).items() if n > 1]
+        if repeated:
+            return (
+                f"object id(s) {', '.join(repeated)} repeated in the order: each catalog id is one object "
+                "(give copies ids of their own, as duck_1 and duck_2)"
+            )
+        return None
+
+    def resolve(self, ids: list[str]) -> list[CatalogObject]:
+        """Look up an order; unknown or repeated ids raise one KeyError naming them."""
+        problem = self.order_problem(ids)
+        if problem is not None:
+            raise KeyError(problem)
         return [self.objects[i] for i in ids]
 
 
@@ -128,14 +150,12 @@ def load_catalog(path: str | Path, config: DensepackConfig | None = None) -> Cat
     pack` with the same config plans with."""
     path = Path(path)
     config = config or load_config()
-    container, spacing = config.container, config.geometry.cloud_spacing
+    container, spacing, cone = config.container, config.geometry.cloud_spacing, config.objective.cone_half_angle
     hand = FinRayGripper(config.gripper)
     try:
-        raw = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise CatalogError(f"catalog file not found: {path}") from None
-    except yaml.YAMLError as err:
-        raise CatalogError(f"{path}: not valid YAML: {err}") from None
+        raw = read_yaml(path, "catalog")
+    except ValueError as err:
+        raise CatalogError(str(err)) from None
     entries = raw.get("objects") if isinstance(raw, dict) else None
     if not isinstance(entries, list) or not entries:
         raise CatalogError(f"{path}: expected a top-level 'objects:' list with at least one entry")
@@ -150,7 +170,7 @@ def load_catalog(path: str | Path, config: DensepackConfig | None = None) -> Cat
             raise CatalogError(f"{where}: {detail}") from None
         if entry.id in objects:
             raise CatalogError(f"{where}: duplicate id {entry.id!r}")
-        objects[entry.id] = _load_object(entry, path.parent, where, container, hand, spacing)
+        objects[entry.id] = _load_object(entry, path.parent, where, container, hand, spacing, cone)
     return Catalog(path, objects)
 
 
@@ -161,6 +181,7 @@ def _load_object(
     container: ContainerConfig,
     hand: FinRayGripper,
     spacing: float,
+    cone: float,
 ) -> CatalogObject:
     mesh_path = (root / entry.mesh).resolve()
     if not mesh_path.is_file():
@@ -173,6 +194,28 @@ def _load_object(
         raise CatalogError(f"{where}: mesh {mesh_path} has no triangles")
     mesh = mesh.copy()
     mesh.apply_scale(entry.scale)
+    extents = np.asarray(mesh.extents)
+    if mesh.area <= 0 or extents.min() < MIN_EXTENT:
+        raise CatalogError(
+            f"{where}: mesh {mesh_path} is flat or degenerate ({' x '.join(f'{e * 1000:.1f}' for e in extents)} mm "
+            "after scale): an object needs a volume"
+        )
+    try:
+        return _measured_object(entry, mesh_path, mesh, where, container, hand, spacing, cone)
+    except QhullError as err:  # a hull of points that span no volume (slivers the extent test missed)
+        raise CatalogError(f"{where}: mesh {mesh_path} is degenerate: {str(err).splitlines()[0]}") from None
+
+
+def _measured_object(
+    entry: ObjectEntry,
+    mesh_path: Path,
+    mesh: trimesh.Trimesh,
+    where: str,
+    container: ContainerConfig,
+    hand: FinRayGripper,
+    spacing: float,
+    cone: float,
+) -> CatalogObject:
     _check_fits(mesh, container, where)
     watertight = bool(mesh.is_watertight)
     if watertight:
@@ -194,6 +237,7 @@ def _load_object(
                 f"opening {hand.config.max_opening * 1000:.1f} mm"
             )
         grasp = Grasp(xyz_rpy_to_matrix(entry.grasp.xyz, entry.grasp.rpy), entry.grasp.width, generated=False)
+    _check_stands(mesh, grasp, container, cone, where)
     return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud)
 
 
@@ -204,6 +248,32 @@ def _check_fits(mesh: trimesh.Trimesh, container: ContainerConfig, where: str) -
         raise CatalogError(
             f"{where}: object ({' x '.join(f'{e * 1000:.0f}' for e in extents)} mm) is larger than "
             f"the container ({' x '.join(f'{b * 1000:.0f}' for b in box)} mm)"
+        )
+
+
+def _check_stands(mesh: trimesh.Trimesh, grasp: Grasp, container: ContainerConfig, cone: float, where: str) -> None:
+    """The object must stand below the container's height limit in some pose its grasp can set
+    it down in: the approach within `cone` of straight down, any turn about it (the sorted
+    box test above would let a rod lie on its side, which a top-down grasp cannot)."""
+    hull = np.asarray(mesh.convex_hull.vertices)
+    approach = grasp.T_obj_tcp[:3, 2]
+    down = Rotation.align_vectors([[0.0, 0.0, -1.0]], [approach])[0]
+    turns = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
+    tilts = [
+        Rotation.from_rotvec(t * np.array([np.cos(p), np.sin(p), 0.0]))
+        for t in np.linspace(0.0, cone, 4)
+        for p in turns
+    ]
+    lowest = min(
+        float(np.ptp((tilt * down * Rotation.from_rotvec(phi * approach)).apply(hull)[:, 2]))
+        for tilt in tilts
+        for phi in turns
+    )
+    if lowest > container.height_limit + 1e-9:
+        raise CatalogError(
+            f"{where}: object stands {lowest * 1000:.0f} mm tall at the least in the poses its grasp can set it "
+            f"down in (approach within {np.degrees(cone):.0f} degrees of vertical), above the container's "
+            f"height limit of {container.height_limit * 1000:.0f} mm"
         )
 
 
@@ -249,6 +319,13 @@ def generate_grasp(mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper
         if width <= c.max_opening and (best is None or width < best[0] - 1e-6):
             best = (width, float(yaw), float((proj.max() + proj.min()) / 2))
     if best is None:
+        height = zmax - zmin
+        if len(band) < 3:
+            raise CatalogError(
+                f"{where}: no top-down grasp: the object is {height * 1000:.1f} mm tall, and generated grasps keep "
+                f"the fingertips {TIP_CLEARANCE * 1000:.0f} mm above its lowest point (to clear the surface it is "
+                "set down on); give a grasp in the catalog"
+            )
         extent = np.ptp(cloud[:, :2], axis=0).min()
         raise CatalogError(
             f"{where}: no top-down grasp: the narrowest horizontal extent ({extent * 1000:.1f} mm) "

@@ -41,7 +41,7 @@ class OrderIn(BaseModel):
 
 
 def order_model(catalog: Catalog) -> type[OrderIn]:
-    """OrderIn whose schema lists this catalog's ids and whose validation names unknown ones
+    """OrderIn whose schema lists this catalog's ids and whose validation names unknown or repeated ones
     (a 422 in FastAPI's usual shape, like every other invalid body)."""
     ids = list(catalog.ids)
 
@@ -49,15 +49,15 @@ def order_model(catalog: Catalog) -> type[OrderIn]:
         items: list[str] = Field(
             min_length=1,
             description="catalog ids, in order",
-            json_schema_extra={"items": {"enum": list[JsonValue](ids)}},
+            json_schema_extra={"items": {"enum": list[JsonValue](ids)}, "uniqueItems": True},
         )
 
         @field_validator("items")
         @classmethod
         def _known(cls, items: list[str]) -> list[str]:
-            unknown = [i for i in items if i not in catalog.objects]
-            if unknown:
-                raise ValueError(f"unknown object id(s) {', '.join(unknown)}; known ids: {', '.join(ids)}")
+            problem = catalog.order_problem(items)
+            if problem is not None:
+                raise ValueError(problem)
             return items
 
     return CatalogOrder

@@ -1,4 +1,5 @@
 import json
+import re
 
 import pytest
 
@@ -22,6 +23,28 @@ def test_pack_writes_json_and_png(tmp_path, capsys):
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = capsys.readouterr().out
     assert "utilization" in text and str(out_png) in text
+
+
+@pytest.mark.parametrize(
+    ("option", "where", "message"),
+    [
+        ("--json", "file/run.json", r"--json .*file/run\.json: cannot make its folder"),
+        ("--png", "run.pgn", r"--png .*run\.pgn: no picture format '\.pgn'; use one of .*png"),
+        ("--json", ".", r"--json .*: is a directory"),
+    ],
+)
+def test_an_output_that_cannot_be_written_is_refused_before_the_episode(tmp_path, capsys, option, where, message):
+    (tmp_path / "file").write_text("a file where a folder would go")
+    target = str(tmp_path / where)
+    assert main(["pack", "--order", "support", "--planner", "hm-low", option, target]) == 2
+    captured = capsys.readouterr()
+    assert re.search(message, captured.err), captured.err
+    assert "packing" not in captured.out  # nothing ran
+
+
+def test_pack_refuses_an_order_naming_an_object_twice(capsys):
+    assert main(["pack", "--order", "duck_1,l_1,duck_1", "--planner", "hm-low"]) == 2
+    assert "object id(s) duck_1 repeated in the order" in capsys.readouterr().err
 
 
 def test_catalog_show(capsys):

@@ -52,7 +52,7 @@ async function loadCatalog() {
     b.title = `${o.volume_cm3.toFixed(0)} cm³, ${o.extents_mm.map((v) => v.toFixed(0)).join(" × ")} mm`;
     b.addEventListener("click", () => {
       const items = parseItems();
-      items.push(o.id);
+      if (!items.includes(o.id)) items.push(o.id);  // each catalog id is one object
       $("items").value = items.join(", ");
     });
     return b;

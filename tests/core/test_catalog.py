@@ -185,3 +185,82 @@ class TestCatalogErrors:
             cat = load_catalog(path)
         assert cat["open"].volume == pytest.approx(0.05**3, rel=0.15)
         assert not cat["open"].watertight
+
+    def test_a_flat_or_degenerate_mesh_is_named(self, tmp_path):
+        flat = trimesh.Trimesh(
+            vertices=[[0, 0, 0], [0.04, 0, 0], [0.04, 0.04, 0], [0, 0.04, 0]], faces=[[0, 1, 2], [0, 2, 3]]
+        )
+        path = write_catalog(
+            tmp_path, [{"id": "sheet", "mesh": "meshes/f.stl", "mass": 1, "friction": 1}], {"f.stl": flat}
+        )
+        with pytest.raises(CatalogError, match=r"object 'sheet'.*flat or degenerate \(40\.0 x 40\.0 x 0\.0 mm"):
+            load_catalog(path)
+
+    def test_an_object_too_low_for_a_generated_grasp_says_so(self, tmp_path):
+        path = write_catalog(
+            tmp_path,
+            [{"id": "plate", "mesh": "meshes/p.stl", "mass": 1, "friction": 1}],
+            {"p.stl": box(0.06, 0.05, 0.004)},
+        )
+        with pytest.raises(CatalogError, match=r"object 'plate'.*the object is 4\.0 mm tall.*fingertips 8 mm above"):
+            load_catalog(path)
+
+    def test_an_object_that_cannot_stand_below_the_rim_stops_loading(self, tmp_path):
+        # 140 mm tall and 30 mm wide fits the sorted box test lying down, but a top-down grasp
+        # tilts it 45 degrees at most: (140 + 30) / sqrt(2) = 120 mm against the 105 mm limit
+        path = write_catalog(
+            tmp_path,
+            [{"id": "rod", "mesh": "meshes/r.stl", "mass": 1, "friction": 1}],
+            {"r.stl": box(0.03, 0.03, 0.14)},
+        )
+        with pytest.raises(CatalogError, match=r"object 'rod'.*stands 120 mm tall at the least.*limit of 105 mm"):
+            load_catalog(path)
+        # lying on its side, with a grasp that approaches it from above that way, it loads
+        entry = {
+            "id": "rod",
+            "mesh": "meshes/r.stl",
+            "mass": 1,
+            "friction": 1,
+            "grasp": "{xyz: [0, 0, 0.07], rpy: [0, -1.5707963, 0], width: 0.03}",
+        }
+        assert load_catalog(write_catalog(tmp_path, [entry], {})).objects["rod"].grasp.width == 0.03
+
+    @pytest.mark.parametrize(
+        ("field", "value", "message"),
+        [
+            ("mass", ".inf", r"'mass': Input should be a finite number"),
+            ("scale", ".nan", r"'scale': Input should be a finite number"),
+            ("grasp", "{xyz: [.nan, 0, 0.02], rpy: [3.14159265, 0, 0], width: 0.05}", r"'grasp\.xyz\.0'"),
+            ("grasp", "{xyz: [0, 0, 0.02], rpy: [3.14159265, 0, 0], width: 0}", r"'grasp\.width'.*greater than 0"),
+        ],
+    )
+    def test_values_that_can_never_work_are_refused_by_key(self, tmp_path, field, value, message):
+        entry = {"id": "cube", "mesh": "meshes/c.stl", "mass": 1, "friction": 1, field: value}
+        path = write_catalog(tmp_path, [entry], {"c.stl": box(0.05, 0.05, 0.05)})
+        with pytest.raises(CatalogError, match=rf"object 'cube'.*{message}"):
+            load_catalog(path)
+
+    def test_an_id_an_order_could_not_name_is_refused(self, tmp_path):
+        path = write_catalog(
+            tmp_path,
+            [{"id": '"a, b"', "mesh": "meshes/c.stl", "mass": 1, "friction": 1}],
+            {"c.stl": box(0.05, 0.05, 0.05)},
+        )
+        with pytest.raises(CatalogError, match=r"object 'a, b'.*'id': String should match pattern"):
+            load_catalog(path)
+
+    def test_a_path_that_is_no_catalog_file_is_named(self, tmp_path):
+        with pytest.raises(CatalogError, match="is a directory, not a catalog file"):
+            load_catalog(tmp_path)
+        (tmp_path / "m.stl").write_bytes(bytes(range(256)))
+        with pytest.raises(CatalogError, match=r"m\.stl: not a text file"):
+            load_catalog(tmp_path / "m.stl")
+        (tmp_path / "twice.yaml").write_text("objects: []\nobjects: []\n")
+        with pytest.raises(CatalogError, match="repeated key 'objects'"):
+            load_catalog(tmp_path / "twice.yaml")
+
+
+def test_an_order_naming_one_object_twice_is_refused(printed):
+    with pytest.raises(KeyError, match=r"object id\(s\) duck_1 repeated in the order: each catalog id is one object"):
+        printed.resolve(["duck_1", "l_1", "duck_1"])
+    assert printed.order_problem(["duck_1", "duck_2"]) is None

@@ -67,6 +67,8 @@ def test_bad_requests_are_answered_with_what_is_wrong(served):
     assert r.status_code == 422 and error["loc"] == ["body", "items"]
     assert "unknown object id(s) teapot; known ids: support" in error["msg"]
     assert client.post("/api/orders", json={"items": []}).status_code == 422
+    r = client.post("/api/orders", json={"items": ["l_1", "duck_1", "l_1"]})
+    assert r.status_code == 422 and "object id(s) l_1 repeated in the order" in r.json()["detail"][0]["msg"]
     assert client.post("/api/orders", json={"items": ["l_1"], "mode": "fast"}).status_code == 422
     r = client.get("/api/orders/999")
     assert r.status_code == 404 and r.json()["detail"] == "no order 999"
