@@ -198,7 +198,14 @@ class CameraPerception:
         lo = np.minimum(np.r_[slo, -0.05], ws_lo) - [0.03, 0.03, 0.0]
         hi = np.maximum(np.r_[shi, ws_hi[2]], ws_hi) + [0.03, 0.03, 0.0]
         cloud = crop_box(cloud, lo, hi)
-        plane = fit_plane(voxel_down(cloud, PLANE_VOXEL), p.plane_distance, p.plane_iterations, seed=self.seed)
+        try:
+            plane = fit_plane(voxel_down(cloud, PLANE_VOXEL), p.plane_distance, p.plane_iterations, seed=self.seed)
+        except ValueError as err:  # something fills the views, or a camera was knocked off its mount
+            names = ", ".join(repr(c.name) for c in self.cameras)
+            raise CameraFault(
+                f"cameras {names} see no table around the container and the staging area ({err}): "
+                "is a camera knocked off its mount, or is something in front of them?"
+            ) from None
         return cloud, plane, above_plane(cloud, plane, p.plane_distance)
 
     def _observed(self, above: np.ndarray) -> np.ndarray:

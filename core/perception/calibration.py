@@ -122,9 +122,10 @@ def level_on_table(
     the camera is then also moved along base z until its depth puts the table there."""
     P = transform_points(T_base_cam, points_cam)
     near = P[np.abs(P[:, 2]) < band]
-    if len(near) < 3:
+    try:
+        plane = fit_plane(near, distance, iterations, seed=seed)
+    except ValueError:  # too few table points, or none that span a plane: the marker pose stands
         return T_base_cam
-    plane = fit_plane(near, distance, iterations, seed=seed)
     n = plane[:3]
     axis = np.cross(n, [0.0, 0.0, 1.0])
     s = float(np.linalg.norm(axis))

@@ -73,7 +73,10 @@ def fit_plane(points: np.ndarray, distance: float, iterations: int, seed: int = 
     o3d.utility.random.seed(seed % 2**31)  # open3d takes a C int; any non-negative seed runs
     plane, _ = _cloud(points).segment_plane(distance, 3, iterations)
     plane = np.asarray(plane, np.float64)
-    plane /= np.linalg.norm(plane[:3])
+    norm = np.linalg.norm(plane[:3])
+    if not np.isfinite(plane).all() or norm == 0:  # points on one line or one spot span no plane
+        raise ValueError(f"the {len(points)} points span no plane")
+    plane /= norm
     return -plane if plane[2] < 0 else plane
 
 

@@ -131,6 +131,11 @@ def test_a_seed_beyond_a_c_int_fits_the_plane_of_its_32_bit_fold():
     assert np.array_equal(fit_plane(table, 0.003, 50, seed=2**40 + 5), fit_plane(table, 0.003, 50, seed=5))
 
 
+def test_points_on_one_line_span_no_plane():
+    with pytest.raises(ValueError, match="the 3 points span no plane"):
+        fit_plane(np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), 0.003, 50)
+
+
 def test_dbscan_separates_two_objects_largest_first():
     rng = np.random.default_rng(3)
     a = rng.uniform([0, 0, 0], [0.05, 0.05, 0.05], (900, 3))

@@ -105,6 +105,14 @@ def test_a_camera_without_depth_is_a_named_camera_fault(rig, printed):
         world.remove_object("s:duck")
 
 
+def test_views_with_nothing_in_the_box_around_the_cell_are_a_camera_fault(rig):
+    _, _, perception = rig
+    # what two cameras knocked off their mounts see: depth, but none of it near the cell
+    far = np.random.default_rng(0).uniform([2.0, 2.0, 0.3], [3.0, 3.0, 0.6], (5000, 3))
+    with pytest.raises(CameraFault, match=r"cameras 'd415', 'd455' see no table around the container"):
+        perception._table(far)
+
+
 def test_a_camera_that_cannot_see_the_marker_fails_calibration_by_name(printed, sim_config):
     away = sim_config.sim.cameras[1].model_copy(update={"target": (0.47, 2.5, 0.6)})
     config = _with(sim_config, sim=sim_config.sim.model_copy(update={"cameras": (sim_config.sim.cameras[0], away)}))
