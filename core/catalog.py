@@ -150,8 +150,9 @@ def load_catalog(path: str | Path, config: DensepackConfig | None = None) -> Cat
     pack` with the same config plans with."""
     path = Path(path)
     config = config or load_config()
-    container, spacing, cone = config.container, config.geometry.cloud_spacing, config.objective.cone_half_angle
-    hand = FinRayGripper(config.gripper)
+    rules = _Rules(
+        config.container, FinRayGripper(config.gripper), config.geometry.cloud_spacing, config.objective.cone_half_angle
+    )
     try:
         raw = read_yaml(path, "catalog")
     except ValueError as err:
@@ -170,19 +171,21 @@ def load_catalog(path: str | Path, config: DensepackConfig | None = None) -> Cat
             raise CatalogError(f"{where}: {detail}") from None
         if entry.id in objects:
             raise CatalogError(f"{where}: duplicate id {entry.id!r}")
-        objects[entry.id] = _load_object(entry, path.parent, where, container, hand, spacing, cone)
+        objects[entry.id] = _load_object(entry, path.parent, where, rules)
     return Catalog(path, objects)
 
 
-def _load_object(
-    entry: ObjectEntry,
-    root: Path,
-    where: str,
-    container: ContainerConfig,
-    hand: FinRayGripper,
-    spacing: float,
-    cone: float,
-) -> CatalogObject:
+@dataclass(frozen=True)
+class _Rules:
+    """What a catalog's objects are measured against (from the config)."""
+
+    container: ContainerConfig  # they must fit in it, below its height limit
+    hand: FinRayGripper  # whose jaws grasp them
+    spacing: float  # of their surface clouds
+    cone: float  # the approach cone their grasps are set down within
+
+
+def _load_object(entry: ObjectEntry, root: Path, where: str, rules: _Rules) -> CatalogObject:
     mesh_path = (root / entry.mesh).resolve()
     if not mesh_path.is_file():
         raise CatalogError(f"{where}: mesh file not found: {mesh_path}")
@@ -201,22 +204,16 @@ def _load_object(
             "after scale): an object needs a volume"
         )
     try:
-        return _measured_object(entry, mesh_path, mesh, where, container, hand, spacing, cone)
+        return _measured_object(entry, mesh_path, mesh, where, rules)
     except QhullError as err:  # a hull of points that span no volume (slivers the extent test missed)
         raise CatalogError(f"{where}: mesh {mesh_path} is degenerate: {str(err).splitlines()[0]}") from None
 
 
 def _measured_object(
-    entry: ObjectEntry,
-    mesh_path: Path,
-    mesh: trimesh.Trimesh,
-    where: str,
-    container: ContainerConfig,
-    hand: FinRayGripper,
-    spacing: float,
-    cone: float,
+    entry: ObjectEntry, mesh_path: Path, mesh: trimesh.Trimesh, where: str, rules: _Rules
 ) -> CatalogObject:
-    _check_fits(mesh, container, where)
+    hand = rules.hand
+    _check_fits(mesh, rules.container, where)
     watertight = bool(mesh.is_watertight)
     if watertight:
         volume = float(abs(mesh.volume))
@@ -227,7 +224,7 @@ def _measured_object(
             CatalogWarning,
             stacklevel=3,
         )
-    cloud = sample_surface(mesh, spacing)
+    cloud = sample_surface(mesh, rules.spacing)
     if entry.grasp is None:
         grasp = generate_grasp(mesh, cloud, hand, where)
     else:
@@ -237,7 +234,7 @@ def _measured_object(
                 f"opening {hand.config.max_opening * 1000:.1f} mm"
             )
         grasp = Grasp(xyz_rpy_to_matrix(entry.grasp.xyz, entry.grasp.rpy), entry.grasp.width, generated=False)
-    _check_stands(mesh, grasp, container, cone, where)
+    _check_stands(mesh, grasp, rules.container, rules.cone, where)
     return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud)
 
 
