@@ -48,9 +48,9 @@ class WristRotation:
     """R_base_sensor as a sample arrives, for a sensor between flange and hand: the arm's tcp
     orientation, back to the flange, then the sensor's mount. The guards and the bias work in
     `base`, where the hand's weight does not turn with the tool (in the sensor frame, 1.1 kg of
-    hand and object tilted by 45 degrees reads as 8 N, the descent guard's threshold). While the arm's state
-    cannot be read (not yet connected, a reflex) the last good rotation stands: the arm then
-    refuses to move anyway."""
+    hand and object tilted by 45 degrees reads as 8 N, the carry guard's threshold). While the
+    arm's state cannot be read (not yet connected, a reflex) the last good rotation stands: the
+    arm then refuses to move anyway."""
 
     def __init__(self, arm: Arm, T_flange_tcp: np.ndarray, mount_rpy: Sequence[float]) -> None:
         self.arm = arm

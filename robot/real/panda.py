@@ -89,14 +89,9 @@ class FrankyArm(Device):
 
     @requires_connection
     def tcp_pose(self) -> np.ndarray:
-        with self._device_errors():
+        with franky_errors(self.name):
             O_T_EE = np.asarray(self.robot.current_cartesian_state.pose.end_effector_pose.matrix)
             return O_T_EE @ self._T_ee_tcp()
-
-    @contextlib.contextmanager
-    def _device_errors(self) -> Iterator[None]:
-        with franky_errors(self.name):
-            yield
 
     def reachable(self, T_base_tcp: np.ndarray) -> bool:
         """Inside the configured workspace box (the robot's own IK decides the rest)."""
@@ -201,11 +196,11 @@ class FrankyArm(Device):
 
     @requires_connection
     def recover(self) -> None:
-        with self._device_errors():
+        with franky_errors(self.name):
             self.robot.recover_from_errors()
 
     def joint_positions(self) -> np.ndarray:
-        with self._device_errors():
+        with franky_errors(self.name):
             return np.asarray(self.robot.current_joint_positions)
 
 
