@@ -259,7 +259,7 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from server.serve import Console, database_url, serve
+    from server.serve import Console, ServeError, database_url, serve
 
     config = load_config(args.config)
     given = (("host", args.host), ("port", args.port), ("viewer_port", args.viewer_port))
@@ -268,15 +268,19 @@ def cmd_serve(args: argparse.Namespace) -> int:
     s = config.server
     host = "127.0.0.1" if s.host in ("0.0.0.0", "::") else s.host
 
-    def ready(console: Console) -> None:
+    def ready(console: Console, port: int) -> None:
         view = f"http://{host}:{console.view.port}" if console.view else "off"
         print(
-            f"densepack console: http://{host}:{s.port}/   (3D view {view}, API docs http://{host}:{s.port}/docs, "
+            f"densepack console: http://{host}:{port}/   (3D view {view}, API docs http://{host}:{port}/docs, "
             f"database {database_url(config)})",
             flush=True,
         )
 
-    serve(config, on_ready=ready)
+    try:
+        serve(config, on_ready=ready)
+    except ServeError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

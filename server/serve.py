@@ -5,6 +5,7 @@ the 3D view in one process; each order's station (the simulated Panda, or the re
 from __future__ import annotations
 
 import os
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -88,16 +89,28 @@ def build(
     return Console(app, runner, view)
 
 
-def serve(config: DensepackConfig, *, on_ready: Callable[[Console], None] | None = None) -> None:
-    """Serve until interrupted: the API and console on server.host:port, the 3D view beside."""
+class ServeError(RuntimeError):
+    """The console cannot serve where the config says (the port is taken, the host is not ours)."""
+
+
+def serve(config: DensepackConfig, *, on_ready: Callable[[Console, int], None] | None = None) -> None:
+    """Serve until interrupted: the API and console on server.host:port, the 3D view beside.
+    The socket is bound first, so a port in use fails before anything says the console is up;
+    `on_ready` gets the port bound (the one picked, for port 0)."""
+    host, port = config.server.host, config.server.port
+    try:
+        sock = socket.create_server((host, port), family=socket.AF_INET6 if ":" in host else socket.AF_INET)
+    except OSError as err:
+        raise ServeError(f"cannot serve on {host}:{port}: {err.strerror or err}") from None
     console = build(config)
     console.start()
-    if on_ready is not None:
-        on_ready(console)
     try:
-        uvicorn.run(console.app, host=config.server.host, port=config.server.port, log_level="warning")
+        if on_ready is not None:
+            on_ready(console, sock.getsockname()[1])
+        uvicorn.Server(uvicorn.Config(console.app, log_level="warning")).run(sockets=[sock])
     finally:
         console.stop()
+        sock.close()
 
 
 class Serving:

@@ -1,5 +1,6 @@
 import json
 import re
+import socket
 
 import pytest
 
@@ -119,3 +120,12 @@ def test_a_seed_past_32_bits_plans_and_is_refused_nowhere(capsys):
     assert main(["pack", "--order", "support", "--seed", str(2**40)]) == 0
     out = capsys.readouterr().out
     assert "support          placed" in out and "objects packed 1/1" in out
+
+
+def test_serve_on_a_port_in_use_says_so_before_announcing_a_console(capsys):
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        assert main(["serve", "--port", str(port)]) == 2
+    captured = capsys.readouterr()
+    assert f"error: cannot serve on 127.0.0.1:{port}: Address already in use" in captured.err
+    assert "densepack console" not in captured.out
