@@ -37,6 +37,9 @@ from core.gripper import FinRayGripper, sample_surface
 #: (m) a mesh thinner than this along any axis spans no volume to pack
 MIN_EXTENT = 0.0005
 
+#: (m) how far over the height limit the least sampled standing height may be before loading stops
+STAND_TOLERANCE = 0.002
+
 #: generated grasps keep the fingertips this far (m) above the object's lowest point, so the
 #: fingers' sphere tree clears the surface the object is set down on
 TIP_CLEARANCE = 0.008
@@ -266,7 +269,9 @@ def _check_stands(mesh: trimesh.Trimesh, grasp: Grasp, container: ContainerConfi
         for tilt in tilts
         for phi in turns
     )
-    if lowest > container.height_limit + 1e-9:
+    # the poses are sampled (4 tilts x 12 directions x 12 turns): the true least height may lie a
+    # little lower, and an object that barely stands is the planner's to place, not this check's
+    if lowest > container.height_limit + STAND_TOLERANCE:
         raise CatalogError(
             f"{where}: object stands {lowest * 1000:.0f} mm tall at the least in the poses its grasp can set it "
             f"down in (approach within {np.degrees(cone):.0f} degrees of vertical), above the container's "
