@@ -13,7 +13,19 @@ const ui = {
   progress: [],        // [{generation, best, sigma}] of the plan being made
   progressKey: null,   // `${order_id}:${k}` the progress belongs to
   drawPending: false,
+  lastRunning: null,   // the running order the results last followed
+  requests: { station: 0, results: 0 },  // sequence numbers: an older response never paints over a newer one
+  shown: { station: 0, results: 0 },
+  pollFailed: false,   // the last poll of the station failed: its panel is stale
 };
+
+/** A sequence number for a refresh of `what`, and whether its response is still the newest. */
+function request(what) { return ++ui.requests[what]; }
+function newest(what, seq) {
+  if (seq < ui.shown[what]) return false;
+  ui.shown[what] = seq;
+  return true;
+}
 
 // --- HTTP ---------------------------------------------------------------------------------------
 function token() { return sessionStorage.getItem(TOKEN_KEY) || ""; }
@@ -96,6 +108,7 @@ async function refreshOrders() {
       td.textContent = text;
       tr.append(td);
     }
+    if (o.detail) tr.title = o.detail;  // why it failed, or that it was interrupted
     const td = document.createElement("td");
     if (o.status === "queued" || o.status === "running") {
       const b = document.createElement("button");
@@ -105,7 +118,7 @@ async function refreshOrders() {
       td.append(b);
     }
     tr.append(td);
-    tr.addEventListener("click", () => { ui.shownOrder = o.id; refreshResults(); });
+    tr.addEventListener("click", () => { ui.shownOrder = o.id; refreshResults().catch(showError); });
     return tr;
   });
   $("queue").tBodies[0].replaceChildren(...rows);
@@ -115,7 +128,9 @@ async function refreshOrders() {
 
 // --- station ------------------------------------------------------------------------------------
 async function refreshStation() {
+  const seq = request("station");
   const s = await api("/station");
+  if (!newest("station", seq)) return;
   ui.station = s;
   const state = $("state");
   state.textContent = s.state.replace("_", " ");
@@ -140,7 +155,22 @@ async function refreshStation() {
     showPlan(s.last_plan);
     if (ui.progressKey === null) { ui.progressKey = `${s.order_id}:${s.k}`; chartFromHistory(s.last_plan); }  // page opened mid-order
   }
-  if (running && ui.shownOrder !== s.order_id) { ui.shownOrder = s.order_id; refreshResults(); }
+  // follow an order when it starts, but leave the operator on whichever order they clicked since
+  if (running && s.order_id !== ui.lastRunning) { ui.shownOrder = s.order_id; refreshResults().catch(showError); }
+  ui.lastRunning = running ? s.order_id : null;
+}
+
+async function pollStation() {
+  try {
+    await refreshStation();
+    if (ui.pollFailed) { ui.pollFailed = false; showError(null); }
+  } catch (err) {
+    // a stale panel must not look live: say why, and offer no action on it
+    ui.pollFailed = true;
+    showError(err);
+    $("state").textContent = "unknown"; $("state").className = "badge off"; $("state").dataset.state = "unknown";
+    document.querySelectorAll("[data-action]").forEach((b) => { b.disabled = true; });
+  }
 }
 
 async function act(action) {
@@ -211,8 +241,10 @@ const mm = (xyz) => (xyz && xyz.length ? xyz.map((v) => (v * 1000).toFixed(0)).j
 async function refreshResults() {
   if (ui.shownOrder === null) return;
   const id = ui.shownOrder;
+  const seq = request("results");
   const [runs, order] = await Promise.all([api(`/runs/${id}`), api(`/orders/${id}`)]);
-  $("results-order").textContent = `order ${id} (${order.status})`;
+  if (ui.shownOrder !== id || !newest("results", seq)) return;  // another order was clicked meanwhile
+  $("results-order").textContent = `order ${id} (${order.status})` + (order.detail ? `: ${order.detail}` : "");
   const rows = runs.map((p, i) => {
     const tr = document.createElement("tr");
     tr.className = p.failure ? "failed" : "placed";
@@ -233,7 +265,7 @@ async function refreshResults() {
   $("summary").textContent = s
     ? `${order.status}: ${s.objects_packed}/${s.objects_total} packed, utilisation ${(100 * s.utilization).toFixed(1)} %, ` +
       `fill density ${(100 * (s.fill_density || 0)).toFixed(1)} %, end to end ${s.end_to_end_success ? "yes" : "no"}`
-    : "";
+    : (order.detail ? `${order.status}: ${order.detail}` : "");
   $("summary").dataset.status = order.status;
 }
 
@@ -309,12 +341,13 @@ async function start() {
   $("preset").addEventListener("change", () => { if ($("preset").value) $("items").value = $("preset").value; });
   $("order-form").addEventListener("submit", submitOrder);
   document.querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
-  const health = await fetch("/api/health").then((r) => r.json());
+  // a server down at load time must not stop the page: the polls below pick it up when it is back
+  const health = await fetch("/api/health").then((r) => r.json()).catch(() => ({}));
   if (health.viewer_port) $("viewer").src = `${location.protocol}//${location.hostname}:${health.viewer_port}/`;
   else { $("viewer").hidden = true; $("viewer-off").hidden = false; }
   await guarded(async () => { await loadCatalog(); await refreshOrders(); await refreshStation(); });
   connectEvents();
-  setInterval(() => { refreshStation().catch(() => {}); }, 1500);  // the stream is the fast path; this heals gaps
+  setInterval(pollStation, 1500);  // the stream is the fast path; this heals gaps
   setInterval(() => { refreshOrders().catch(() => {}); }, 5000);
 }
 

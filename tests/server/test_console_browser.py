@@ -127,3 +127,29 @@ def test_a_supervised_optimized_order_completes_from_the_browser(console, page):
     page.wait_for_timeout(3000)  # a few frames of the scene
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SCREENSHOT), full_page=True)
+
+
+@pytest.mark.timeout(120)
+def test_why_an_order_failed_is_shown_in_the_queue_and_the_results(tmp_path, sim_config, page):
+    def no_station(order, finished):  # e.g. a device or the station process that does not start
+        raise KeyError("the Panda at 127.0.0.1 is unreachable")
+
+    server = sim_config.server.model_copy(
+        update={"port": 0, "viewer_port": None, "token": TOKEN, "db_url": f"sqlite:///{tmp_path / 'console.db'}"}
+    )
+    with Serving(sim_config.model_copy(update={"server": server}), loop_factory=no_station) as serving:
+        page.goto(serving.url + "/")
+        page.fill("#token", TOKEN)
+        page.click("#token-save")
+        page.wait_for_selector("#connection.on")
+        page.fill("#items", "support, l_1")
+        page.click("#submit")
+        reason = "the station could not start: the Panda at 127.0.0.1 is unreachable"
+        row = page.locator("#queue tbody tr.order-failed")
+        row.wait_for(timeout=15000)  # the queue refreshes every 5 s
+        assert row.get_attribute("title") == reason
+        row.click()
+        page.wait_for_function(
+            "(r) => document.getElementById('summary').textContent === `failed: ${r}`", arg=reason, timeout=5000
+        )
+        assert page.inner_text("#results-order").endswith(f"(failed): {reason}")
