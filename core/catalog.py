@@ -259,16 +259,12 @@ def _check_stands(mesh: trimesh.Trimesh, grasp: Grasp, container: ContainerConfi
     approach = grasp.T_obj_tcp[:3, 2]
     down = Rotation.align_vectors([[0.0, 0.0, -1.0]], [approach])[0]
     turns = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
-    tilts = [
-        Rotation.from_rotvec(t * np.array([np.cos(p), np.sin(p), 0.0]))
-        for t in np.linspace(0.0, cone, 4)
-        for p in turns
-    ]
-    lowest = min(
-        float(np.ptp((tilt * down * Rotation.from_rotvec(phi * approach)).apply(hull)[:, 2]))
-        for tilt in tilts
-        for phi in turns
-    )
+    t, p = (a.ravel() for a in np.meshgrid(np.linspace(0.0, cone, 4), turns, indexing="ij"))
+    tilts = Rotation.from_rotvec(t[:, None] * np.stack([np.cos(p), np.sin(p), np.zeros_like(p)], -1))
+    spins = Rotation.from_rotvec(turns[:, None] * approach)
+    # every tilt after every turn, all at once: only the rows giving world z are needed
+    z_rows = np.stack([(tilt * down * spins).as_matrix()[:, 2, :] for tilt in tilts]).reshape(-1, 3)
+    lowest = float(np.ptp(hull @ z_rows.T, axis=0).min())
     # the poses are sampled (4 tilts x 12 directions x 12 turns): the true least height may lie a
     # little lower, and an object that barely stands is the planner's to place, not this check's
     if lowest > container.height_limit + STAND_TOLERANCE:
