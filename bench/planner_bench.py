@@ -83,7 +83,7 @@ def run_planner_bench(
                     planner=planner,
                     ablation=ablation,
                     seed=s,
-                    bodies=bodies,  # type: ignore[arg-type]
+                    bodies=bodies,
                 )
                 for s in seeds
             ]
