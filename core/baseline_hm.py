@@ -49,12 +49,17 @@ def _yaw(points: np.ndarray, psi: float) -> np.ndarray:
 
 
 def hm_candidates(
-    cloud: np.ndarray, state: ContainerState, config: DensepackConfig, grid: HMGrid
+    cloud: np.ndarray,
+    state: ContainerState,
+    config: DensepackConfig,
+    grid: HMGrid,
+    search_point: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (yaw, grid offset) inside the container, scored by HM.
 
-    cloud: (N, 3) object cloud in its frame. -> x: (K, 5) search vectors (x, y, 0, 0, yaw),
-    z: (K,) HM heights, score: (K,).
+    cloud: (N, 3) object cloud in its frame; search_point: the object-frame point the search
+    vectors' x, y place (`PlanningBody.search_point`; None: the origin). -> x: (K, 5) search
+    vectors (x, y, 0, 0, yaw), z: (K,) HM heights, score: (K,).
     """
     W, D, _ = config.container.inner
     h = heightmap_from_points(state.cloud, (W, D), grid.cell)
@@ -80,7 +85,8 @@ def hm_candidates(
         inside &= Z + pts[:, 2].max() <= config.container.height_limit
         k = inside.ravel()
         n = int(k.sum())
-        xs.append(np.c_[ox.ravel()[k], oy.ravel()[k], np.zeros((n, 2)), np.full(n, psi)])
+        sx, sy = _yaw(np.zeros((1, 3)) if search_point is None else search_point[None], psi)[0, :2]
+        xs.append(np.c_[ox.ravel()[k] + sx, oy.ravel()[k] + sy, np.zeros((n, 2)), np.full(n, psi)])
         zs.append(Z.ravel()[k])
         scores.append(score.ravel()[k])
     if not xs:
@@ -113,7 +119,7 @@ def plan_hm(
     """HM's best candidate that passes the composite-body hard filter (and `accept`, where given:
     the next ones that pass the filter are its fallbacks, as in `first_accepted`)."""
     t0 = time.perf_counter()
-    x, z, score = hm_candidates(cloud, state, config, grid)
+    x, z, score = hm_candidates(cloud, state, config, grid, objective.body.search_point)
     order = np.argsort(score, kind="stable")
     batches = _passed_batches(objective, x, z, order, config.hm.filter_batch)
     checked = 0

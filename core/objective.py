@@ -102,7 +102,8 @@ def support_shortfall(
 
 
 class Objective:
-    """f(x) for x = (x, y, theta1, theta2, theta3) in ws metres / axis-angle radians.
+    """f(x) for x = (x, y, theta1, theta2, theta3) in ws metres / axis-angle radians; x, y place the
+    body's `search_point` (the mesh origin unless that lies off the body), z is grounded.
 
     Built once per (body, container configuration); `evaluate(x)` maps (B, 5) -> Evaluation.
     """
@@ -166,6 +167,8 @@ class Objective:
         edges = torch.as_tensor(body.grip_edges, dtype=torch.long, device=device).reshape(-1, 2)
         self._edge_a, self._edge_b = edges[:, 0].contiguous(), edges[:, 1].contiguous()
         self.obj_mean = _t(body.obj_centers.mean(axis=0), device)
+        # x, y are the ws position of this object-frame point (the origin unless it lies off the body)
+        self.search_point = _t(body.search_point, device) if body.search_point.any() else None
         self.approach = _t(body.approach, device)
         self.gap_field = body.gap_field
         self.heightmap = _t(state.heightmap, device)
@@ -191,11 +194,12 @@ class Objective:
         """
         R = axis_angle_to_matrix(x[:, 2:5])
         rotated = R @ self.points  # (B, 3, N), rotated about the object origin
+        xy = x[:, :2] if self.search_point is None else x[:, :2] - (R[:, :2] @ self.search_point)
         if z is None:
             # footprint: leaf centres and the most extreme hull points; lowest point: whole hull
             lowest = rotated[:, 2, self._hull].amin(dim=1)
-            z = ground_z(self.heightmap, rotated[:, :, self._footprint], x[:, :2], self.cell, self.rule, lowest)
-        t = torch.cat([x[:, :2], z[:, None]], dim=1)
+            z = ground_z(self.heightmap, rotated[:, :, self._footprint], xy, self.cell, self.rule, lowest)
+        t = torch.cat([xy, z[:, None]], dim=1)
         return R, t, rotated.add_(t[:, :, None])
 
     def exact_z(self, x: torch.Tensor) -> torch.Tensor:
@@ -209,7 +213,7 @@ class Objective:
         x = x.to(device=self.device, dtype=torch.float32)
         R, t, moved = self._moving(x)
         if self.rule == "per_cell":
-            full = ground_z(self.heightmap, R @ self.cloud, x[:, :2], self.cell, "per_cell")
+            full = ground_z(self.heightmap, R @ self.cloud, t[:, :2], self.cell, "per_cell")
             return torch.maximum(t[:, 2], full)
         subset_low = moved[:, 2, self._hull].amin(dim=1)
         full_low = (R @ self.cloud)[:, 2].amin(dim=1) + t[:, 2]

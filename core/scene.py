@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import trimesh
 from scipy.spatial import ConvexHull
 
 from core.catalog import CatalogObject
@@ -109,6 +110,8 @@ class PlanningBody:
     #: (Nu, 3) object surface samples that, beside the hull, may carry the object (`support_points`)
     support_samples: np.ndarray
     gap_field: DistanceField = field(repr=False)  # distance to the nearest object leaf centre
+    #: (3,) the object-frame point whose ws x, y the search moves (`search_point`)
+    search_point: np.ndarray
 
     @property
     def obj_centers(self) -> np.ndarray:
@@ -122,6 +125,28 @@ class PlanningBody:
         if config.objective.stability_support == "hull":
             return self.obj_hull
         return np.r_[self.obj_hull, self.support_samples]
+
+
+#: (m) a mesh origin this close to the body's hull counts as on it: the search box then loses at
+#: most this much beside a wall (the printed L's corner origin lies 0.4 mm off its sampled hull)
+SEARCH_POINT_TOLERANCE = 0.005
+
+
+def search_point(hull: ConvexHull) -> np.ndarray:
+    """The point of the object's convex hull nearest the mesh origin: the origin itself when it lies
+    inside or within SEARCH_POINT_TOLERANCE (the printed set's all do).
+
+    The search holds this point's x, y inside the container. A point of the body lies over the
+    container's floor whenever the body does, so no pose is lost; the mesh origin may lie anywhere
+    (a CAD export's 300 mm off the part, YCB's banana 47 mm beyond its end), and holding it inside
+    kept every upright pose of such an object out of reach.
+    """
+    if hull.equations[:, 3].max() <= 0.0:  # n . 0 + d <= 0 for every face: inside
+        return np.zeros(3)
+    triangles = hull.points[hull.simplices]
+    nearest = trimesh.triangles.closest_point(triangles, np.zeros((len(triangles), 3)))
+    point = nearest[np.argmin(np.linalg.norm(nearest, axis=1))]
+    return point if np.linalg.norm(point) > SEARCH_POINT_TOLERANCE else np.zeros(3)
 
 
 def body_inputs(config: DensepackConfig) -> tuple[object, ...]:
@@ -160,7 +185,8 @@ def build_body(
         gc, gr, gv, ge = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)
         gs = np.zeros((0, 3))
     centers = tree.leaf_centers
-    hull_all = cloud[ConvexHull(cloud).vertices]
+    convex = ConvexHull(cloud)
+    hull_all = cloud[convex.vertices]
     hull = extreme_points(hull_all, HULL_POINTS)
     # the most extreme few first: the footprint for z grounding reads only those and the leaves
     first = extreme_points(hull, FOOTPRINT_HULL_POINTS)
@@ -184,6 +210,7 @@ def build_body(
         surface=voxel_subsample(np.r_[cloud, gs], INSERTION_SPACING_FACTOR * g.cloud_spacing),
         support_samples=voxel_subsample(cloud, SUPPORT_SPACING_FACTOR * g.cloud_spacing),
         gap_field=gap,
+        search_point=search_point(convex),
     )
 
 

@@ -74,6 +74,19 @@ def ycb(config: DensepackConfig) -> Catalog:
 
 
 @pytest.fixture(scope="session")
+def off_origin_support(printed: Catalog, config: DensepackConfig, tmp_path_factory: pytest.TempPathFactory) -> Catalog:
+    """The printed support box as a CAD export might give it: its mesh 300 mm off the mesh origin."""
+    folder = tmp_path_factory.mktemp("off-origin")
+    mesh = printed["support"].mesh.copy()
+    mesh.apply_translation([0.3, 0.02, 0.0])
+    mesh.export(folder / "support_off.stl")
+    (folder / "catalog.yaml").write_text(
+        "objects:\n  - id: support\n    mesh: support_off.stl\n    mass: 0.2\n    friction: 0.6\n"
+    )
+    return load_catalog(folder / "catalog.yaml", config)
+
+
+@pytest.fixture(scope="session")
 def sim_config(config: DensepackConfig, tmp_path_factory: pytest.TempPathFactory) -> DensepackConfig:
     """The default config with the simulator's caches (convex parts, URDF, marker) in a session folder."""
     cache = str(tmp_path_factory.mktemp("sim-cache"))

@@ -77,3 +77,19 @@ def test_hm_takes_its_next_filtered_candidate_where_the_station_refuses_the_best
     never = plan_hm(objective, obj.id, obj.cloud, state, config, config.hm.low, "hm-low", lambda T: False)
     assert never.feasible and not never.reachable and never.rejected >= 1
     assert np.array_equal(never.T_ws_obj, best.T_ws_obj)
+
+
+def test_hm_places_a_box_whose_mesh_origin_lies_off_it_where_it_places_the_centred_box(
+    printed, off_origin_support, config
+):
+    # HM places the mesh origin on its grid; the objective's x, y place the body's search point
+    state = build_container_state(np.zeros((0, 3)), config)
+    placed = {}
+    for name, obj in (("centred", printed["support"]), ("off", off_origin_support["support"])):
+        objective = Objective(build_body(obj, config), state, config)
+        res = plan_hm(objective, obj.id, obj.cloud, state, config, config.hm.high, "hm-high")
+        assert res.feasible and np.degrees(res.tilt) < 1e-3, name
+        placed[name] = (res.score, transform_points(res.T_ws_obj, obj.cloud).min(axis=0))
+    assert off_origin_support["support"].mesh.bounds[0][0] > 0.2
+    assert placed["off"][0] == pytest.approx(placed["centred"][0], rel=1e-4)
+    assert placed["off"][1] == pytest.approx(placed["centred"][1], abs=1e-5)

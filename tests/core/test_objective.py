@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from core.geometry import transform_points, xyz_rpy_to_matrix
 from core.objective import TERMS, Objective, exact_collision
@@ -264,3 +265,38 @@ class TestQualityTerms:
         assert sum(parts.values()) == pytest.approx(total, rel=1e-5)
         # the eight paper terms (height and orientation in two parts each) plus stability
         assert tuple(parts) == TERMS and len(TERMS) == 11
+
+
+@pytest.mark.parametrize("rule", ["paper", "per_cell"])
+def test_a_mesh_off_its_origin_scores_and_grounds_as_the_centred_one_at_the_same_body_pose(
+    printed, off_origin_support, config, rule
+):
+    config = config.model_copy(update={"heightmap": config.heightmap.model_copy(update={"grounding": rule})})
+    centred, off = printed["support"], off_origin_support["support"]
+    offset = off.mesh.bounds[0] - centred.mesh.bounds[0]  # the mesh's shift in its own frame
+    # a 20 mm slab under the left half: where the body stands decides its height
+    slab = np.c_[np.random.default_rng(0).uniform(0, 0.1524, (5000, 2)) * [0.5, 2], np.full(5000, 0.02)]
+    state = build_container_state(slab, config)
+    a = Objective(build_body(centred, config), state, config)
+    b = Objective(build_body(off, config), state, config)
+    rng = np.random.default_rng(1)
+    n = 64
+    x_off = np.c_[
+        rng.uniform(0.02, 0.13, n), rng.uniform(0.02, 0.28, n), rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(-3, 3, n)
+    ]
+    R = Rotation.from_rotvec(x_off[:, 2:]).as_matrix()
+    # the same body pose for the centred mesh: its x, y place the origin, the off mesh's its search point
+    x_centred = x_off.copy()
+    x_centred[:, :2] += (R @ (offset - b.body.search_point))[:, :2]
+    xa, xb = (torch.as_tensor(x, dtype=torch.float32) for x in (x_centred, x_off))
+    with torch.inference_mode():
+        ea, eb = a.evaluate(xa), b.evaluate(xb)
+        Ta, Tb = a.pose_matrices(xa, a.exact_z(xa)), b.pose_matrices(xb, b.exact_z(xb))
+    body_a = np.stack([transform_points(T, centred.cloud) for T in Ta])
+    body_b = np.stack([transform_points(T, off.cloud) for T in Tb])
+    assert np.abs(body_a - body_b).max() < 1e-6
+    assert body_a[:, :, 2].min(axis=1).max() > 0.019  # some poses stand on the slab
+    # float32 rounds the two frames' points apart by ~1e-8 m: a point on a cell's edge may read the
+    # next cell (one heavily penalised pose of 64 differs by 0.12 % under the per-cell rule)
+    assert eb.total.numpy() == pytest.approx(ea.total.numpy(), rel=5e-3)
+    assert np.median(np.abs(eb.total.numpy() / ea.total.numpy() - 1)) < 1e-5

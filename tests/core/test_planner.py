@@ -81,12 +81,20 @@ def test_first_object_lands_upright_inside_and_near_the_origin(printed, config, 
     assert res.terms["orientation_cone"] == 0
 
 
+def _placing_the_origin_at(objective, pose):
+    """The search vector that puts the mesh origin at pose's x, y (the banana's search point lies
+    off its origin, 47 mm beyond its end)."""
+    x = np.array(pose, dtype=np.float64)
+    x[:2] += (Rotation.from_rotvec(x[2:]).as_matrix() @ objective.body.search_point)[:2]
+    return x
+
+
 def test_a_chosen_tilted_pose_rests_on_its_lowest_point(ycb, config):
     # the banana tilted as the YCB run chose it: the search's hull subset misses its lowest point
     obj = ycb["banana"]
     state = build_container_state(np.zeros((0, 3)), config)
     objective = Objective(build_body(obj, config), state, config)
-    x = np.array([0.059, 0.3048, 0.0494, -0.0741, -1.2861])
+    x = _placing_the_origin_at(objective, [0.059, 0.3048, 0.0494, -0.0741, -1.2861])
     xt = torch.as_tensor(x[None], dtype=torch.float32)
 
     def lowest(T):
@@ -113,7 +121,7 @@ def test_under_the_per_cell_rule_a_chosen_pose_clears_every_cell_under_its_cloud
     state = build_container_state(step, per_cell)
     objective = Objective(build_body(obj, per_cell), state, per_cell)
     h, cell = state.heightmap, per_cell.heightmap.cell
-    x = np.array([0.059, 0.2, 0.0494, -0.0741, -1.2861])
+    x = _placing_the_origin_at(objective, [0.059, 0.2, 0.0494, -0.0741, -1.2861])
     res = finish(objective, obj.id, "cma", x, 0.0, 1, 1)
     p = res.T_ws_obj[:3, :3] @ obj.cloud.T + res.T_ws_obj[:3, 3:4]
     ix = np.clip((p[0] / cell).astype(int), 0, h.shape[0] - 1)
@@ -252,3 +260,34 @@ def test_a_plan_the_station_refuses_everywhere_is_marked_unreachable(printed, co
     assert res.rejected == len(calls) == MAX_OFFERED
     assert np.array_equal(res.T_ws_obj, free.T_ws_obj)  # the record shows the search's choice
     assert res.summary()["reachable"] is False and res.summary()["rejected_unreachable"] == MAX_OFFERED
+
+
+def test_the_search_point_is_the_origin_on_the_body_and_the_nearest_body_point_off_it(
+    printed, off_origin_support, config
+):
+    assert not build_body(printed["support"], config).search_point.any()
+    obj = off_origin_support["support"]
+    p = build_body(obj, config).search_point
+    lo, hi = obj.cloud.min(axis=0), obj.cloud.max(axis=0)
+    assert p[0] == pytest.approx(lo[0], abs=1e-4)  # on the body's face toward the origin
+    assert lo[1] <= 0 <= hi[1] and p[1] == pytest.approx(0.0, abs=1e-3)  # the origin's foot on that face
+    assert abs(p[2]) < 1e-3  # the sampled cloud's hull, within a millimetre
+
+
+def test_an_object_whose_mesh_origin_lies_off_it_is_planned_like_a_centred_one(printed, off_origin_support, config):
+    # the search used to hold the mesh origin inside the container: 300 mm off the box, only a
+    # pose tilted far past the cone brought the box in (plans of 3 s, 350 generations)
+    state = build_container_state(np.zeros((0, 3)), config)
+    plans = {}
+    for name, obj in (
+        ("centred", printed["support"]),
+        ("off", off_origin_support["support"]),
+    ):
+        res = plan_cma(Objective(build_body(obj, config), state, config), obj.id, config, seed=0)
+        pts = transform_points(res.T_ws_obj, obj.cloud)
+        plans[name] = res
+        assert res.feasible and np.degrees(res.tilt) < 10, name
+        assert pts[:, 2].min() == pytest.approx(0.0, abs=1e-3)  # on the floor
+        assert pts[:, 0].min() < 0.03 and pts[:, 1].min() < 0.03  # in the origin corner
+    assert plans["off"].score == pytest.approx(plans["centred"].score, rel=0.05)
+    assert plans["off"].generations < config.cma.max_generations
