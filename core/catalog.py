@@ -37,6 +37,10 @@ from core.gripper import FinRayGripper, sample_surface
 #: (m) a mesh thinner than this along any axis spans no volume to pack
 MIN_EXTENT = 0.0005
 
+#: (m) how far a grasp's pad may stand off the object's sampled surface, or the surface cross
+#: into a finger, before the grasp is refused (about a cloud spacing)
+GRASP_CONTACT_TOLERANCE = 0.003
+
 #: (m) how far over the height limit the least sampled standing height may be before loading stops
 STAND_TOLERANCE = 0.002
 
@@ -153,8 +157,11 @@ def load_catalog(path: str | Path, config: DensepackConfig | None = None) -> Cat
     pack` with the same config plans with."""
     path = Path(path)
     config = config or load_config()
+    o = config.objective
+    # the planner keeps every pose wall_clearance from the walls, give or take its tolerance
+    room = max(o.wall_clearance - o.feasible_tolerance, 0.0)
     rules = _Rules(
-        config.container, FinRayGripper(config.gripper), config.geometry.cloud_spacing, config.objective.cone_half_angle
+        config.container, FinRayGripper(config.gripper), config.geometry.cloud_spacing, o.cone_half_angle, room
     )
     try:
         raw = read_yaml(path, "catalog")
@@ -186,14 +193,22 @@ class _Rules:
     hand: FinRayGripper  # whose jaws grasp them
     spacing: float  # of their surface clouds
     cone: float  # the approach cone their grasps are set down within
+    wall_room: float  # metres a planned pose keeps from each wall
 
 
 def _load_object(entry: ObjectEntry, root: Path, where: str, rules: _Rules) -> CatalogObject:
     mesh_path = (root / entry.mesh).resolve()
+    if mesh_path.is_dir():
+        raise CatalogError(f"{where}: mesh {mesh_path} is a directory, not a mesh file")
     if not mesh_path.is_file():
         raise CatalogError(f"{where}: mesh file not found: {mesh_path}")
     try:
         mesh = trimesh.load(mesh_path, force="mesh")
+    except ModuleNotFoundError as err:  # trimesh reads some formats (STEP: cascadio) through extras
+        raise CatalogError(
+            f"{where}: cannot read mesh {mesh_path}: trimesh reads {mesh_path.suffix or 'such'} files only with an "
+            f"optional package ({err}); export the mesh as STL, OBJ, PLY or GLB"
+        ) from None
     except Exception as err:  # trimesh raises many types for unreadable files
         raise CatalogError(f"{where}: cannot read mesh {mesh_path}: {err}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
@@ -216,7 +231,14 @@ def _measured_object(
     entry: ObjectEntry, mesh_path: Path, mesh: trimesh.Trimesh, where: str, rules: _Rules
 ) -> CatalogObject:
     hand = rules.hand
-    _check_fits(mesh, rules.container, where)
+    _check_fits(mesh, rules.container, rules.wall_room, where)
+    bodies = int(mesh.body_count)
+    if bodies > 1:
+        warnings.warn(
+            f"{where}: mesh has {bodies} separate bodies; they are planned and grasped as one rigid object",
+            CatalogWarning,
+            stacklevel=3,
+        )
     watertight = bool(mesh.is_watertight)
     if watertight:
         volume = float(abs(mesh.volume))
@@ -236,18 +258,66 @@ def _measured_object(
                 f"{where}: grasp width {entry.grasp.width * 1000:.1f} mm exceeds the gripper's "
                 f"opening {hand.config.max_opening * 1000:.1f} mm"
             )
+        if np.abs(entry.grasp.rpy).max() > 2 * np.pi + 1e-6:
+            raise CatalogError(
+                f"{where}: grasp rpy {list(entry.grasp.rpy)} is beyond a turn: rpy is in radians, not degrees"
+            )
         grasp = Grasp(xyz_rpy_to_matrix(entry.grasp.xyz, entry.grasp.rpy), entry.grasp.width, generated=False)
+    _check_grasp(cloud, grasp, hand, where)
     _check_stands(mesh, grasp, rules.container, rules.cone, where)
     return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud)
 
 
-def _check_fits(mesh: trimesh.Trimesh, container: ContainerConfig, where: str) -> None:
-    box = (*container.inner[:2], container.height_limit)
+def _check_fits(mesh: trimesh.Trimesh, container: ContainerConfig, wall_room: float, where: str) -> None:
+    """The object's oriented box must fit the room the planner leaves it: the container less
+    `wall_room` from each wall, below the height limit (a 300 mm rail fits the 304.8 mm container
+    but no pose 5 mm from both ends)."""
+    W, D, _ = container.inner
+    box = (W - 2 * wall_room, D - 2 * wall_room, container.height_limit)
     extents = np.sort(np.asarray(mesh.bounding_box_oriented.primitive.extents))
     if np.any(extents > np.sort(box) + 1e-9):
+        room = (
+            f" less the {wall_room * 1000:.0f} mm planned poses keep from each wall (objective.wall_clearance)"
+            if wall_room > 0
+            else ""
+        )
         raise CatalogError(
             f"{where}: object ({' x '.join(f'{e * 1000:.0f}' for e in extents)} mm) is larger than "
-            f"the container ({' x '.join(f'{b * 1000:.0f}' for b in box)} mm)"
+            f"the container{room}: {' x '.join(f'{b * 1000:.0f}' for b in box)} mm"
+        )
+
+
+def _check_grasp(cloud: np.ndarray, grasp: Grasp, hand: FinRayGripper, where: str) -> None:
+    """The jaws must close on the object: some of it lies between the fingers, and each pad meets
+    its surface within GRASP_CONTACT_TOLERANCE (a TCP written in mm, a rotation in the wrong axis
+    or a width wider than the object would hold nothing; one narrower puts the pads inside it)."""
+    c = hand.config
+    T = grasp.T_obj_tcp
+    p = (cloud - T[:3, 3]) @ T[:3, :3]  # the cloud in the tcp frame
+    half = grasp.width / 2
+    span = (np.abs(p[:, 0]) <= c.finger_width / 2) & (p[:, 2] >= hand.finger_base_z) & (p[:, 2] <= hand.tip_z)
+    between = span & (np.abs(p[:, 1]) <= half + GRASP_CONTACT_TOLERANCE)
+    tcp = ", ".join(f"{v * 1000:.1f}" for v in T[:3, 3])
+    if not between.any():
+        raise CatalogError(
+            f"{where}: the grasp closes on nothing: no part of the object lies between its fingers "
+            f"(tcp at {tcp} mm in the object frame, width {grasp.width * 1000:.1f} mm; xyz in metres, rpy in radians)"
+        )
+    y = p[between, 1]
+    for side, name in ((1, "+y"), (-1, "-y")):
+        gap = half - float((side * y).max())
+        if gap > GRASP_CONTACT_TOLERANCE:
+            raise CatalogError(
+                f"{where}: the grasp's {name} pad stands {gap * 1000:.1f} mm off the object: between the fingers "
+                f"it is {np.ptp(y) * 1000:.1f} mm across, the grasp's width {grasp.width * 1000:.1f} mm"
+            )
+    # the object's surface crossing a finger: the finger would be in the object
+    depth = np.abs(p[span, 1]) - half
+    inside = (depth > GRASP_CONTACT_TOLERANCE) & (depth <= min(c.finger_tip_thickness, c.finger_base_thickness))
+    if inside.any():
+        raise CatalogError(
+            f"{where}: the grasp's fingers would be inside the object: at width {grasp.width * 1000:.1f} mm its "
+            f"surface crosses a finger {float(depth[inside].max()) * 1000:.1f} mm beyond the pad"
         )
 
 

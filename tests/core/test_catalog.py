@@ -119,7 +119,9 @@ class TestConfig:
         ):
             load_catalog(path, narrow)
         small = base.model_copy(update={"container": base.container.model_copy(update={"inner": (0.02, 0.3, 0.1)})})
-        with pytest.raises(CatalogError, match=r"object 'b'.*larger than the container \(20 x 300"):
+        with pytest.raises(
+            CatalogError, match=r"object 'b'.*larger than the container less the 4 mm .*: 12 x 292 x 105 mm"
+        ):
             load_catalog(path, small)
 
 
@@ -264,3 +266,94 @@ def test_an_order_naming_one_object_twice_is_refused(printed):
     with pytest.raises(KeyError, match=r"object id\(s\) duck_1 repeated in the order: each catalog id is one object"):
         printed.resolve(["duck_1", "l_1", "duck_1"])
     assert printed.order_problem(["duck_1", "duck_2"]) is None
+
+
+class TestWhatAUserGetsWrong:
+    """Mistakes a user writing their own catalog makes, each named before anything is planned."""
+
+    def cube_with_grasp(self, tmp_path, grasp):
+        entry = {"id": "cube", "mesh": "meshes/c.stl", "mass": 0.1, "friction": 0.5, "grasp": grasp}
+        return write_catalog(tmp_path, [entry], {"c.stl": box(0.05, 0.05, 0.05)})
+
+    def test_a_part_that_fits_the_container_but_no_planned_pose_is_refused(self, tmp_path):
+        # 300 mm fits the 304.8 mm container, but every pose keeps 4 mm (wall_clearance less its
+        # tolerance) from both walls: 296.8 mm of room
+        path = write_catalog(
+            tmp_path,
+            [{"id": "rail", "mesh": "meshes/r.stl", "mass": 0.3, "friction": 0.5}],
+            {"r.stl": box(0.04, 0.30, 0.03)},
+        )
+        with pytest.raises(
+            CatalogError,
+            match=r"object 'rail'.*\(30 x 40 x 300 mm\) is larger than the container less the 4 mm "
+            r"planned poses keep from each wall \(objective\.wall_clearance\): 144 x 297 x 105 mm",
+        ):
+            load_catalog(path)
+        # 295 mm fits that room
+        assert load_catalog(
+            write_catalog(
+                tmp_path,
+                [{"id": "rail", "mesh": "meshes/r.stl", "mass": 0.3, "friction": 0.5}],
+                {"r.stl": box(0.04, 0.295, 0.03)},
+            )
+        )["rail"].extents[1] == pytest.approx(0.295)
+
+    @pytest.mark.parametrize(
+        ("grasp", "message"),
+        [
+            # xyz written in millimetres: the tcp lies 20 m off
+            (
+                "{xyz: [0, 0, 20], rpy: [3.14159265, 0, 0], width: 0.05}",
+                r"closes on nothing: no part of the object lies between its fingers \(tcp at 0\.0, 0\.0, 20000\.0 mm",
+            ),
+            # wider than the cube: the pads would close on air, 10 mm off each face
+            ("{xyz: [0, 0, 0.02], rpy: [3.14159265, 0, 0], width: 0.07}", r"\+y pad stands 10\.0 mm off the object"),
+            # narrower than the cube: the fingertips would be 5 mm inside it
+            (
+                "{xyz: [0, 0, 0.02], rpy: [3.14159265, 0, 0], width: 0.04}",
+                r"fingers would be inside the object: at width 40\.0 mm its surface crosses a finger 5\.0 mm",
+            ),
+            # rpy written in degrees
+            (
+                "{xyz: [0, 0, 0.02], rpy: [180, 0, 0], width: 0.05}",
+                r"rpy \[180\.0, 0\.0, 0\.0\] is beyond a turn: rpy is in radians",
+            ),
+        ],
+    )
+    def test_a_grasp_that_would_not_hold_the_object_is_refused(self, tmp_path, grasp, message):
+        with pytest.raises(CatalogError, match=rf"object 'cube' \(entry 1\): .*{message}"):
+            load_catalog(self.cube_with_grasp(tmp_path, grasp))
+
+    def test_a_grasp_on_the_faces_within_a_cloud_spacing_loads(self, tmp_path):
+        for width in (0.048, 0.05, 0.052):
+            grasp = f"{{xyz: [0, 0, 0.02], rpy: [3.14159265, 0, 0], width: {width}}}"
+            assert load_catalog(self.cube_with_grasp(tmp_path, grasp))["cube"].grasp.width == width
+
+    def test_a_mesh_of_several_bodies_loads_with_a_warning(self, tmp_path):
+        pair = trimesh.util.concatenate([box(0.03, 0.03, 0.03), box(0.03, 0.03, 0.03).apply_translation((0.05, 0, 0))])
+        path = write_catalog(
+            tmp_path, [{"id": "pair", "mesh": "meshes/p.stl", "mass": 0.1, "friction": 0.5}], {"p.stl": pair}
+        )
+        with pytest.warns(
+            CatalogWarning, match=r"object 'pair'.*mesh has 2 separate bodies; they are planned and grasped as one"
+        ):
+            assert load_catalog(path)["pair"].volume == pytest.approx(2 * 0.03**3, rel=0.01)
+
+    def test_a_directory_given_as_the_mesh_is_named(self, tmp_path):
+        (tmp_path / "meshes" / "parts").mkdir(parents=True)
+        path = write_catalog(tmp_path, [{"id": "d", "mesh": "meshes/parts", "mass": 0.1, "friction": 0.5}], {})
+        with pytest.raises(CatalogError, match=r"object 'd' \(entry 1\): mesh .*parts is a directory, not a mesh file"):
+            load_catalog(path)
+
+    def test_a_step_file_says_which_formats_load_without_an_extra(self, tmp_path):
+        (tmp_path / "meshes").mkdir()
+        (tmp_path / "meshes" / "part.step").write_text(
+            "ISO-10303-21;\nHEADER;\nENDSEC;\nDATA;\nENDSEC;\nEND-ISO-10303-21;\n"
+        )
+        path = write_catalog(tmp_path, [{"id": "part", "mesh": "meshes/part.step", "mass": 0.1, "friction": 0.5}], {})
+        with pytest.raises(
+            CatalogError,
+            match=r"object 'part'.*trimesh reads \.step files only with an optional package \(No module named "
+            r"'cascadio'\); export the mesh as STL, OBJ, PLY or GLB",
+        ):
+            load_catalog(path)
