@@ -20,12 +20,11 @@ from fastapi import (
     Header,
     HTTPException,
     WebSocket,
-    WebSocketDisconnect,
     status,
 )
 from fastapi import Path as PathParam
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, Field, JsonValue, field_validator
+from pydantic import BaseModel, ConfigDict, Field, JsonValue, field_validator
 
 from core.catalog import Catalog
 from core.sequencing import SEQUENCES, largest_first
@@ -35,6 +34,8 @@ from server.station import Action, ActionRefused
 
 
 class OrderIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")  # a misspelt field ("mdoe") is a 422, not a silent default
+
     items: list[str] = Field(min_length=1, description="catalog ids, in order")
     sequencing: Literal["given", "largest-first"] = "given"
     mode: Literal["auto", "supervised", "step"] = "auto"
@@ -48,6 +49,7 @@ def order_model(catalog: Catalog) -> type[OrderIn]:
     class CatalogOrder(OrderIn):
         items: list[str] = Field(
             min_length=1,
+            max_length=len(ids),  # each id once
             description="catalog ids, in order",
             json_schema_extra={"items": {"enum": list[JsonValue](ids)}, "uniqueItems": True},
         )
@@ -113,6 +115,9 @@ class Health(BaseModel):
     viewer_port: int | None = Field(default=None, description="port of the live 3D view (viser), if it runs")
 
 
+#: /api/station's state while a claimed order's station is being built (the simulator loading)
+STARTING = "starting"
+
 #: the browser console, served at /
 WEB = Path(__file__).resolve().parents[1] / "web"
 
@@ -163,7 +168,8 @@ def create_app(
     store = runner.store
 
     def authorised(authorization: str | None = Header(default=None)) -> None:
-        if token and authorization != f"Bearer {token}":
+        scheme, _, given = (authorization or "").partition(" ")
+        if token and (scheme.lower() != "bearer" or given.strip() != token):  # the scheme is case-insensitive
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing or wrong bearer token")
 
     no_token: dict[int | str, dict[str, Any]] = {401: {"model": Problem, "description": "no or a wrong bearer token"}}
@@ -200,12 +206,17 @@ def create_app(
 
     @api.post("/orders/{order_id}/cancel", response_model=OrderOut, responses=missing | refused)
     def cancel_order(order_id: OrderId) -> OrderOut:
+        """Cancel a queued order, or abort the running one: it then reads running with detail
+        'aborting' until the station stops at its next phase boundary."""
         get_order(order_id)
         try:
-            runner.cancel(order_id)
+            outcome = runner.cancel(order_id)
         except ValueError as err:
             raise HTTPException(status.HTTP_409_CONFLICT, str(err)) from None
-        return _order_out(get_order(order_id))
+        out = _order_out(get_order(order_id))
+        if outcome == "aborting" and out.status == "running":
+            out.detail = "aborting: the station stops at its next phase boundary"
+        return out
 
     @api.get("/runs/{order_id}", response_model=list[dict[str, Any]], responses=missing)
     def read_run(order_id: OrderId) -> list[dict[str, Any]]:
@@ -235,10 +246,23 @@ def create_app(
 
     @api.get("/station", response_model=StationOut)
     def read_station() -> StationOut:
-        station = runner.station
-        if station is None or runner.order_id is None:
+        """The station's state; `starting` while a claimed order's station is being built."""
+        station, order_id = runner.station, runner.order_id
+        if order_id is None:
             return StationOut(
                 state="idle", mode=None, order_id=None, k=None, phase=None, held=False, fault=None, last_plan=None
+            )
+        if station is None:
+            order = store.order(order_id)
+            return StationOut(
+                state=STARTING,
+                mode=order.mode if order else None,
+                order_id=order_id,
+                k=None,
+                phase=None,
+                held=False,
+                fault=None,
+                last_plan=None,
             )
         snap = station.snapshot()
         return StationOut(
@@ -254,9 +278,21 @@ def create_app(
 
     @api.post("/station/{action}", response_model=ActionOut, responses=refused)
     def station_action(action: Action) -> ActionOut:
-        station = runner.station
-        if station is None or runner.order_id is None:
+        station, order_id = runner.station, runner.order_id
+        if order_id is None:
             raise HTTPException(status.HTTP_409_CONFLICT, f"cannot {action.value} while idle: no order is running")
+        if station is None:
+            if action is Action.ABORT:  # taken now: the station aborts as soon as it exists
+                try:
+                    runner.cancel(order_id)
+                except (KeyError, ValueError) as err:
+                    raise HTTPException(status.HTTP_409_CONFLICT, f"cannot abort: {err}") from None
+                return ActionOut(action=action.value, was=STARTING)
+            raise HTTPException(
+                status.HTTP_409_CONFLICT,
+                f"cannot {action.value} while starting: order {order_id}'s station is being built; "
+                "try again in a moment",
+            )
         try:
             was = station.act(action)
         except ActionRefused as err:
@@ -281,12 +317,24 @@ def create_app(
             return
         await ws.accept()
         queue = hub.subscribe(asyncio.get_running_loop())
-        try:
+
+        async def forward() -> None:
             while True:
                 await ws.send_text(await queue.get())
-        except WebSocketDisconnect:
-            pass
+
+        async def until_closed() -> None:
+            # the close comes in as a message: a handler that only sends would never see the
+            # client leave or the server shut down, and would hold the shutdown up for ever
+            while (await ws.receive())["type"] != "websocket.disconnect":
+                pass
+
+        tasks = [asyncio.create_task(forward()), asyncio.create_task(until_closed())]
+        try:
+            await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)  # a send to a closed socket ends here
             hub.unsubscribe(queue)
 
     app.mount("/", StaticFiles(directory=WEB, html=True), name="console")

@@ -142,7 +142,19 @@ class Store:
             running = list(s.scalars(select(Order).where(Order.status == RUNNING)))
             for order in running:
                 order.status, order.detail = QUEUED, "interrupted; resumes by re-perceiving"
+                s.add(
+                    EventRow(
+                        order_id=order.id, type="interrupted", payload={"type": "interrupted", "detail": order.detail}
+                    )
+                )
             return [o.id for o in running]
+
+    def last_state(self, order_id: int) -> str | None:
+        """The state the order's station last went to, as its timeline recorded it (None: never started)."""
+        with self.session() as s:
+            rows = select(EventRow).where(EventRow.order_id == order_id, EventRow.type == "state")
+            row = s.scalars(rows.order_by(EventRow.id.desc()).limit(1)).first()
+            return str(row.payload["to"]) if row is not None else None
 
     # --- what the station produces ---------------------------------------------------------------
     def record_event(self, order_id: int | None, event: dict[str, Any]) -> None:

@@ -51,10 +51,12 @@ class Runner:
         self._thread.start()
 
     def stop(self) -> None:
+        """Shut down: the running order stops at once but stays running in the store, so the
+        next start resumes it (as after a crash) rather than ending it."""
         self._stop.set()
         self._wake.set()
-        if self.station is not None and self.station.state not in (State.DONE, State.FAILED, State.ABORTED):
-            self.station.act("abort")
+        if self.station is not None:
+            self.station.interrupt()
         if self._thread is not None:
             self._thread.join(timeout=30)
 
@@ -114,6 +116,8 @@ class Runner:
 
     def _run(self, order: Order) -> None:
         finished = self.store.placements(order.id)
+        # it was waiting for the operator when the console went down: it waits again
+        held = self.store.last_state(order.id) in (State.PAUSED, State.FAULTED)
         with self._lock:
             if not self.store.claim(order.id, detail=order.detail):
                 return  # cancelled since it was read from the queue
@@ -129,13 +133,19 @@ class Runner:
                 seed=self.seed + order.id,
                 finished=finished,
                 on_event=lambda e: self._emit(order.id, loop, e),
+                paused=held,
             )
             with self._lock:
                 self.station = station
                 abort = self._abort_on_start
             if abort:
                 station.act("abort")
+            elif self._stop.is_set():  # shut down while the station was being built
+                station.interrupt()
             end = station.run()
+            if end is None:  # interrupted by a shutdown: left running, to resume on the next start
+                log.warning("order %s interrupted by the shutdown; it resumes when the console starts again", order.id)
+                return
             status = {State.DONE: "done", State.FAILED: "failed", State.ABORTED: "aborted"}[end]
             self.store.set_status(order.id, status, summary=loop.summary())
         except Exception as err:  # a bug or a device fault the loop did not turn into StationFault

@@ -5,6 +5,7 @@ the 3D view in one process; each order's station (the simulated Panda, or the re
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import threading
 import time
@@ -12,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import uvicorn
@@ -104,13 +106,26 @@ def serve(config: DensepackConfig, *, on_ready: Callable[[Console, int], None] |
         raise ServeError(f"cannot serve on {host}:{port}: {err.strerror or err}") from None
     console = build(config)
     console.start()
+    # SIGTERM (docker stop, systemd) ends the console as Ctrl-C does: uvicorn re-raises the
+    # signal it caught once it has shut down, and SIGTERM's default action would kill the
+    # process before the arm is stopped and the running order left to resume
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if main else None
     try:
         if on_ready is not None:
             on_ready(console, sock.getsockname()[1])
         uvicorn.Server(uvicorn.Config(console.app, log_level="warning")).run(sockets=[sock])
+    except KeyboardInterrupt:
+        pass  # Ctrl-C or SIGTERM: how a console is meant to end
     finally:
         console.stop()
         sock.close()
+        if main:
+            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
 
 
 class Serving:

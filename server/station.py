@@ -57,7 +57,8 @@ TERMINAL = {State.DONE, State.FAILED, State.ABORTED}
 
 #: every allowed state change; anything else is a bug and raises
 TRANSITIONS: dict[State, set[State]] = {
-    State.IDLE: {State.PERCEIVING, State.ABORTED},
+    # an order that was paused or faulted when the console went down comes back paused
+    State.IDLE: {State.PERCEIVING, State.PAUSED, State.ABORTED},
     State.PERCEIVING: {State.PLANNING, State.VERIFYING, State.FAULTED, State.PAUSED, State.ABORTED},
     State.PLANNING: {
         State.AWAITING_APPROVAL,
@@ -70,7 +71,7 @@ TRANSITIONS: dict[State, set[State]] = {
     State.AWAITING_APPROVAL: {State.EXECUTING, State.PLANNING, State.PAUSED, State.ABORTED},
     State.EXECUTING: {State.EXECUTING, State.VERIFYING, State.FAULTED, State.PAUSED, State.ABORTED},
     State.VERIFYING: {State.PERCEIVING, State.DONE, State.FAILED, State.FAULTED, State.PAUSED, State.ABORTED},
-    State.PAUSED: ACTIVE | {State.ABORTED},
+    State.PAUSED: ACTIVE | {State.IDLE, State.ABORTED},
     # a fault needs the operator: resume re-perceives (the scene may have changed), abort ends
     State.FAULTED: {State.PERCEIVING, State.ABORTED},
     State.DONE: set(),
@@ -127,6 +128,7 @@ class Station:
         finished: Sequence[dict[str, Any]] = (),
         on_event: Callable[[dict[str, Any]], None] | None = None,
         wait_on_fault: bool = True,
+        paused: bool = False,
     ) -> None:
         self.loop, self.n, self.mode, self.seed = loop, n_objects, mode, seed
         # an interrupted order resumes at its first unfinished object; what it finished before
@@ -146,8 +148,11 @@ class Station:
         self._step_granted = False
         self._decision: Action | None = None
         self._paused_in: State | None = None
-        self._pause_requested = False
+        # `paused`: the order starts held until resume (it was waiting for the operator when the
+        # console went down; it must not move the robot by itself when the console is back)
+        self._pause_requested = paused
         self._abort_requested = False
+        self._interrupted = False
         self._resume_requested = False
 
     # --- operator side -----------------------------------------------------------------------
@@ -178,6 +183,9 @@ class Station:
                 if not self._held or self._step_granted:
                     raise ActionRefused(action, state, "not holding for a step")
             if action in (Action.APPROVE, Action.REJECT):
+                if not self._held or self._decision is not None:  # two operators, or a double click
+                    decided = self._decision.value if self._decision is not None else "made"
+                    raise ActionRefused(action, state, f"the plan is already decided ({decided})")
                 self._decision = action
             elif action is Action.STEP:
                 self._step_granted = True
@@ -193,6 +201,18 @@ class Station:
         if action is Action.ABORT and state in ACTIVE:
             self.loop.stop()
         return state
+
+    def interrupt(self) -> None:
+        """The console is shutting down: stop the robot and end `run()` as an abort does, but
+        without ending the order (no aborted state), so it resumes when the console is back."""
+        with self._cond:
+            state = self.state
+            if state in TERMINAL or self._abort_requested:  # an operator's abort stands
+                return
+            self._interrupted = self._abort_requested = True
+            self._cond.notify_all()
+        if state in ACTIVE:
+            self.loop.stop()
 
     # --- worker side -------------------------------------------------------------------------
     def _go(self, to: State, **detail: Any) -> None:
@@ -291,8 +311,9 @@ class Station:
         self.placements.append(record)
         self.on_event({"type": "placement", "k": k, "placement": record})
 
-    def run(self) -> State:
-        """Pack the order; returns the terminal state (done, failed or aborted)."""
+    def run(self) -> State | None:
+        """Pack the order; returns the terminal state (done, failed or aborted), or None when
+        `interrupt` stopped it short."""
         k, after_fault = self.start, False
         try:
             while k < self.n:
@@ -320,6 +341,8 @@ class Station:
                         raise Aborted from None
                     self.fault, after_fault = None, True  # resume: object k (again, or the next), re-perceived
         except Aborted:
+            if self._interrupted:
+                return None
             self._go(State.ABORTED)
             return self.state
         ok = all(p.get("failure") is None for p in self.placements)

@@ -148,7 +148,7 @@ async function refreshStation() {
     step: running && s.mode === "step" && s.held,
     pause: ACTIVE.includes(s.state),
     resume: s.state === "paused" || s.state === "faulted",
-    abort: running && (ACTIVE.includes(s.state) || ["idle", "paused", "faulted"].includes(s.state)),
+    abort: running && (ACTIVE.includes(s.state) || ["idle", "starting", "paused", "faulted"].includes(s.state)),
   };
   for (const [action, ok] of Object.entries(allowed)) $(action).disabled = !ok;
   const started = running && s.order_id !== ui.lastRunning;

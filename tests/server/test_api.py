@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
+import httpx
 import pytest
 from fastapi.testclient import TestClient
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
 
 from server.app import create_app
 from server.db import Store
 from server.runner import Runner
+from server.serve import Serving
 from tests.server.scripted import ScriptedLoop
 
 
@@ -70,6 +75,14 @@ def test_bad_requests_are_answered_with_what_is_wrong(served):
     r = client.post("/api/orders", json={"items": ["l_1", "duck_1", "l_1"]})
     assert r.status_code == 422 and "object id(s) l_1 repeated in the order" in r.json()["detail"][0]["msg"]
     assert client.post("/api/orders", json={"items": ["l_1"], "mode": "fast"}).status_code == 422
+    r = client.post("/api/orders", json={"items": ["l_1"], "mdoe": "step"})  # not an auto order by default
+    (error,) = r.json()["detail"]
+    assert (
+        r.status_code == 422 and error["loc"] == ["body", "mdoe"] and error["msg"] == "Extra inputs are not permitted"
+    )
+    r = client.post("/api/orders", json={"items": ["l_1"] * 500})
+    assert r.status_code == 422 and "at most 7 items" in r.json()["detail"][0]["msg"]
+    assert client.get("/api/orders").json() == []  # none of them was queued
     r = client.get("/api/orders/999")
     assert r.status_code == 404 and r.json()["detail"] == "no order 999"
     assert client.get("/api/catalog/teapot").status_code == 404
@@ -83,6 +96,10 @@ def test_the_token_guards_everything_but_health(served):
     bare = TestClient(client.app)
     assert bare.get("/api/health").json() == {"status": "ok", "station": "idle", "viewer_port": None}
     assert bare.get("/api/orders").status_code == 401
+    # the scheme is case-insensitive (RFC 9110); the token is not, nor is another scheme taken
+    assert bare.get("/api/orders", headers={"Authorization": "bearer s3cret"}).status_code == 200
+    for wrong in ("Bearer S3CRET", "Basic s3cret", "s3cret", "Bearer"):
+        assert bare.get("/api/orders", headers={"Authorization": wrong}).status_code == 401, wrong
     assert client.get("/api/catalog").json()[0]["id"] == "support"
     # the console's static files are public; what they fetch is not
     page = bare.get("/")
@@ -197,9 +214,27 @@ def test_a_cancel_while_the_station_is_being_built_aborts_the_order(served):
     runner.loop_factory = slow_factory
     second = client.post("/api/orders", json={"items": ["duck_1"]}).json()
     assert building.wait(5)
-    # the finished order's station is not shown as this one's
-    assert client.get("/api/station").json()["state"] == "idle"
-    assert client.post(f"/api/orders/{second['id']}/cancel").status_code == 200
+    # the finished order's station is not shown as this one's: this one is starting
+    station = client.get("/api/station").json()
+    assert (station["state"], station["order_id"], station["mode"], station["k"]) == (
+        "starting",
+        second["id"],
+        "auto",
+        None,
+    )
+    assert client.get("/api/health").json()["station"] == "running"
+    r = client.post("/api/station/pause")
+    assert r.status_code == 409
+    assert (
+        r.json()["detail"]
+        == f"cannot pause while starting: order {second['id']}'s station is being built; try again in a moment"
+    )
+    r = client.post(f"/api/orders/{second['id']}/cancel")
+    assert r.status_code == 200
+    assert (r.json()["status"], r.json()["detail"]) == (
+        "running",
+        "aborting: the station stops at its next phase boundary",
+    )
     release.set()
     assert _wait_status(client, second["id"], {"aborted", "done", "failed"})["status"] == "aborted"
     assert not any(c[0] == "perceive" for c in loops[-1].calls)
@@ -224,3 +259,103 @@ def test_a_resumed_order_that_failed_an_object_before_the_restart_ends_failed(tm
         runner.stop()
     assert store.order(order.id).status == "failed"
     assert [p["k"] for p in store.placements(order.id)] == [0, 1]
+
+
+def test_an_abort_while_the_station_is_being_built_is_taken_from_the_station_route(served):
+    client, _, runner, loops = served
+    building, release = threading.Event(), threading.Event()
+
+    def slow_factory(order, finished):
+        building.set()
+        release.wait(5)
+        loops.append(ScriptedLoop())
+        return loops[-1]
+
+    runner.loop_factory = slow_factory
+    order = client.post("/api/orders", json={"items": ["duck_1"]}).json()
+    assert building.wait(5)
+    assert client.post("/api/station/abort").json() == {"action": "abort", "was": "starting"}
+    release.set()
+    assert _wait_status(client, order["id"], {"aborted", "done", "failed"})["status"] == "aborted"
+    assert not any(c[0] == "perceive" for c in loops[-1].calls)
+
+
+def _until_state(store, order_id, state, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while store.last_state(order_id) != state:
+        assert time.monotonic() < deadline, f"order {order_id} never went {state}: it is {store.last_state(order_id)}"
+        time.sleep(0.01)
+
+
+def test_a_shutdown_stops_the_arm_and_leaves_the_running_order_to_resume(tmp_path):
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    gate = threading.Event()
+    first = ScriptedLoop(gate=gate)
+    runner = Runner(Store(url), lambda o, finished: first)
+    runner.start()
+    order = store.add_order(["support", "duck_1"], "given", "auto")
+    runner.notify()
+    _until_state(store, order.id, "planning")
+    runner.stop()  # what Ctrl-C and SIGTERM do to `densepack serve`
+    gate.set()
+    assert first.stopped == 1  # the arm is stopped at once, as an abort stops it
+    assert store.order(order.id).status == "running"
+    assert "aborted" not in [e["to"] for e in store.events(order.id) if e["type"] == "state"]
+    # the next start resumes it by re-perceiving, and says so in its timeline
+    loops = []
+    runner = Runner(Store(url), lambda o, finished: loops.append(ScriptedLoop()) or loops[-1])
+    runner.start()
+    try:
+        deadline = time.monotonic() + 10
+        while store.order(order.id).status != "done":
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+    finally:
+        runner.stop()
+    assert [c for c in loops[0].calls if c[0] == "perceive"] == [("perceive", 0), ("perceive", 1)]
+    interrupted = [e for e in store.events(order.id) if e["type"] == "interrupted"]
+    assert interrupted == [{"type": "interrupted", "detail": "interrupted; resumes by re-perceiving"}]
+
+
+@pytest.mark.parametrize("waiting", ["paused", "faulted"])
+def test_an_order_waiting_for_the_operator_when_the_console_went_down_comes_back_paused(tmp_path, waiting):
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    order = store.add_order(["support", "duck_1"], "given", "auto")
+    # as a crash leaves it: running, object 0 down, the station last waiting for the operator
+    store.set_status(order.id, "running")
+    store.record_event(order.id, {"type": "placement", "k": 0, "placement": {"k": 0, "failure": None}})
+    store.record_event(order.id, {"type": "state", "from": "executing", "to": waiting, "k": 1, "phase": "descend"})
+    loops = []
+    runner = Runner(Store(url), lambda o, finished: loops.append(ScriptedLoop()) or loops[-1])
+    runner.start()
+    try:
+        _until_state(store, order.id, "paused")
+        time.sleep(0.1)
+        assert loops[0].calls == [] and runner.station.snapshot().k == 1  # nothing moved
+        runner.station.act("resume")
+        deadline = time.monotonic() + 10
+        while store.order(order.id).status != "done":
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+    finally:
+        runner.stop()
+    assert [c for c in loops[0].calls if c[0] == "perceive"] == [("perceive", 1)]
+
+
+def test_a_console_with_a_websocket_client_connected_shuts_down(tmp_path, config):
+    server = config.server.model_copy(
+        update={"port": 0, "viewer_port": None, "token": None, "db_url": f"sqlite:///{tmp_path / 'ws.db'}"}
+    )
+    serving = Serving(config.model_copy(update={"server": server}), loop_factory=lambda o, f: ScriptedLoop())
+    with serving:
+        ws = connect(serving.url.replace("http://", "ws://") + "/api/events", open_timeout=10)
+        httpx.post(serving.url + "/api/orders", json={"items": ["l_1"]}, timeout=5)
+        assert json.loads(ws.recv(timeout=10))["type"] == "state"  # the stream is live
+    assert not serving._thread.is_alive()  # the server did not wait on the client for ever
+    # the client is told the server went away, after the events already sent
+    with pytest.raises(ConnectionClosed) as closed:
+        while True:
+            ws.recv(timeout=5)
+    assert closed.value.rcvd is not None and closed.value.rcvd.code == 1012  # service restart

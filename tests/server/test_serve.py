@@ -102,3 +102,40 @@ def test_an_acknowledged_order_survives_sigkill_and_resumes_by_re_perceiving(tmp
     finally:
         server.terminate()
         server.wait(20)
+
+
+def _events(db: Path, order_id: int) -> tuple[str, list[dict]]:
+    store = Store(f"sqlite:///{db}")
+    order = store.order(order_id)
+    events = store.events(order_id)
+    store.engine.dispose()
+    assert order is not None
+    return order.status, events
+
+
+@pytest.mark.slow
+def test_ctrl_c_and_sigterm_stop_the_console_and_leave_the_running_order_to_resume(tmp_path, sim_config):
+    db = tmp_path / "var" / "densepack.db"
+    config = tmp_path / "serve.yaml"
+    config.write_text(f"server:\n  db_url: sqlite:///{db}\nsim:\n  cache_dir: {sim_config.sim.cache_dir}\n")
+    port, log = _free_port(), tmp_path / "serve.log"
+    api = f"http://127.0.0.1:{port}/api"
+    moving = {"perceiving", "planning", "executing", "verifying"}
+    order_id = None
+    for how in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C; docker stop and systemd
+        server = _start(config, port, log)  # the second start resumes the order the first left
+        try:
+            if order_id is None:
+                order_id = httpx.post(f"{api}/orders", json={"items": ["support", "duck_1"]}, timeout=5).json()["id"]
+            _poll(f"{api}/station", lambda s, i=order_id: s["order_id"] == i and s["state"] in moving, 120)
+            server.send_signal(how)
+            assert server.wait(60) == 0, log.read_text()  # a clean exit, not killed by the signal
+        finally:
+            if server.poll() is None:
+                server.kill()
+        status, events = _events(db, order_id)
+        assert status == "running", (how, status)  # not aborted: left to resume
+        assert "aborted" not in [e["to"] for e in events if e["type"] == "state"]
+        assert f"order {order_id} interrupted by the shutdown; it resumes" in log.read_text()
+    # the second start said in the timeline that it resumed an interrupted order
+    assert [e["type"] for e in events].count("interrupted") == 1

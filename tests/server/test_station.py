@@ -201,3 +201,74 @@ def test_an_order_resumed_after_a_failed_object_ends_failed():
     station = Station(ScriptedLoop(), 2, finished=finished)
     assert station.run() is State.FAILED
     assert [p["k"] for p in station.placements] == [0, 1]
+
+
+def test_a_plan_takes_one_decision_and_a_second_is_refused():
+    loop = ScriptedLoop()
+    station = Station(loop, 1, Mode.SUPERVISED, seed=3)
+    worker = _start(station)
+    _until(station, State.AWAITING_APPROVAL, held=True)
+    # two operators at once: the worker cannot take the first decision before the second
+    # arrives (it waits on the lock the actions take)
+    with station._cond:
+        station.act("reject")
+        with pytest.raises(
+            ActionRefused, match=r"cannot approve while awaiting_approval: the plan is already decided \(reject\)"
+        ):
+            station.act("approve")
+    deadline = time.monotonic() + 5
+    while sum(c[0] == "plan" for c in loop.calls) < 2 and time.monotonic() < deadline:
+        time.sleep(0.002)
+    _until(station, State.AWAITING_APPROVAL, held=True)
+    assert [c[2] for c in loop.calls if c[0] == "plan"] == [3000, 3000 + 7919]  # the reject stood: replanned
+    station.act("approve")
+    worker.join(5)
+    assert station.state is State.DONE
+
+
+def test_a_station_started_paused_moves_nothing_until_resume():
+    events = []
+    loop = ScriptedLoop()
+    station = Station(loop, 2, finished=[{"k": 0, "failure": None}], paused=True, on_event=events.append)
+    worker = _start(station)
+    snap = _until(station, State.PAUSED)
+    time.sleep(0.05)
+    assert loop.calls == [] and snap.k == 1
+    with pytest.raises(ActionRefused, match="cannot step while paused"):
+        station.act("step")
+    station.act("resume")
+    worker.join(5)
+    assert station.state is State.DONE and loop.calls[0] == ("perceive", 1)
+    assert [(e["from"], e["to"]) for e in events if e["type"] == "state"][:3] == [
+        ("idle", "paused"),
+        ("paused", "idle"),
+        ("idle", "perceiving"),
+    ]
+
+
+def test_an_interrupt_stops_the_robot_and_leaves_the_order_unended():
+    gate = threading.Event()
+    events = []
+    loop = ScriptedLoop(gate=gate)
+    station = Station(loop, 3, on_event=events.append)
+    ended = []
+    worker = threading.Thread(target=lambda: ended.append(station.run()), daemon=True)
+    worker.start()
+    _until(station, State.PLANNING)
+    station.interrupt()
+    assert loop.stopped == 1  # at once, as an abort
+    gate.set()
+    worker.join(5)
+    assert ended == [None] and not any(c[0] == "pick" for c in loop.calls)
+    assert "aborted" not in [e["to"] for e in events if e["type"] == "state"]
+    # an operator's abort before the shutdown stands
+    station = Station(ScriptedLoop(gate=threading.Event()), 1)
+    ended = []
+    worker = threading.Thread(target=lambda: ended.append(station.run()), daemon=True)
+    worker.start()
+    _until(station, State.PLANNING)
+    station.act("abort")
+    station.interrupt()
+    station.loop.gate.set()
+    worker.join(5)
+    assert ended == [State.ABORTED]
