@@ -149,6 +149,8 @@ def cmd_pack(args: argparse.Namespace) -> int:
 
     def show(p) -> None:
         status = "placed" if p.placed else f"FAILED ({p.failure})"
+        if p.stability_relaxed:  # no pose passed the stability rule: planned without it
+            status += ", stability relaxed"
         pushes = ", ".join(f"{q['axis']}: {q['reason']} {q['distance'] * 1000:.0f} mm" for q in p.pushes)
         executed = f"  exec {p.execution_seconds:5.1f} s" if args.mode == "sim" else ""
         print(

@@ -83,6 +83,19 @@ def test_catalog_show(capsys):
     assert "tomato_soup_can" in out and "generated" in out and "% of the container" in out
 
 
+def test_pack_says_which_placements_were_planned_without_the_stability_rule(tmp_path, capsys):
+    strict = tmp_path / "strict.yaml"
+    strict.write_text("objective:\n  stability_margin: 0.5\n")  # a margin no pose meets
+    out = tmp_path / "run.json"
+    assert main(["--config", str(strict), "pack", "--order", "l_1", "--planner", "hm-low", "--json", str(out)]) == 0
+    (line,) = [t for t in capsys.readouterr().out.splitlines() if t.startswith("l_1 ")]
+    assert "placed, stability relaxed" in line
+    assert json.loads(out.read_text())["placements"][0]["stability_relaxed"] is True
+    assert main(["pack", "--order", "l_1", "--planner", "hm-low"]) == 0
+    (line,) = [t for t in capsys.readouterr().out.splitlines() if t.startswith("l_1 ")]
+    assert "placed" in line and "relaxed" not in line
+
+
 def test_bad_config_is_reported_with_its_key(tmp_path, capsys):
     bad = tmp_path / "c.yaml"
     bad.write_text("cma:\n  population: 2\n")
