@@ -22,7 +22,13 @@ import numpy as np
 from core.catalog import Catalog, CatalogObject
 from core.config import DensepackConfig
 from core.geometry import transform_points
-from core.perception.calibration import camera_extrinsics, level_on_table, marker_frame
+from core.perception.calibration import (
+    LevellingError,
+    camera_extrinsics,
+    check_depth_scale,
+    level_on_table,
+    marker_frame,
+)
 from core.perception.clouds import (
     above_plane,
     average_depth,
@@ -118,17 +124,22 @@ class CameraPerception:
             T = camera_extrinsics(
                 cam.name, colors, K, self.T_base_marker, dictionary=m.dictionary, marker_id=m.id, length=m.length
             )
+            depth, K_depth = self._depth(cam)
+            check_depth_scale(cam.name, depth, K_depth, T, self.T_base_marker[:3, 3])
             if p.level_on_table:
-                T = level_on_table(
-                    T,
-                    self._off_the_container(T, self._depth_points(cam)),
-                    self.T_base_marker[:3, 3],
-                    band=LEVEL_BAND,
-                    distance=p.plane_distance,
-                    iterations=p.plane_iterations,
-                    table_z=m.position[2],  # the marker lies on the table (to a sheet's thickness)
-                    seed=self.seed,
-                )
+                try:
+                    T = level_on_table(
+                        T,
+                        self._off_the_container(T, depth_to_points(depth, K_depth)),
+                        self.T_base_marker[:3, 3],
+                        band=LEVEL_BAND,
+                        distance=p.plane_distance,
+                        iterations=p.plane_iterations,
+                        table_z=m.position[2],  # the marker lies on the table (to a sheet's thickness)
+                        seed=self.seed,
+                    )
+                except LevellingError as err:
+                    raise CalibrationError(cam.name, f"{err} (perception.level_on_table)") from None
             self.extrinsics[cam.name] = T
         return dict(self.extrinsics)
 
@@ -140,8 +151,8 @@ class CameraPerception:
         inside = np.all((ws[:, :2] > lo[:2] - wall) & (ws[:, :2] < hi[:2] + wall), axis=1)
         return points_cam[~inside]
 
-    def _depth_points(self, cam: Camera) -> np.ndarray:
-        """(N, 3) camera frame: the averaged depth of `perception.captures` frames, back-projected;
+    def _depth(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """(depth, K): the average of `perception.captures` depth frames and their intrinsics;
         CameraFault when too little of the image has depth."""
         p = self.config.perception
         frames = list(cam.captures(p.captures, color=False))
@@ -149,7 +160,11 @@ class CameraPerception:
         coverage = float(np.mean(depth > 0))
         if coverage < p.min_depth_coverage:
             raise CameraFault(f"camera {cam.name!r} returned no depth ({coverage:.0%} of its pixels)")
-        return depth_to_points(depth, frames[0].K)
+        return depth, frames[0].K
+
+    def _depth_points(self, cam: Camera) -> np.ndarray:
+        """(N, 3) camera frame: the averaged depth (`_depth`), back-projected."""
+        return depth_to_points(*self._depth(cam))
 
     def _views(self) -> list[tuple[np.ndarray, np.ndarray]]:
         views = []
@@ -195,7 +210,8 @@ class CameraPerception:
         p = self.config.perception
         (slo, shi), (clo, chi) = staging_box(self.config), container_box(self.config)
         ws_lo, ws_hi = transform_points(self.T_base_ws, clo[None])[0], transform_points(self.T_base_ws, chi[None])[0]
-        lo = np.minimum(np.r_[slo, -0.05], ws_lo) - [0.03, 0.03, 0.0]
+        table_z = self.config.perception.marker.position[2]  # the marker lies on the table
+        lo = np.minimum(np.r_[slo, table_z - 0.05], ws_lo) - [0.03, 0.03, 0.0]
         hi = np.maximum(np.r_[shi, ws_hi[2]], ws_hi) + [0.03, 0.03, 0.0]
         cloud = crop_box(cloud, lo, hi)
         try:

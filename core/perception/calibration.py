@@ -100,6 +100,43 @@ def camera_extrinsics(
     return T_base_marker @ np.linalg.inv(mean_pose(estimates))
 
 
+#: the most a table plane may turn a marker calibration to level it: the marker's four corners
+#: leave tenths of a degree; more means the plane found is not the table (a box side, a wall)
+MAX_LEVEL_TILT = np.radians(3.0)
+
+#: the depth at the marker must agree with the distance its image gives within this factor
+DEPTH_SCALE_TOLERANCE = 1.25
+
+
+class LevellingError(ValueError):
+    """The table a camera's depth shows cannot level its marker calibration."""
+
+
+def check_depth_scale(
+    camera: str, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, marker: np.ndarray
+) -> None:
+    """CalibrationError when the depth image (metres) at the marker centre (base) disagrees with
+    the distance the marker's image gives (T_base_cam): depth in millimetres, or a wrong depth
+    scale, would otherwise calibrate and then see no table, or a container a thousand times away."""
+    p = transform_points(np.linalg.inv(T_base_cam), np.asarray(marker, float)[None])[0]
+    if p[2] <= 0:
+        return  # behind the camera: the marker solve already failed, or the pose is wrong in a way this cannot tell
+    u, v = np.round((K @ p)[:2] / p[2]).astype(int)
+    h, w = depth.shape
+    window = depth[max(v - 3, 0) : min(v + 4, h), max(u - 3, 0) : min(u + 4, w)]
+    seen = window[window > 0]
+    if seen.size == 0:
+        return  # no depth on the marker (a glossy print): levelling judges the depth
+    ratio = float(np.median(seen)) / float(p[2])
+    if not 1 / DEPTH_SCALE_TOLERANCE < ratio < DEPTH_SCALE_TOLERANCE:
+        raise CalibrationError(
+            camera,
+            f"its depth at the marker reads {np.median(seen):.4g} m, but the marker's image puts it {p[2]:.3f} m "
+            f"away ({ratio:.3g} times): depth frames must be in metres (a raw z16 or 16UC1 image is in "
+            "millimetres; or the depth scale is wrong)",
+        )
+
+
 def level_on_table(
     T_base_cam: np.ndarray,
     points_cam: np.ndarray,
@@ -110,6 +147,7 @@ def level_on_table(
     iterations: int,
     table_z: float | None = None,
     seed: int = 0,
+    max_tilt: float = MAX_LEVEL_TILT,
 ) -> np.ndarray:
     """T_base_cam turned about the table point under `pivot` (base; the marker centre) so the
     table plane its depth shows is level, as the marker frame already assumes (z out of the table).
@@ -117,18 +155,29 @@ def level_on_table(
     Four corners of one marker leave the camera's tilt uncertain by tenths of a degree, which
     tilts a 30 cm container floor by a millimetre or more; the table plane is fitted on thousands
     of depth points. Turning about the marker keeps what the marker fixes best: where it is, and
-    the camera's heading. `band`: only points this close to z = 0
-    (as first calibrated) are the table's candidates. `table_z`: where the table is known to be;
-    the camera is then also moved along base z until its depth puts the table there."""
+    the camera's heading. `band`: only points this close to the table's height (`table_z`, else
+    z = 0, as first calibrated) are its candidates. `table_z`: where the table is known to be;
+    the camera is then also moved along base z until its depth puts the table there.
+    LevellingError when the depth shows no table plane there, or one tilted past `max_tilt`."""
     P = transform_points(T_base_cam, points_cam)
-    near = P[np.abs(P[:, 2]) < band]
+    height = 0.0 if table_z is None else table_z
+    near = P[np.abs(P[:, 2] - height) < band]
     try:
         plane = fit_plane(near, distance, iterations, seed=seed)
-    except ValueError:  # too few table points, or none that span a plane: the marker pose stands
-        return T_base_cam
+    except ValueError as err:
+        raise LevellingError(
+            f"its depth shows no table plane within {band * 1000:.0f} mm of the table's height z = {height:.3f} m "
+            f"({err}): is the marker's z right, does the camera see the table beside the container?"
+        ) from None
     n = plane[:3]
     axis = np.cross(n, [0.0, 0.0, 1.0])
     s = float(np.linalg.norm(axis))
+    tilt = float(np.arccos(min(abs(float(n[2])) / float(np.linalg.norm(n)), 1.0)))
+    if tilt > max_tilt:
+        raise LevellingError(
+            f"the plane its depth shows at the table's height is tilted {np.degrees(tilt):.1f} degrees from the "
+            f"marker's table (at most {np.degrees(max_tilt):.1f}): a box side or a wall, not the table?"
+        )
     R = Rotation.from_rotvec(axis / s * np.arcsin(min(s, 1.0))).as_matrix() if s > 1e-12 else np.eye(3)
     under = pivot - n * (pivot @ n + plane[3])  # the table under the pivot: turning about it keeps it
     C = np.eye(4)

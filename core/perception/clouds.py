@@ -11,11 +11,12 @@ from core.geometry import transform_points
 
 def average_depth(frames: np.ndarray, min_valid_fraction: float) -> np.ndarray:
     """(H, W) mean over the captures (n, H, W) of the returns each pixel got; 0 where fewer than
-    `min_valid_fraction` of the captures returned depth (holes and flicker are dropped, not smeared)."""
+    `min_valid_fraction` of the captures returned depth (holes and dropouts are dropped, not
+    averaged in). No return is 0, or NaN or inf (as ROS 32FC1 images mark holes)."""
     frames = np.asarray(frames, np.float32)
-    valid = frames > 0
+    valid = np.isfinite(frames) & (frames > 0)
     count = valid.sum(axis=0)
-    mean = frames.sum(axis=0) / np.maximum(count, 1)
+    mean = np.where(valid, frames, 0.0).sum(axis=0) / np.maximum(count, 1)
     mean[count < min_valid_fraction * len(frames)] = 0.0
     return mean
 

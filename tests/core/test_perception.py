@@ -8,7 +8,15 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from core.geometry import transform_points
-from core.perception.calibration import camera_extrinsics, detect_marker, level_on_table, marker_frame, mean_pose
+from core.perception.calibration import (
+    LevellingError,
+    camera_extrinsics,
+    check_depth_scale,
+    detect_marker,
+    level_on_table,
+    marker_frame,
+    mean_pose,
+)
 from core.perception.clouds import above_plane, average_depth, clusters, depth_to_points, fit_plane, limit_threads
 from core.perception.errors import CalibrationError, UnrecognisedObject
 from core.perception.identify import identify, model_library, near_a_rest, refine_pose, visible_points
@@ -101,6 +109,73 @@ def test_depth_averaging_keeps_steady_pixels_and_drops_flickering_ones():
     avg = average_depth(frames, 0.5)
     assert avg[0, 0] == pytest.approx(0.5, abs=1e-6)
     assert avg[0, 1] == pytest.approx(0.5) and avg[1, 0] == 0.0 and avg[1, 1] == pytest.approx(0.5)
+
+
+def test_depth_averaging_takes_nan_and_inf_as_no_return():
+    # a ROS 32FC1 image marks its holes NaN: a pixel that lost some captures keeps the others
+    frames = np.full((10, 2, 2), 0.5, np.float32)
+    frames[:3, 0, 0] = np.nan
+    frames[:2, 0, 1] = np.inf
+    frames[:6, 1, 0] = np.nan  # lost in 6 of 10: dropped
+    avg = average_depth(frames, 0.5)
+    assert np.isfinite(avg).all()
+    assert avg[0, 0] == pytest.approx(0.5) and avg[0, 1] == pytest.approx(0.5)
+    assert avg[1, 0] == 0.0 and avg[1, 1] == pytest.approx(0.5)
+
+
+def _camera_over_a_table(table_z: float, rng: np.random.Generator):
+    """A camera's true pose, the marker calibration of it 0.3 deg off in tilt (turned about the
+    marker, `pivot`), and what its depth sees: a table at `table_z` with a 12 cm cabinet on it."""
+    pivot = np.array([0.66, 0.0, table_z])
+    truth = pose([-2.3, 0.0, 0.0], [0.48, -0.65, 0.65 + table_z])
+    off = pose([np.radians(0.3), np.radians(-0.25), 0.0], [0.0, 0.0, 0.0])
+    believed = np.eye(4)
+    believed[:3, :3] = off[:3, :3]
+    believed[:3, 3] = pivot - off[:3, :3] @ pivot
+    believed = believed @ truth
+    table = np.c_[rng.uniform(0.2, 0.9, 20000), rng.uniform(-0.5, 0.5, 20000), rng.normal(table_z, 0.0007, 20000)]
+    side = np.c_[np.full(4000, 0.85), rng.uniform(0.2, 0.4, 4000), table_z + rng.uniform(0.0, 0.12, 4000)]
+    return truth, believed, pivot, transform_points(np.linalg.inv(truth), np.r_[table, side])
+
+
+def _tilt_deg(T: np.ndarray, truth: np.ndarray) -> float:
+    z = (T[:3, :3] @ truth[:3, :3].T)[:, 2]
+    return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
+
+
+def test_a_table_below_the_robot_base_is_levelled_at_its_own_height():
+    # a Panda on a 30 mm plate: the table (and the marker) at base z = -0.03; the band around
+    # z = 0 held only the cabinet's side, and levelling turned the camera onto it
+    truth, believed, pivot, points_cam = _camera_over_a_table(-0.03, np.random.default_rng(6))
+    levelled = level_on_table(believed, points_cam, pivot, band=0.02, distance=0.003, iterations=300, table_z=-0.03)
+    assert _tilt_deg(believed, truth) > 0.3 and _tilt_deg(levelled, truth) < 0.03
+    assert abs(levelled[2, 3] - truth[2, 3]) < 0.0005
+
+
+def test_a_plane_that_is_not_the_table_is_refused_not_levelled_on():
+    truth, believed, pivot, points_cam = _camera_over_a_table(0.0, np.random.default_rng(7))
+    P = transform_points(truth, points_cam)
+    wall_only = points_cam[np.abs(P[:, 0] - 0.85) < 1e-9]  # the cabinet side, the table out of view
+    with pytest.raises(
+        LevellingError, match=r"plane its depth shows at the table's height is tilted (89|90)\.\d degrees"
+    ):
+        level_on_table(believed, wall_only, pivot, band=0.02, distance=0.003, iterations=300, table_z=0.0)
+    with pytest.raises(LevellingError, match=r"no table plane within 20 mm of the table's height z = -0\.080 m"):
+        level_on_table(believed, points_cam, pivot, band=0.02, distance=0.003, iterations=300, table_z=-0.08)
+
+
+def test_depth_that_disagrees_with_the_marker_distance_names_the_units():
+    T_base_cam = pose([-2.3, 0.0, 0.0], [0.48, -0.65, 0.65])
+    marker = np.array([0.66, 0.0, 0.0])
+    distance = transform_points(np.linalg.inv(T_base_cam), marker[None])[0, 2]
+    depth = np.full((480, 640), distance, np.float32)
+    check_depth_scale("d415", depth, K, T_base_cam, marker)  # metres: agrees
+    with pytest.raises(
+        CalibrationError,
+        match=rf"camera 'd415' failed: its depth at the marker reads {distance * 1000:.4g} m, but the marker's "
+        rf"image puts it {distance:.3f} m away \(1e\+03 times\): depth frames must be in metres \(a raw z16",
+    ):
+        check_depth_scale("d415", depth * 1000, K, T_base_cam, marker)
 
 
 def test_back_projection_inverts_the_pinhole_projection():

@@ -291,3 +291,58 @@ def test_a_thin_walled_mug_is_not_registered_one_wall_off(ycb, sim_config, yaw):
     seen, true = (transform_points(T, centroid[None])[0] for T in (target.T_base_obj, truth))
     assert np.linalg.norm(seen - true) < 0.001
     assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 1.0
+
+
+class _DepthInMillimetres:
+    """A user's camera driver that hands on a raw 16-bit depth image (millimetres) as metres."""
+
+    def __init__(self, camera) -> None:
+        self.camera, self.name = camera, camera.name
+
+    @property
+    def is_connected(self) -> bool:
+        return True
+
+    def capture(self, *, color: bool = True, depth: bool = True):
+        f = self.camera.capture(color=color, depth=depth)
+        return type(f)(f.color, None if f.depth is None else f.depth * 1000, f.K, f.t)
+
+    def captures(self, count: int, *, color: bool = True, depth: bool = True):
+        for _ in range(count):
+            yield self.capture(color=color, depth=depth)
+
+
+def test_depth_in_millimetres_fails_calibration_naming_the_units(rig, printed):
+    world, cameras, _ = rig
+    perception = CameraPerception([cameras[0], _DepthInMillimetres(cameras[1])], printed, world.config, world.T_base_ws)
+    with pytest.raises(
+        CalibrationError,
+        match=r"camera 'd455' failed: its depth at the marker reads \d+(\.\d+)? m, but the marker's image puts it "
+        r"0\.\d+ m away \((99\d|1\.0\de\+03) times\): depth frames must be in metres",
+    ):
+        perception.calibrate()
+
+
+def test_a_table_below_the_robot_base_is_kept_in_the_perceive_crop(rig, printed):
+    world, _, _ = rig
+    # a Panda on an 80 mm pedestal: table, marker and container all 80 mm below the base
+    config = world.config
+    lay = config.layout.model_copy(update={"ws_origin": tuple(np.add(config.layout.ws_origin, (0, 0, -0.08)))})
+    marker = config.perception.marker.model_copy(
+        update={"position": tuple(np.add(config.perception.marker.position, (0, 0, -0.08)))}
+    )
+    low = _with(config, layout=lay, perception=config.perception.model_copy(update={"marker": marker}))
+    T_base_ws = world.T_base_ws.copy()
+    T_base_ws[2, 3] -= 0.08
+    perception = CameraPerception([], printed, low, T_base_ws)
+    rng = np.random.default_rng(0)
+    (cx, cy), (hx, hy) = lay.staging_center, lay.staging_half_size
+    table = np.c_[
+        rng.uniform(cx - 0.25, cx + 0.25, 40000), rng.uniform(cy - 0.4, cy + 0.4, 40000), np.full(40000, -0.08)
+    ]
+    part = np.c_[
+        rng.uniform(cx - hx / 2, cx + hx / 2, 3000), rng.uniform(cy - hy / 2, cy + hy / 2, 3000), np.full(3000, -0.03)
+    ]
+    _, plane, above = perception._table(np.r_[table, part])
+    assert -plane[3] / plane[2] == pytest.approx(-0.08, abs=0.002)  # the table, not the part's top
+    assert len(above) == pytest.approx(3000, abs=30)
