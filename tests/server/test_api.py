@@ -47,6 +47,15 @@ def _wait_status(client, order_id, wanted, timeout=10.0):
     raise AssertionError(f"order {order_id} stayed {order['status']}")
 
 
+def _stored_status(store, order_id, wanted, timeout=10.0) -> str:
+    """The order's status in the store once it is one of `wanted` (a runner without an API)."""
+    deadline = time.monotonic() + timeout
+    while (status := store.order(order_id).status) not in wanted:
+        assert time.monotonic() < deadline, f"order {order_id} stayed {status}"
+        time.sleep(0.01)
+    return status
+
+
 def test_an_order_runs_to_done_with_its_placements_and_summary(served):
     client, store, _, _ = served
     r = client.post("/api/orders", json={"items": ["support", "duck_1", "l_1"], "sequencing": "largest-first"})
@@ -165,10 +174,7 @@ def test_after_a_restart_an_interrupted_order_resumes_at_its_first_unfinished_ob
     runner = Runner(Store(url), lambda o, finished: loops.append((finished, ScriptedLoop())) or loops[-1][1])
     runner.start()
     try:
-        deadline = time.monotonic() + 10
-        while store.order(order.id).status != "done":
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        _stored_status(store, order.id, {"done"})
     finally:
         runner.stop()
     finished, loop = loops[0]
@@ -251,10 +257,7 @@ def test_a_resumed_order_that_failed_an_object_before_the_restart_ends_failed(tm
     runner = Runner(Store(url), lambda o, finished: ScriptedLoop())
     runner.start()
     try:
-        deadline = time.monotonic() + 10
-        while store.order(order.id).status not in ("done", "failed"):
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        _stored_status(store, order.id, {"done", "failed"})
     finally:
         runner.stop()
     assert store.order(order.id).status == "failed"
@@ -307,10 +310,7 @@ def test_a_shutdown_stops_the_arm_and_leaves_the_running_order_to_resume(tmp_pat
     runner = Runner(Store(url), lambda o, finished: loops.append(ScriptedLoop()) or loops[-1])
     runner.start()
     try:
-        deadline = time.monotonic() + 10
-        while store.order(order.id).status != "done":
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        _stored_status(store, order.id, {"done"})
     finally:
         runner.stop()
     assert [c for c in loops[0].calls if c[0] == "perceive"] == [("perceive", 0), ("perceive", 1)]
@@ -335,10 +335,7 @@ def test_an_order_waiting_for_the_operator_when_the_console_went_down_comes_back
         time.sleep(0.1)
         assert loops[0].calls == [] and runner.station.snapshot().k == 1  # nothing moved
         runner.station.act("resume")
-        deadline = time.monotonic() + 10
-        while store.order(order.id).status != "done":
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        _stored_status(store, order.id, {"done"})
     finally:
         runner.stop()
     assert [c for c in loops[0].calls if c[0] == "perceive"] == [("perceive", 1)]
