@@ -127,11 +127,12 @@ def check_depth_scale(
     seen = window[window > 0]
     if seen.size == 0:
         return  # no depth on the marker (a glossy print): levelling judges the depth
-    ratio = float(np.median(seen)) / float(p[2])
+    reads = float(np.median(seen))
+    ratio = reads / float(p[2])
     if not 1 / DEPTH_SCALE_TOLERANCE < ratio < DEPTH_SCALE_TOLERANCE:
         raise CalibrationError(
             camera,
-            f"its depth at the marker reads {np.median(seen):.4g} m, but the marker's image puts it {p[2]:.3f} m "
+            f"its depth at the marker reads {reads:.4g} m, but the marker's image puts it {p[2]:.3f} m "
             f"away ({ratio:.3g} times): depth frames must be in metres (a raw z16 or 16UC1 image is in "
             "millimetres; or the depth scale is wrong)",
         )
@@ -169,16 +170,16 @@ def level_on_table(
             f"its depth shows no table plane within {band * 1000:.0f} mm of the table's height z = {height:.3f} m "
             f"({err}): is the marker's z right, does the camera see the table beside the container?"
         ) from None
-    n = plane[:3]
+    n = plane[:3]  # unit, facing +z
     axis = np.cross(n, [0.0, 0.0, 1.0])
     s = float(np.linalg.norm(axis))
-    tilt = float(np.arccos(min(abs(float(n[2])) / float(np.linalg.norm(n)), 1.0)))
+    tilt = float(np.arcsin(min(s, 1.0)))  # the plane's tilt from the marker's table, the turn that levels it
     if tilt > max_tilt:
         raise LevellingError(
             f"the plane its depth shows at the table's height is tilted {np.degrees(tilt):.1f} degrees from the "
             f"marker's table (at most {np.degrees(max_tilt):.1f}): a box side or a wall, not the table?"
         )
-    R = Rotation.from_rotvec(axis / s * np.arcsin(min(s, 1.0))).as_matrix() if s > 1e-12 else np.eye(3)
+    R = Rotation.from_rotvec(axis / s * tilt).as_matrix() if s > 1e-12 else np.eye(3)
     under = pivot - n * (pivot @ n + plane[3])  # the table under the pivot: turning about it keeps it
     C = np.eye(4)
     C[:3, :3] = R

@@ -67,13 +67,18 @@ def _poll(url: str, ready, timeout: float):
     raise AssertionError(f"{url} never became ready: {body}")
 
 
-@pytest.mark.slow
-def test_an_acknowledged_order_survives_sigkill_and_resumes_by_re_perceiving(tmp_path, sim_config):
+def _serve_files(tmp_path: Path, sim_config) -> tuple[Path, Path, int, Path, str]:
+    """(database, config file, port, log, API url) of a `densepack serve` on loopback."""
     db = tmp_path / "var" / "densepack.db"
     config = tmp_path / "serve.yaml"
     config.write_text(f"server:\n  db_url: sqlite:///{db}\nsim:\n  cache_dir: {sim_config.sim.cache_dir}\n")
-    port, log = _free_port(), tmp_path / "serve.log"
-    api = f"http://127.0.0.1:{port}/api"
+    port = _free_port()
+    return db, config, port, tmp_path / "serve.log", f"http://127.0.0.1:{port}/api"
+
+
+@pytest.mark.slow
+def test_an_acknowledged_order_survives_sigkill_and_resumes_by_re_perceiving(tmp_path, sim_config):
+    db, config, port, log, api = _serve_files(tmp_path, sim_config)
     server = _start(config, port, log)
     try:
         r = httpx.post(f"{api}/orders", json={"items": ["support", "duck_1", "l_1"]}, timeout=5)
@@ -115,11 +120,7 @@ def _events(db: Path, order_id: int) -> tuple[str, list[dict]]:
 
 @pytest.mark.slow
 def test_ctrl_c_and_sigterm_stop_the_console_and_leave_the_running_order_to_resume(tmp_path, sim_config):
-    db = tmp_path / "var" / "densepack.db"
-    config = tmp_path / "serve.yaml"
-    config.write_text(f"server:\n  db_url: sqlite:///{db}\nsim:\n  cache_dir: {sim_config.sim.cache_dir}\n")
-    port, log = _free_port(), tmp_path / "serve.log"
-    api = f"http://127.0.0.1:{port}/api"
+    db, config, port, log, api = _serve_files(tmp_path, sim_config)
     moving = {"perceiving", "planning", "executing", "verifying"}
     order_id = None
     for how in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C; docker stop and systemd
