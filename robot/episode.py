@@ -368,17 +368,27 @@ class PhysicsEpisode:
         assert a.plan is not None and a.descent is not None and a.state is not None
         believed = a.plan.T_ws_obj.copy()
         believed[2, 3] += a.descent.above_plan
+        located = False
         if self.config.push.enabled and self.ablation != "A2":
             if self.config.push.perceive_released:  # release drift must not become a shove
-                T_ws_base = np.linalg.inv(self.world.T_base_ws)
-                try:
-                    believed = T_ws_base @ self.perception.locate(a.obj, self.world.T_base_ws @ believed)
-                except (CameraFault, CameraMoved) as err:  # as the real station: the belief stands, perceive faults
-                    a.detail = relocate_detail(err)
+                believed, located = self._located(a, believed), True
             a.pushes = consolidation_push(self.station, self.bodies.get(a.obj, with_gripper=False), believed, a.state)
-        self.perception.remember(a.obj, self.world.T_base_ws @ pushed(believed, a.pushes))
+        believed = pushed(believed, a.pushes)
         self.arm.home(self.config.execution.joint_speed)  # out of the cameras' view: see _pick
+        if not located or any(p.distance > 0 for p in a.pushes):
+            # as the real station: remembered where the cameras now see it (a pushed banana rolls)
+            believed = self._located(a, believed)
+        self.perception.remember(a.obj, self.world.T_base_ws @ believed)
         return None
+
+    def _located(self, a: _Attempt, believed: np.ndarray) -> np.ndarray:
+        """The released object's T_ws_obj as the cameras see it, from the belief; the belief when
+        they cannot tell (a camera that fails here faults the station at the next perceive)."""
+        try:
+            return np.linalg.inv(self.world.T_base_ws) @ self.perception.locate(a.obj, self.world.T_base_ws @ believed)
+        except (CameraFault, CameraMoved) as err:
+            a.detail = relocate_detail(err)
+            return believed
 
     def verify(self, k: int, failure: str | None) -> dict[str, Any]:
         """Judge placement k from the physics and record it; the record as a plain dict."""

@@ -47,7 +47,7 @@ from core.perception.clouds import (
 )
 from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound
 from core.perception.identify import Identification, ModelCloud, identify, model_library
-from core.perception.tracking import View, track
+from core.perception.tracking import View, track, track_placed
 from robot.base import Camera, CameraFault
 
 #: the table plane is fitted on a cloud thinned to this voxel (metres): plenty for a plane
@@ -226,9 +226,12 @@ class CameraPerception:
         (too little of it is seen), the guess stands: nothing better is known."""
         cloud, _, above = self._table(merge_views(self._views()))
         view = self._view(cloud, self._observed(above))
-        T = track(
-            view, self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_guess, self.config.perception.icp_iterations
-        )
+        model, guess = self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_guess
+        iterations = self.config.perception.icp_iterations
+        T = track(view, model, guess, iterations)
+        if T is None and self.placed:  # again on what the objects placed before it do not explain
+            neighbours = np.concatenate([transform_points(T_n, m.points) for m, T_n in self.placed])
+            T = track(view.without(neighbours), model, guess, iterations)
         return T_base_guess if T is None else rounded(self.T_base_ws @ T)
 
     def _model(self, obj: CatalogObject) -> ModelCloud:
@@ -242,8 +245,8 @@ class CameraPerception:
         re-located on this view first. One that no registration agrees with is left out: it
         moved or cannot be told, and a wrong fill would be worse than none."""
         parts = []
-        for n, (model, T_last) in enumerate(self.placed):
-            T = track(view, model, T_last, self.config.perception.icp_iterations)
+        found = track_placed(view, self.placed, self.config.perception.icp_iterations)
+        for n, ((model, _), T) in enumerate(zip(self.placed, found, strict=True)):
             if T is not None:
                 T = rounded(T)
                 self.placed[n] = (model, T)

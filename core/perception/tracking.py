@@ -7,11 +7,14 @@ camera that sees the floor there sees through where the object is claimed to be)
 belief far off (an object planned tilted that settled flat) can slide onto a neighbour with a low
 residual; the free-space test is what rejects that. ICP from a belief that is right can slide too,
 along a shape seen in part (a half-hidden banana along its own arc), so the belief competes with
-its re-fit on the same view and the one that agrees better stays.
+its re-fit on the same view and the one that agrees better stays. ICP also takes a neighbour's
+points for its own: an object that registers nowhere on the whole view is registered again on
+what the others, registered first, leave unexplained (`track_placed`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +36,8 @@ TRACK_DISTANCE = 0.008
 SEARCH_DISTANCE = 0.024
 #: the wider search turns each starting orientation by these yaws (rad)
 SEARCH_YAWS = np.radians([-20.0, 0.0, 20.0])
+#: observed points this close to a registered neighbour's surface are the neighbour's (m)
+CLAIM_DISTANCE = 0.004
 
 
 @dataclass
@@ -85,6 +90,15 @@ class View:
     def trusts(self, points: np.ndarray) -> bool:
         return self.score(points) is not None
 
+    def without(self, surfaces: np.ndarray) -> View:
+        """This view less the observed points within CLAIM_DISTANCE of `surfaces` (N, 3): what
+        those objects do not explain. The column tops stay: a camera saw what it saw."""
+        if len(surfaces) == 0 or len(self.observed) == 0:
+            return self
+        near = cKDTree(surfaces).query(self.observed, distance_upper_bound=CLAIM_DISTANCE)[0]
+        rest = self.observed[~np.isfinite(near)]
+        return View(rest, self.tops, self.cell, cKDTree(rest) if len(rest) else None)
+
 
 def _cells(points: np.ndarray, cell: float, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """(ij, inside): each point's `cell` column, and whether it lies on a grid of that shape."""
@@ -128,6 +142,25 @@ def track(view: View, model: ModelCloud, T_belief: np.ndarray, iterations: int) 
         for s in _starts(model, T_belief)
     ]
     return _best(view, model, wider)
+
+
+def track_placed(
+    view: View, placed: Sequence[tuple[ModelCloud, np.ndarray]], iterations: int
+) -> list[np.ndarray | None]:
+    """T_ws_obj of each (model, belief) on this view, None where no registration agrees.
+
+    One that agrees with nothing on the whole view is tracked again on what the ones that do leave
+    unexplained: a YCB banana rolled 8 deg by the push, half of it hidden behind the wall, slid onto
+    the can beside it from 15 mm off, and registered within 1 mm once the can's points were gone.
+    """
+    found = [track(view, model, T, iterations) for model, T in placed]
+    lost = [n for n, T in enumerate(found) if T is None]
+    if lost and len(lost) < len(found):
+        claimed = [transform_points(T, m.points) for (m, _), T in zip(placed, found, strict=True) if T is not None]
+        rest = view.without(np.concatenate(claimed))
+        for n in lost:
+            found[n] = track(rest, placed[n][0], placed[n][1], iterations)
+    return found
 
 
 def _best(view: View, model: ModelCloud, poses: list[np.ndarray]) -> np.ndarray | None:

@@ -29,7 +29,7 @@ from core.perception.clouds import (
 from core.perception.errors import CalibrationError, UnrecognisedObject
 from core.perception.identify import identify, model_library, near_a_rest, refine_pose, visible_points
 from core.perception.metrics import pose_error, symmetries
-from core.perception.tracking import TRACK_DISTANCE, View, track
+from core.perception.tracking import TRACK_DISTANCE, View, track, track_placed
 from tests.synthetic import K, marker_image, pose
 
 
@@ -463,6 +463,37 @@ def test_a_placed_object_believed_far_off_is_found_and_one_that_is_gone_is_not(l
     # and a model put where the cameras see the floor is seen through
     through, explained = view.agreement(transform_points(pose([0, 0, 0], [0.22, 0.06, 0.0]), box.points))
     assert through > 0.3 and explained == 0.0
+
+
+def test_an_object_that_slides_onto_its_neighbour_is_found_on_what_the_neighbour_leaves(library):
+    # the box stands against a can, its +x side behind the wall (as the banana beside the YCB can);
+    # believed 8 mm toward the can and turned 15 deg, ICP takes the can's side for its own
+    box, can = library[0], library[1]
+    truth = pose([0, 0, np.pi / 2], [0.12, 0.10, 0.0])
+    beside = pose([0, 0, 0], [0.12, 0.176, 0.0])
+    wall_x = 0.14
+    rng = np.random.default_rng(0)
+    observed = np.concatenate([_observe(m, T, VIEWPOINTS, rng) for m, T in [(box, truth), (can, beside)]])
+    observed = observed[observed[:, 0] < wall_x]
+    g = np.arange(0.001, 0.3, 0.002)
+    floor = np.column_stack([np.repeat(g, len(g)), np.tile(g, len(g)), np.zeros(len(g) ** 2)])
+    hidden = floor[:, 0] >= wall_x
+    for model, T in [(box, truth), (can, beside)]:
+        local = transform_points(np.linalg.inv(T), floor)
+        lo, hi = model.points.min(axis=0), model.points.max(axis=0)
+        hidden |= np.all((local[:, :2] >= lo[:2] - 0.002) & (local[:, :2] <= hi[:2] + 0.002), axis=1)
+    view = View.of(observed, np.concatenate([observed, floor[~hidden]]), (0.3, 0.3), 0.004)
+    centre = transform_points(truth, box.points.mean(axis=0)[None])[0]
+    believed = pose([0, 0, 0], centre) @ pose([0, 0, np.radians(15)], [0, 0.008, 0]) @ pose([0, 0, 0], -centre) @ truth
+    assert track(view, box, believed, iterations=40) is None
+    assert track_placed(view, [(box, believed)], iterations=40) == [None]  # no neighbour to take away
+    found, can_found = track_placed(view, [(box, believed), (can, beside)], iterations=40)
+    assert found is not None and can_found is not None
+    error, angle, _ = pose_error(found, truth, box.points, symmetries(box.points, 0.0003))
+    assert error < 0.002 and np.degrees(angle) < 2.0
+    # the second look invents nothing: a box believed where the floor shows stays lost
+    gone = pose([0, 0, 0], [0.22, 0.06, 0.0])
+    assert track_placed(view, [(box, gone), (can, beside)], iterations=40)[0] is None
 
 
 def test_an_object_planned_leaning_that_fell_flat_is_found_lower_than_it_was_believed(library):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from core.geometry import transform_points
 from core.sequencing import SEQUENCES
 from robot.episode import PhysicsEpisode
 from robot.sim.drivers import SimArm
@@ -192,3 +193,17 @@ def test_a_part_that_falls_over_after_release_is_recorded_apart_from_failures(pr
     s = result.summary
     assert s["end_to_end_success"] and not s["end_to_end_upright"] and s["fell_over"] == 1
     assert s["objects_packed"] == 1  # inside the container: utilisation counts it
+
+
+def test_a_pushed_object_is_remembered_where_the_cameras_see_it_not_where_the_push_would_put_it(ycb, sim_config):
+    # YCB seed 0: the push along y runs 37 mm behind the banana, which rolls 8 deg instead of
+    # sliding; remembered 37 mm along, its model filled the wall's shadow 15 mm from where it lay
+    # and the pudding box was planned onto it
+    with PhysicsEpisode(ycb, sim_config, seed=0) as episode:
+        result = run_order(episode, ["mug", "tomato_soup_can", "banana"])
+        banana = result.placements[2]
+        assert banana.failure is None and any(q["distance"] > 0.02 for q in banana.pushes)
+        (_, remembered) = episode.perception.placed[2]
+        truth = episode.world.object_pose_ws("2:banana")
+    centroid = ycb["banana"].cloud.mean(axis=0)[None]
+    assert np.linalg.norm(transform_points(remembered, centroid) - transform_points(truth, centroid)) < 0.003

@@ -293,6 +293,61 @@ def test_what_no_camera_sees_of_a_placed_object_is_filled_in_from_its_model_and_
         world.close()
 
 
+#: ws poses a YCB episode (seed 0) left behind: the can beside the banana, which the push along y
+#: rolled 8 deg where it was believed to slide 37 mm; half of it lies in both cameras' wall shadow
+MUG_IN_THE_CORNER = np.array(
+    [[0.0, -1.0, 0.0, 0.0192], [1.0, 0.0, 0.0, 0.0463], [0.0, 0.0, 1.0, -0.003], [0.0, 0.0, 0.0, 1.0]]
+)
+CAN_BESIDE = np.array(
+    [[-0.6888, -0.725, 0.0, 0.0507], [0.725, -0.6888, 0.0, 0.1464], [0.0, 0.0, 1.0, 0.0], [0, 0, 0, 1.0]]
+)
+BANANA_ROLLED = np.array(
+    [
+        [-0.8639, -0.4811, -0.1494, 0.2202],
+        [0.5001, -0.8547, -0.1393, 0.1218],
+        [-0.0606, -0.1951, 0.9789, 0.0107],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+BANANA_BELIEVED_PUSHED = np.array(
+    [
+        [-0.7823, -0.5995, -0.169, 0.2025],
+        [0.6198, -0.7761, -0.1165, 0.0926],
+        [-0.0613, -0.1959, 0.9787, 0.0112],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+
+
+def test_a_placed_object_that_slides_onto_its_neighbour_is_found_on_what_the_neighbour_leaves(ycb, sim_config):
+    # believed 15 mm and 8 deg off, ICP from the belief takes the can's side for the banana's
+    # visible half; without the can's points it registers, and its shadowed half is in C_k
+    world = SimWorld(sim_config, seed=0)
+    try:
+        for key, T in [("0:mug", MUG_IN_THE_CORNER), ("1:tomato_soup_can", CAN_BESIDE), ("2:banana", BANANA_ROLLED)]:
+            world.add_object(key, ycb[key.split(":")[1]], world.T_base_ws @ T)
+        stage_object(world, "s:potted_meat_can", ycb["potted_meat_can"], np.random.default_rng(0))
+        world.step(60)
+        truth = world.object_pose_ws("2:banana")
+        perception = CameraPerception(sim_cameras(world, sim_config, seed=2), ycb, sim_config, world.T_base_ws, seed=2)
+        perception.calibrate()
+        for key in ("0:mug", "1:tomato_soup_can"):
+            perception.remember(ycb[key.split(":")[1]], world.object_pose(key))
+        # just released (the banana not yet remembered): located by the same second look
+        T_base = perception.locate(ycb["banana"], world.T_base_ws @ BANANA_BELIEVED_PUSHED)
+        assert np.linalg.norm(T_base[:3, 3] - world.object_pose("2:banana")[:3, 3]) < 0.003
+        perception.remember(ycb["banana"], world.T_base_ws @ BANANA_BELIEVED_PUSHED)
+        percept = perception.perceive()
+        _, _, (_, located) = perception.placed
+        centroid = ycb["banana"].cloud.mean(axis=0)[None]
+        assert np.linalg.norm(transform_points(located, centroid) - transform_points(truth, centroid)) < 0.003
+        assert np.degrees(rotation_angle(located[:3, :3], truth[:3, :3])) < 2.0
+        columns, missed = _columns_missed(transform_points(truth, ycb["banana"].cloud), percept.container_cloud)
+        assert missed <= 0.02 * columns
+    finally:
+        world.close()
+
+
 def _staged_and_perceived(catalog, object_id, T_base_obj, sim_config, seed):
     """(identification among all of `catalog`, true pose) of one object staged alone at
     `T_base_obj` and left to settle, seen by freshly calibrated sim cameras."""
