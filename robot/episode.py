@@ -20,7 +20,7 @@ from core.config import DensepackConfig
 from core.episode import BodyCache, EpisodeResult, Placement, check_choices, make_placement, plan_one, summarise
 from core.geometry import transform_points, z_axis_angle
 from core.metrics import inside_container
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, UnrecognisedObject
+from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, PerceptionError, UnrecognisedObject
 from core.planner import PlanResult
 from core.push import PushOutcome, pushed
 from core.scene import ContainerState, PlanningBody, build_container_state
@@ -375,7 +375,8 @@ class PhysicsEpisode:
             a.pushes = consolidation_push(self.station, self.bodies.get(a.obj, with_gripper=False), believed, a.state)
         believed = pushed(believed, a.pushes)
         self.arm.home(self.config.execution.joint_speed)  # out of the cameras' view: see _pick
-        if not located or any(p.distance > 0 for p in a.pushes):
+        moved = not located or any(p.distance > 0 for p in a.pushes)
+        if moved and isinstance(self.perception, CameraPerception):  # the oracle remembers nothing
             # as the real station: remembered where the cameras now see it (a pushed banana rolls)
             believed = self._located(a, believed)
         self.perception.remember(a.obj, self.world.T_base_ws @ believed)
@@ -383,10 +384,10 @@ class PhysicsEpisode:
 
     def _located(self, a: _Attempt, believed: np.ndarray) -> np.ndarray:
         """The released object's T_ws_obj as the cameras see it, from the belief; the belief when
-        they cannot tell (a camera that fails here faults the station at the next perceive)."""
+        they cannot tell (as the real station: a camera that fails here faults the next perceive)."""
         try:
             return np.linalg.inv(self.world.T_base_ws) @ self.perception.locate(a.obj, self.world.T_base_ws @ believed)
-        except (CameraFault, CameraMoved) as err:
+        except (PerceptionError, CameraFault) as err:
             a.detail = relocate_detail(err)
             return believed
 

@@ -47,7 +47,7 @@ from core.perception.clouds import (
 )
 from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound
 from core.perception.identify import Identification, ModelCloud, identify, model_library
-from core.perception.tracking import View, track, track_placed
+from core.perception.tracking import View, second_look, track, track_placed
 from robot.base import Camera, CameraFault
 
 #: the table plane is fitted on a cloud thinned to this voxel (metres): plenty for a plane
@@ -223,15 +223,19 @@ class CameraPerception:
     def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
         """The released object's pose on a fresh view: the guess or its ICP re-fit, whichever agrees
         better with the view, else the wider search (core/perception/tracking). When nothing agrees
-        (too little of it is seen), the guess stands: nothing better is known."""
+        (too little of it is seen), the guess stands: nothing better is known. Where nothing agrees
+        on the whole view, it is tracked again on what the objects placed before it leave unexplained."""
         cloud, _, above = self._table(merge_views(self._views()))
         view = self._view(cloud, self._observed(above))
         model, guess = self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_guess
         iterations = self.config.perception.icp_iterations
         T = track(view, model, guess, iterations)
-        if T is None and self.placed:  # again on what the objects placed before it do not explain
-            neighbours = np.concatenate([transform_points(T_n, m.points) for m, T_n in self.placed])
-            T = track(view.without(neighbours), model, guess, iterations)
+        # again on what the objects placed before it do not explain, those the view still agrees
+        # with where they were last seen (the push may have shoved one, a lost one is not there)
+        neighbours = [transform_points(T_n, m.points) for m, T_n in self.placed]
+        neighbours = [points for points in neighbours if view.trusts(points)]
+        if T is None and neighbours:
+            T = second_look(view.without(np.concatenate(neighbours)), model, guess, iterations)
         return T_base_guess if T is None else rounded(self.T_base_ws @ T)
 
     def _model(self, obj: CatalogObject) -> ModelCloud:

@@ -159,8 +159,20 @@ def track_placed(
         claimed = [transform_points(T, m.points) for (m, _), T in zip(placed, found, strict=True) if T is not None]
         rest = view.without(np.concatenate(claimed))
         for n in lost:
-            found[n] = track(rest, placed[n][0], placed[n][1], iterations)
+            found[n] = second_look(rest, placed[n][0], placed[n][1], iterations)
     return found
+
+
+def second_look(rest: View, model: ModelCloud, T_belief: np.ndarray, iterations: int) -> np.ndarray | None:
+    """`track` on a view with the neighbours' points taken away, trusted only within SEARCH_DISTANCE
+    of the belief (centroid): what is left may be an object no model stands for, and a lost
+    object's wider search should not settle on it from afar."""
+    T = track(rest, model, T_belief, iterations)
+    if T is None:
+        return None
+    centroid = model.points.mean(axis=0)
+    shift = (T[:3, :3] - T_belief[:3, :3]) @ centroid + T[:3, 3] - T_belief[:3, 3]
+    return T if np.linalg.norm(shift) <= SEARCH_DISTANCE else None
 
 
 def _best(view: View, model: ModelCloud, poses: list[np.ndarray]) -> np.ndarray | None:

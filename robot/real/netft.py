@@ -182,6 +182,12 @@ class NetFTSensor(Device):
             )
         self.counts_per_force, self.counts_per_torque = settings.counts_per_force, settings.counts_per_torque
         if settings.rate:
+            if self.config.max_age < 2.0 / settings.rate:  # the config's own rate passed this check
+                raise DeviceError(
+                    f"{self.name} streams at {settings.rate:g} Hz (its RDT output rate): hardware.ft.max_age "
+                    f"{self.config.max_age:g} s is shorter than two of its samples, so every read would be stale; "
+                    "raise the box's rate on its configuration page, or max_age"
+                )
             self.rate = settings.rate
 
     def disconnect(self) -> None:

@@ -491,8 +491,9 @@ def test_an_object_that_slides_onto_its_neighbour_is_found_on_what_the_neighbour
     assert found is not None and can_found is not None
     error, angle, _ = pose_error(found, truth, box.points, symmetries(box.points, 0.0003))
     assert error < 0.002 and np.degrees(angle) < 2.0
-    # the second look invents nothing: a box believed where the floor shows stays lost
-    gone = pose([0, 0, 0], [0.22, 0.06, 0.0])
+    # the second look invents nothing: a box believed beside the can, where the floor shows, stays lost
+    gone = pose([0, 0, 0], [0.05, 0.17, 0.0])
+    assert view.agreement(transform_points(gone, box.points))[0] > 0.5  # seen through
     assert track_placed(view, [(box, gone), (can, beside)], iterations=40)[0] is None
 
 

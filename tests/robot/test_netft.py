@@ -219,9 +219,15 @@ def test_counts_per_unit_and_rate_come_from_the_box_itself():
         box.close()
 
 
-def test_a_box_set_to_pounds_is_refused_by_name_and_a_silent_web_server_leaves_the_config():
+def test_a_box_set_to_pounds_or_too_slow_is_refused_by_name_and_a_silent_web_server_leaves_the_config():
     box = FakeNetFT(_steady((0, 0, 3)), rate=RATE, web={**WEB, "scfgfu": "lbf", "scfgtu": "lbf-in"})
     with pytest.raises(DeviceError, match=r"reports forces in lbf and torques in lbf-in: set N and Nm"):
+        NetFTSensor(_config(box.port, http_port=box.http_port)).connect()
+    box.close()
+    # a box streaming slower than the config says: max_age passed the config's rate, not the box's
+    box = FakeNetFT(_steady((0, 0, 3)), rate=RATE, web={**WEB, "comrdtrate": "5"})
+    slow = r"streams at 5 Hz \(its RDT output rate\): hardware.ft.max_age 0.2 s is shorter than two of its samples"
+    with pytest.raises(DeviceError, match=slow):
         NetFTSensor(_config(box.port, http_port=box.http_port)).connect()
     box.close()
     box = FakeNetFT(_steady((0, 0, 3)), rate=RATE)  # no web server: the config's counts stand

@@ -11,8 +11,10 @@ from scipy.spatial.transform import Rotation
 from core.catalog import Catalog
 from core.config import DensepackConfig
 from core.geometry import transform_points
+from core.perception import tracking
 from core.perception.clouds import chamfer
 from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound
+from robot import perception as robot_perception
 from robot.base import Camera, CameraFault
 from robot.episode import PhysicsEpisode, stage_object
 from robot.loop import StationFault
@@ -319,9 +321,23 @@ BANANA_BELIEVED_PUSHED = np.array(
 )
 
 
-def test_a_placed_object_that_slides_onto_its_neighbour_is_found_on_what_the_neighbour_leaves(ycb, sim_config):
+def test_a_placed_object_that_slides_onto_its_neighbour_is_found_on_what_the_neighbour_leaves(
+    ycb, sim_config, monkeypatch
+):
     # believed 15 mm and 8 deg off, ICP from the belief takes the can's side for the banana's
     # visible half; without the can's points it registers, and its shadowed half is in C_k
+    second_looks: list[bool] = []  # each second look (the first found nothing): did it find the banana
+
+    def recorded(look):
+        def wrapper(*args, **kwargs):
+            T = look(*args, **kwargs)
+            second_looks.append(T is not None)
+            return T
+
+        return wrapper
+
+    monkeypatch.setattr(robot_perception, "second_look", recorded(robot_perception.second_look))
+    monkeypatch.setattr(tracking, "second_look", recorded(tracking.second_look))
     world = SimWorld(sim_config, seed=0)
     try:
         for key, T in [("0:mug", MUG_IN_THE_CORNER), ("1:tomato_soup_can", CAN_BESIDE), ("2:banana", BANANA_ROLLED)]:
@@ -336,6 +352,7 @@ def test_a_placed_object_that_slides_onto_its_neighbour_is_found_on_what_the_nei
         # just released (the banana not yet remembered): located by the same second look
         T_base = perception.locate(ycb["banana"], world.T_base_ws @ BANANA_BELIEVED_PUSHED)
         assert np.linalg.norm(T_base[:3, 3] - world.object_pose("2:banana")[:3, 3]) < 0.003
+        assert second_looks == [True]
         perception.remember(ycb["banana"], world.T_base_ws @ BANANA_BELIEVED_PUSHED)
         percept = perception.perceive()
         _, _, (_, located) = perception.placed
@@ -344,6 +361,7 @@ def test_a_placed_object_that_slides_onto_its_neighbour_is_found_on_what_the_nei
         assert np.degrees(rotation_angle(located[:3, :3], truth[:3, :3])) < 2.0
         columns, missed = _columns_missed(transform_points(truth, ycb["banana"].cloud), percept.container_cloud)
         assert missed <= 0.02 * columns
+        assert second_looks == [True, True]  # the mug and the can registered at the first
     finally:
         world.close()
 
