@@ -230,12 +230,13 @@ class CameraPerception:
         model, guess = self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_guess
         iterations = self.config.perception.icp_iterations
         T = track(view, model, guess, iterations)
-        # again on what the objects placed before it do not explain, those the view still agrees
-        # with where they were last seen (the push may have shoved one, a lost one is not there)
-        neighbours = [transform_points(T_n, m.points) for m, T_n in self.placed]
-        neighbours = [points for points in neighbours if view.trusts(points)]
-        if T is None and neighbours:
-            T = second_look(view.without(np.concatenate(neighbours)), model, guess, iterations)
+        if T is None:
+            # again on what the objects placed before it do not explain, those the view still agrees
+            # with where they were last seen (the push may have shoved one, a lost one is not there)
+            neighbours = [transform_points(T_n, m.points) for m, T_n in self.placed]
+            neighbours = [points for points in neighbours if view.trusts(points)]
+            if neighbours:
+                T = second_look(view.without(np.concatenate(neighbours)), model, guess, iterations)
         return T_base_guess if T is None else rounded(self.T_base_ws @ T)
 
     def _model(self, obj: CatalogObject) -> ModelCloud:
