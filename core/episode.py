@@ -58,6 +58,9 @@ class Placement:
     #: it came to rest more than execution.disturbance_angle off its planned orientation (the
     #: judge's Judge.fell_over): recorded beside `failure`, which, as in the paper, it is not
     fell_over: bool = False
+    #: physics mode: the object was let go in the cell (it stays there, and in C_k, whatever the
+    #: failure), so a resumed order puts it back
+    released: bool = False
     perceived_id: str | None = None  # what perception identified in the staging area
     perception_seconds: float = 0.0  # wall seconds of the perceive step (part of scene_seconds)
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)

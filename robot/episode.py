@@ -223,7 +223,7 @@ class PhysicsEpisode:
         for record in finished:
             placement = Placement.from_record(record)
             self.placements.append(placement)
-            if placement.placed:
+            if placement.placed or placement.released:
                 k = len(self.placements) - 1
                 key = f"{k}:{placement.object_id}"
                 T_base = self.world.T_base_ws @ np.asarray(placement.T_ws_obj)
@@ -360,8 +360,8 @@ class PhysicsEpisode:
 
     def _release(self, a: _Attempt) -> str | None:
         release(self.station, a.obj.grasp.width)
+        self.placed.append(a.key)  # let go: it stays in the container, even if the retract fails
         retract(self.station)
-        self.placed.append(a.key)
         return None
 
     def _push(self, a: _Attempt) -> str | None:
@@ -423,6 +423,7 @@ class PhysicsEpisode:
         elif failure == "approach collision":
             self.world.step(int(0.3 / self.world.dt))
         T_final = self.world.object_pose_ws(a.key) if a.key in self.world.objects else plan.T_ws_obj
+        extra["released"] = a.key in self.placed
         fault = self.world.blown_up()
         if fault:
             failure, a.notes = "physics fault", [fault]

@@ -7,6 +7,7 @@ knows whether the devices are simulated or real.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -384,22 +385,18 @@ def consolidation_push(
             outcomes.append(PushOutcome(name, False, reason, 0.0))
             continue
         reach = slide_distance(body, T, state, axis, station.config) + station.config.execution.push_overshoot
-        try:
-            moved = _push_along(station, points, state, axis, reach)
-        except UnreachablePoseError:
-            outcomes.append(PushOutcome(name, False, "start pose unreachable", 0.0))
-            continue
-        if moved is None:
-            outcomes.append(PushOutcome(name, False, "blocked on the way down", 0.0))
-            continue
+        moved, reason = _push_along(station, points, state, axis, reach)
         T[axis, 3] -= moved
-        outcomes.append(PushOutcome(name, moved > 0, "pushed", moved))
+        outcomes.append(PushOutcome(name, moved > 0, reason, moved))
     return outcomes
 
 
-def _push_along(station: Station, points: np.ndarray, state: ContainerState, axis: int, reach: float) -> float | None:
-    """One push along -axis by at most `reach` (m) of object travel; returns how far the object
-    moved (m), None when the way down was blocked."""
+def _push_along(
+    station: Station, points: np.ndarray, state: ContainerState, axis: int, reach: float
+) -> tuple[float, str]:
+    """One push along -axis by at most `reach` (m) of object travel: how far the object moved (m)
+    and why the push ended ("pushed", or what stopped it). Whatever stops it once the finger is
+    in the container, the finger leaves it straight up before the next motion."""
     ex, grip = station.config.execution, station.config.gripper
     arm = station.arm
     lo, hi = points.min(axis=0), points.max(axis=0)
@@ -414,24 +411,38 @@ def _push_along(station: Station, points: np.ndarray, state: ContainerState, axi
     start = station.ws_to_base(start_ws)
     if yaw_offset(start, ex.neutral_yaw) > np.pi / 2:  # the symmetric hand: keep the wrist near its neutral yaw
         start = start @ FLIP
-    arm.move_to(
-        at_height(start, max(station.transport_z, arm.tcp_pose()[2, 3]), start[:3, :3]), ex.joint_speed, then=(start,)
-    )
-    reference = baseline(station.ft, ex.baseline_samples)
-    down = arm.move_linear(
-        start, ex.approach_speed, force_guard(station.ft, reference, ex.descent_force_threshold, (0, 1, 2))
-    )
-    if down.stopped_by_guard or not down.reached:  # the finger met something, felt or not
-        retract(station)
-        return None
-    reference = baseline(station.ft, ex.baseline_samples)
     travel = ex.push_standoff + min(reach, lo[axis] + 0.004, station.config.push.max_distance)
     goal = start.copy()
     goal[axis, 3] -= travel
-    result = arm.move_linear(goal, ex.push_speed, force_guard(station.ft, reference, ex.push_force_threshold, (0, 1)))
-    moved = max(float(start[axis, 3] - result.T_base_tcp[axis, 3]) - ex.push_standoff, 0.0)
-    back = result.T_base_tcp.copy()
-    back[axis, 3] += 0.003  # step off the object before lifting, so friction does not drag it up
-    arm.move_linear(back, ex.approach_speed)
+    try:  # arrive in a posture that makes both the way down and the push line
+        arm.move_to(
+            at_height(start, max(station.transport_z, arm.tcp_pose()[2, 3]), start[:3, :3]),
+            ex.joint_speed,
+            then=(start, goal),
+        )
+    except UnreachablePoseError:
+        return 0.0, "start pose unreachable"
+    reason, pushing = "pushed", False
+    try:
+        reference = baseline(station.ft, ex.baseline_samples)
+        down = arm.move_linear(
+            start, ex.approach_speed, force_guard(station.ft, reference, ex.descent_force_threshold, (0, 1, 2))
+        )
+        if down.stopped_by_guard or not down.reached:  # the finger met something, felt or not
+            retract(station)
+            return 0.0, "blocked on the way down"
+        reference, pushing = baseline(station.ft, ex.baseline_samples), True
+        end = arm.move_linear(
+            goal, ex.push_speed, force_guard(station.ft, reference, ex.push_force_threshold, (0, 1))
+        ).T_base_tcp
+    except UnreachablePoseError:
+        # out of reach part way down or along: the object moved as far as the finger got
+        end, reason = arm.tcp_pose(), "push line unreachable" if pushing else "way down unreachable"
+    moved = max(float(start[axis, 3] - end[axis, 3]) - ex.push_standoff, 0.0) if pushing else 0.0
+    if pushing:
+        back = end.copy()
+        back[axis, 3] += 0.003  # step off the object before lifting, so friction does not drag it up
+        with contextlib.suppress(UnreachablePoseError):  # else straight up from where it stands
+            arm.move_linear(back, ex.approach_speed)
     retract(station)
-    return moved
+    return moved, reason

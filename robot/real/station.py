@@ -199,7 +199,7 @@ class RealStation:
         for record in finished:
             placement = Placement.from_record(record)
             self.placements.append(placement)
-            if placement.placed:
+            if placement.placed or placement.released:
                 self.final.append((placement.object_id, np.asarray(placement.T_ws_obj)))
                 self.perception.remember(self.catalog[placement.object_id], self.T_base_ws @ self.final[-1][1])
 
@@ -364,6 +364,7 @@ class RealStation:
             extra = {
                 "contact_height": self._descent.contact_z - ws_z,
                 "planned_tcp_height": self._descent.planned_z - ws_z,
+                "released": True,
             }
         placement = make_placement(
             obj,

@@ -664,7 +664,7 @@ class SimGripper(Device):
         self._settle()
         # what both pads squeeze is held as the pads' friction allows; a miss holds nothing
         friction = self.world.config.sim.finger_friction
-        for body in self.world.held_bodies():
+        for body in self.world.squeezed_bodies():
             mu = friction * self.world.p.getDynamicsInfo(body, -1)[1]
             self._holds.append(self.world.attach(body, max_force=2 * force * mu))
             self._held.append(body)

@@ -150,6 +150,7 @@ class SimWorld:
         self.revision = 0
         self.ft_samples: deque[Wrench] = deque(maxlen=1000)
         self._velocity: dict[int, np.ndarray] = {}  # held body -> last sampled velocity (inertia term)
+        self._attached: dict[int, int] = {}  # grasp constraint -> the body it holds
         self._after_wake: dict[int, tuple[list[float], list[float]]] = {}  # see set_object_velocity
         self.T_base_ws = np.eye(4)
         self.T_base_ws[:3, 3] = self.config.layout.ws_origin
@@ -424,7 +425,7 @@ class SimWorld:
             self.time += self.dt
             self._step_count += 1
             if self._step_count % self.steps_per_sample == 0:
-                held = self.held_bodies()  # one contact query per sample serves sensor and judge
+                held = self.held_bodies()  # serves the sensor and the contact watch
                 self.ft_samples.append(self._sense_wrench(held))
                 if self.watch is not None:
                     self._record_contacts(self.watch, held)
@@ -463,10 +464,12 @@ class SimWorld:
             self.robot, self.tcp_link, body, -1, pb.JOINT_FIXED, [0, 0, 0], pos, [0, 0, 0], parentFrameOrientation=quat
         )
         self.p.changeConstraint(cid, maxForce=max_force, erp=0.8)
+        self._attached[cid] = body
         return cid
 
     def detach(self, constraint: int) -> None:
         self.p.removeConstraint(constraint)
+        self._attached.pop(constraint, None)
 
     def anchor_friction(self, bodies: list[int], on: bool) -> None:
         """Friction anchors on the finger pads and on `bodies` (Bullet anchors a contact point
@@ -478,13 +481,20 @@ class SimWorld:
             if body in live:
                 self.p.changeDynamics(body, -1, frictionAnchor=on)
 
-    def held_bodies(self) -> set[int]:
-        """Object bodies touching both fingers: they ride with the tool. The table and the walls
-        never do: closed fingers pressing on them are a contact the sensor must read."""
+    def squeezed_bodies(self) -> set[int]:
+        """Object bodies touching both fingers: what a grasp closing now would hold. The table and
+        the walls never are."""
         left, right = (
             {c[2] for c in self.p.getContactPoints(bodyA=self.robot, linkIndexA=j)} for j in self.finger_joints
         )
         return left & right & {o.body for o in self.objects.values()}
+
+    def held_bodies(self) -> set[int]:
+        """Object bodies a grasp holds (`attach`): they ride with the tool. Anything else the hand
+        touches is a contact the sensor must read, an object the closed fingers push included
+        (touching both fingers, it was read as carried: the push felt no friction at all)."""
+        live = {o.body for o in self.objects.values()}
+        return {body for body in self._attached.values() if body in live}
 
     def _sense_wrench(self, held: set[int]) -> Wrench:
         """What the wrist sensor at the flange reads, in base, plus white noise.

@@ -163,6 +163,39 @@ def test_an_object_whose_placement_failed_is_not_packed_though_it_rests_in_the_c
     assert result.summary["objects_packed"] == 0 and result.summary["utilization"] == 0.0
 
 
+def test_a_part_let_go_stays_in_the_cell_when_the_retract_fails_and_a_resumed_order_puts_it_back(
+    printed, oracle_config, monkeypatch
+):
+    # the released part was deleted from the world because the retract's failure came before it
+    # was counted as let go; and a resume put back only the parts that were packed, so a part
+    # whose placement failed after release (the retract here) vanished from the cell
+    import robot.episode
+    from robot.base import UnreachablePoseError
+
+    def retract_out_of_reach(station, *args, **kwargs):
+        raise UnreachablePoseError("sim arm: the line up leaves the joint range")
+
+    with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
+        episode.begin(["support", "duck_1"])
+        assert episode.perceive(0) is None and episode.plan(0, 0, lambda e: None).feasible
+        for phase in ("pick", "descend"):
+            assert episode.execute(0, phase) is None
+        monkeypatch.setattr(robot.episode, "retract", retract_out_of_reach)
+        assert episode.execute(0, "release") == "unreachable pose"
+        assert "0:support" in episode.world.objects  # left where it was let go
+        record = episode.verify(0, "unreachable pose")
+        rest = episode.world.object_pose_ws("0:support")
+    assert record["released"] and not record["placed"]
+    assert np.allclose(record["T_ws_obj"], rest, atol=1e-6)
+    monkeypatch.undo()
+    with PhysicsEpisode.for_order(str(printed.path), oracle_config, 0, ["support", "duck_1"], [record]) as resumed:
+        assert "0:support" in resumed.world.objects and resumed.placed == ["0:support"]
+        again = resumed.world.object_pose_ws("0:support")
+        assert np.linalg.norm(again[:3, 3] - rest[:3, 3]) < 0.003  # metres: back where it lay
+        summary = resumed.result().summary
+    assert summary["objects_packed"] == 0  # failed placements are still not packed
+
+
 def test_a_part_that_falls_over_after_release_is_recorded_apart_from_failures(printed, oracle_config, monkeypatch):
     """The paper run's tipped L's (on a duck's back, onto its side) disturbed nothing and stayed
     inside. Here the retract turns the plate upside down, resting where it lay: nothing else

@@ -193,3 +193,35 @@ def test_a_reflex_while_backing_off_is_a_fault_not_a_silent_recovery(cell, print
     monkeypatch.setattr(station.gripper, "open", _reflex)
     with pytest.raises(StationFault, match=r"cartesian_reflex .*; check it"):
         station.execute(0, "pick")
+
+
+def test_a_resumed_order_keeps_a_part_whose_placement_failed_after_its_release(cell, printed):
+    # restore kept only the packed parts: an insertion abort lies in the container all the same,
+    # and a resume that forgot it planned the next part as if its place were free
+    from dataclasses import asdict
+
+    from core.episode import make_placement
+    from core.planner import PlanResult
+
+    _, station = cell
+    station.begin(["support", "duck_1", "vase_1"])
+    T = np.eye(4)
+    T[:3, 3] = (0.05, 0.08, 0.0)
+    aborted = asdict(
+        make_placement(
+            printed["support"],
+            PlanResult.unplanned("support", "cma"),
+            "cma",
+            T,
+            "insertion abort",
+            0.0,
+            [],
+            released=True,
+        )
+    )
+    missed = asdict(
+        make_placement(printed["duck_1"], PlanResult.unplanned("duck_1", "cma"), "cma", T, "grasp failure", 0.0, [])
+    )
+    station.restore([aborted, missed])
+    assert [i for i, _ in station.final] == ["support"] and len(station.placements) == 2
+    assert len(station.perception.placed) == 1  # C_k holds it where no camera sees

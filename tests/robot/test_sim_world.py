@@ -201,3 +201,52 @@ def test_the_parts_cache_keeps_a_hull_and_a_decomposition_apart(printed, sim_con
         finally:
             world.close()
     assert counts[0] > 1 and counts[1] == 1 and counts[2] == counts[0]
+
+
+def test_the_wrist_feels_the_object_closed_fingers_push(ycb, oracle_config):
+    # a can touching both closed fingers counted as "held", as if carried: the sensor read its
+    # weight instead of the finger's push, 0.04-0.26 N while the finger pushed with 0.16-1.37 N
+    from core.geometry import transform_points
+    from robot.episode import PhysicsEpisode
+    from robot.skills import FLIP, PUSH_ROTATION, at_height, baseline, yaw_offset
+
+    from .conftest import place_in_container
+
+    with PhysicsEpisode(ycb, oracle_config, seed=3) as ep:
+        ex, grip, w = oracle_config.execution, oracle_config.gripper, ep.world
+        can = ycb["tomato_soup_can"]
+        place_in_container(ep, "can", can, (0.075, 0.15))
+        ep.gripper.open(0.0)  # closed, as for a push
+        points = transform_points(ep.world.object_pose_ws("can"), can.cloud)
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        start_ws = np.eye(4)
+        start_ws[:3, :3], start_ws[:3, 3] = PUSH_ROTATION[0], (lo + hi) / 2
+        start_ws[0, 3] = hi[0] + ex.push_standoff + grip.finger_width / 2
+        start_ws[2, 3] = lo[2] + ex.push_height_fraction * (hi[2] - lo[2]) + grip.pad_offset
+        start = w.T_base_ws @ start_ws
+        if yaw_offset(start, ex.neutral_yaw) > np.pi / 2:
+            start = start @ FLIP
+        ep.arm.move_to(at_height(start, 0.25, start[:3, :3]), ex.joint_speed, then=(start,))
+        ep.arm.move_linear(start, ex.approach_speed)
+        reference = baseline(ep.ft, ex.baseline_samples)
+        goal = start.copy()
+        goal[0, 3] -= 0.035
+        body = w.objects["can"].body
+        read, true = [], []
+
+        def watch() -> bool:  # a guard that never trips: samples the sensor and the true finger force
+            finger = np.zeros(3)
+            for c in w.p.getContactPoints(bodyA=w.robot, bodyB=body):
+                finger += c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
+            if np.linalg.norm(finger[:2]) > 0.05:
+                read.append(np.linalg.norm((ep.ft.read().force - reference.force)[:2]))
+                true.append(np.linalg.norm(finger[:2]))
+            return False
+
+        ep.arm.move_linear(goal, ex.push_speed, watch)
+        moved = points.min(axis=0)[0] - transform_points(ep.world.object_pose_ws("can"), can.cloud).min(axis=0)[0]
+    assert moved > 0.02  # metres: the finger did push it
+    assert len(read) > 20
+    # the sensor reads the push (noise 0.05 N a sample): medians within 25 %
+    assert np.median(read) == pytest.approx(np.median(true), rel=0.25)
+    assert np.median(read) > 0.1  # N

@@ -262,7 +262,7 @@ class TestGraspAndTransport:
         _, rose = _pick(station, ycb, "mug")
         assert rose > 0.9 * station.config.execution.lift_height
         self._set_down_and_release(station, ycb["mug"].grasp.width)
-        assert station.world.held_bodies() == set()
+        assert station.world.squeezed_bodies() == set()
         assert station.world.object_pose("held")[2, 3] < 0.005  # still on the table, metres
 
     def test_a_part_thicker_than_its_model_is_released_from_where_the_jaws_stand(self, station, ycb):
@@ -272,7 +272,7 @@ class TestGraspAndTransport:
         _pick(station, ycb, "mug")
         thin_model = station.gripper.width() - 0.006  # the catalog claims a wall 6 mm thinner
         self._set_down_and_release(station, thin_model)
-        assert station.world.held_bodies() == set()
+        assert station.world.squeezed_bodies() == set()
         assert station.world.object_pose("held")[2, 3] < 0.005
 
     @staticmethod
@@ -320,6 +320,37 @@ class TestPush:
         assert [(o.axis, o.reason) for o in outcomes] == [("x", "pushed"), ("y", "pushed")]
         assert pts[:, 0].min() < 0.004 and pts[:, 1].min() < 0.004  # touching both origin walls (m)
         assert outcomes[0].distance == pytest.approx(T[0, 3] - 0.031, abs=0.006)
+
+    def test_a_push_line_that_runs_out_of_reach_keeps_what_it_moved_and_lifts_the_finger_out(
+        self, station, printed, monkeypatch
+    ):
+        # it was recorded as "start pose unreachable", 0 mm moved, and the next motion started
+        # from the finger's height down in the container
+        obj = printed["vase_1"]
+        T = place_in_container(station, "v", obj, (0.07, 0.20))
+        station.placed.remove("v")
+        arm, ex = station.arm, station.config.execution
+        line = arm.move_linear
+
+        def halfway_then_out_of_reach(goal, speed, guard=None):
+            if speed != ex.push_speed:
+                return line(goal, speed, guard)
+            here = arm.tcp_pose()
+            part = here.copy()
+            part[:3, 3] += 0.5 * (goal[:3, 3] - here[:3, 3])
+            line(part, speed, guard)
+            raise UnreachablePoseError("sim arm: the line leaves the joint range")
+
+        monkeypatch.setattr(arm, "move_linear", halfway_then_out_of_reach)
+        before = transform_points(np.linalg.inv(station.world.T_base_ws) @ station.world.object_pose("v"), obj.cloud)
+        outcomes = consolidation_push(station.station, _body(station, obj), T, self._state(station, []))
+        after = transform_points(np.linalg.inv(station.world.T_base_ws) @ station.world.object_pose("v"), obj.cloud)
+        x = outcomes[0]
+        assert (x.axis, x.reason) == ("x", "push line unreachable")
+        slid = before[:, 0].min() - after[:, 0].min()
+        assert slid > 0.01  # metres: half of the line did move it
+        assert x.distance == pytest.approx(slid, abs=0.004)
+        assert station.world.tcp_pose()[2, 3] > station.station.transport_z - 0.01  # the finger went up
 
     def test_skip_rule_at_origin_wall(self, station, printed):
         obj = printed["vase_1"]
