@@ -46,6 +46,8 @@ def render_packing(
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path = Path(path)
+    if not path.suffix:  # matplotlib adds its default format's suffix: say where it wrote
+        path = path.with_suffix(".png")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)

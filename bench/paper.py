@@ -156,6 +156,8 @@ def build_report(
                 "configuration): left out of the report"
             )
     else:
+        if not records:  # an empty report looked like a finished one
+            raise ReportError(f"no trials under {out} (its trials.jsonl is missing or empty): nothing to report")
         digests: dict[str, Counter[str]] = {}
         for r in records:
             digests.setdefault(r["configuration"], Counter())[r["config_digest"]] += 1

@@ -121,9 +121,9 @@ def run_planner_bench(
             }
             rows.append(row)
             log(format_row(row))
-    if json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(rows, indent=2))
+            if json_path:  # after every configuration: an interruption loses none of those done
+                Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+                Path(json_path).write_text(json.dumps(rows, indent=2))
     log(summary_lines(rows))
     return rows
 

@@ -185,9 +185,6 @@ def cmd_pack(args: argparse.Namespace) -> int:
             f"{s['real_time_factor']:.1f}x real time   failures {s['failures'] or 'none'}\n"
             f"perception {s['perception']}: perceive s/object median {s['perception_seconds_median']:.2f}"
         )
-        if s["station_fault"]:
-            print(f"station fault: {s['station_fault']}", file=sys.stderr)
-            return 1
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result.to_json(), indent=2))
@@ -197,6 +194,9 @@ def cmd_pack(args: argparse.Namespace) -> int:
             f"{args.sequence or 'order'} / {args.planner} / {args.ablation}: utilization {100 * s['utilization']:.1f} %"
         )
         print(f"picture: {render_packing(catalog, result.final_poses, config, args.png, title)}")
+    if s.get("station_fault"):  # after the record is written: a fault is when it matters most
+        print(f"station fault: {s['station_fault']}", file=sys.stderr)
+        return 1
     return 0
 
 

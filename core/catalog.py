@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from scipy.spatial import QhullError
 from scipy.spatial.transform import Rotation
 
@@ -68,19 +68,35 @@ class GraspEntry(BaseModel):
     width: float = Field(gt=0)
 
 
+#: kg the Panda carries at its flange, hand included: a heavier object is a unit slip (grams)
+ARM_PAYLOAD = 3.0
+
+
 class ObjectEntry(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     id: str = Field(min_length=1, pattern=ID_PATTERN)
     mesh: str
-    scale: float = Field(default=1.0, gt=0)
-    mass: float = Field(gt=0)
-    friction: float = Field(ge=0)
+    # strict: YAML's `true` is no number (pydantic would read it as 1.0)
+    scale: float = Field(default=1.0, gt=0, strict=True)
+    mass: float = Field(gt=0, strict=True)
+    friction: float = Field(ge=0, strict=True)
     grasp: GraspEntry | None = None
 
+    @field_validator("id")
+    @classmethod
+    def _not_dots_alone(cls, value: str) -> str:
+        if not value.strip("."):
+            raise ValueError(f"{value!r} is no id: a URL path names an object, and reads dots alone as a folder")
+        return value
 
-class CatalogFile(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    objects: list[ObjectEntry] = Field(min_length=1)
+    @field_validator("mass")
+    @classmethod
+    def _within_the_payload(cls, mass: float) -> float:
+        if mass > ARM_PAYLOAD:
+            raise ValueError(
+                f"{mass:g} kg is more than the arm's {ARM_PAYLOAD:g} kg payload (mass is in kg, not grams)"
+            )
+        return mass
 
 
 @dataclass(frozen=True)
@@ -170,6 +186,12 @@ def load_catalog(path: str | Path, config: DensepackConfig | None = None) -> Cat
     entries = raw.get("objects") if isinstance(raw, dict) else None
     if not isinstance(entries, list) or not entries:
         raise CatalogError(f"{path}: expected a top-level 'objects:' list with at least one entry")
+    others = sorted(map(str, set(raw) - {"objects"}))
+    if others:  # e.g. a grasp: block dedented out of its object would be dropped unseen
+        raise CatalogError(
+            f"{path}: unknown top-level key {', '.join(map(repr, others))}: a catalog holds only 'objects:' "
+            "(is it indented under an object?)"
+        )
     objects: dict[str, CatalogObject] = {}
     for n, item in enumerate(entries, start=1):
         name = item.get("id", f"#{n}") if isinstance(item, dict) else f"#{n}"

@@ -56,11 +56,24 @@ def read_yaml(path: Path, what: str) -> Any:
         raise ValueError(f"{path}: not valid YAML: {err}") from None
 
 
+#: metres: no container side or height limit is longer (the Panda reaches 0.855 m); a longer one
+#: is a length in millimetres (152.4 for 0.1524 asked for a 346 GiB heightmap)
+LONGEST_SIDE = 1.0
+
+
 class ContainerConfig(_Model):
     #: inner size (x, y, z), metres; the workspace origin is the inner corner
     inner: tuple[Positive, Positive, Positive] = (0.1524, 0.3048, 0.1016)
     #: objects must lie below this height (metres) to count as placed (the vase height)
     height_limit: Positive = 0.105
+
+    @field_validator("inner", "height_limit")
+    @classmethod
+    def _in_metres(cls, value: Any) -> Any:
+        for side in value if isinstance(value, tuple) else (value,):
+            if side > LONGEST_SIDE:
+                raise ValueError(f"{side:g} m is longer than the arm can reach: lengths are in metres")
+        return value
 
 
 class HeightmapConfig(_Model):
@@ -399,6 +412,30 @@ class MarkerConfig(_Model):
     position: tuple[float, float, float] = (0.72, 0.13, 0.0005)
     yaw: float = 0.0
 
+    @field_validator("dictionary")
+    @classmethod
+    def _a_dictionary_opencv_knows(cls, name: str) -> str:
+        aruco_dictionary(name)
+        return name
+
+    @model_validator(mode="after")
+    def _an_id_the_dictionary_holds(self) -> MarkerConfig:
+        size = aruco_dictionary(self.dictionary).bytesList.shape[0]
+        if self.id >= size:
+            raise ValueError(f"id {self.id} is not in {self.dictionary}, which holds ids 0-{size - 1}")
+        return self
+
+
+def aruco_dictionary(name: str) -> Any:
+    """OpenCV's predefined ArUco dictionary `name` (cv2.aruco.Dictionary); ValueError naming it
+    when OpenCV has none of that name."""
+    import cv2  # here, not at the top: the config is read where no image ever is
+
+    value = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
+    if not isinstance(value, int):
+        raise ValueError(f"unknown ArUco dictionary {name!r} (e.g. DICT_4X4_50)")
+    return cv2.aruco.getPredefinedDictionary(value)
+
 
 class PerceptionConfig(_Model):
     """The perception pipeline (core/perception), shared by simulated and real cameras."""
@@ -587,6 +624,42 @@ class DensepackConfig(_Model):
     perception: PerceptionConfig = PerceptionConfig()
     hardware: HardwareConfig = HardwareConfig()
     server: ServerConfig = ServerConfig()
+
+    @model_validator(mode="after")
+    def _cells_finer_than_the_container(self) -> DensepackConfig:
+        # a cell or spacing in millimetres (5 for 0.005) passed as positive, and planned nothing
+        # (heightmap.cell) or blamed a good catalog entry (geometry.cloud_spacing: "0.0 mm tall")
+        limit = min(self.container.inner) / 4
+        lengths = {
+            "heightmap.cell": self.heightmap.cell,
+            "geometry.cloud_spacing": self.geometry.cloud_spacing,
+            "geometry.field_cell": self.geometry.field_cell,
+            "geometry.insertion_cell": self.geometry.insertion_cell,
+            "hm.low.cell": self.hm.low.cell,
+            "hm.high.cell": self.hm.high.cell,
+        }
+        for key, value in lengths.items():
+            if value > limit:
+                raise ValueError(
+                    f"{key} {value:g} m is coarser than a quarter of the container's smallest side "
+                    f"({limit:g} m): lengths are in metres"
+                )
+        return self
+
+    @model_validator(mode="after")
+    def _speeds_the_panda_takes(self) -> DensepackConfig:
+        # the real arm refuses a Cartesian speed above hardware.panda.max_speed: each such move
+        # would fail its placement as an "unreachable pose", order after order
+        if self.server.station == "real":
+            limit = self.hardware.panda.max_speed
+            for key in ("transport_speed", "approach_speed", "descent_speed", "push_speed"):
+                speed = getattr(self.execution, key)
+                if speed > limit:
+                    raise ValueError(
+                        f"execution.{key} {speed} m/s is above hardware.panda.max_speed {limit} m/s, "
+                        "which the Panda driver refuses: lower the one or raise the other"
+                    )
+        return self
 
 
 class ConfigError(ValueError):

@@ -18,6 +18,7 @@ from typing import Any
 
 import uvicorn
 from fastapi import FastAPI
+from sqlalchemy.exc import SQLAlchemyError
 
 from core.catalog import load_catalog
 from core.config import DensepackConfig
@@ -35,6 +36,23 @@ DEFAULT_CATALOG = ROOT / "core" / "objects" / "printed" / "catalog.yaml"
 
 def database_url(config: DensepackConfig) -> str:
     return config.server.db_url or os.environ.get("DENSEPACK_DB_URL") or f"sqlite:///{ROOT / 'var' / 'densepack.db'}"
+
+
+def open_store(config: DensepackConfig) -> Store:
+    """The order store at `database_url`; ServeError naming where the URL came from when it
+    cannot be opened (no such URL form, a folder that cannot be made, a driver not installed)."""
+    url = database_url(config)
+    try:
+        return Store(url)
+    except (SQLAlchemyError, OSError, ImportError) as err:
+        source = (
+            "server.db_url"
+            if config.server.db_url
+            else "DENSEPACK_DB_URL"
+            if os.environ.get("DENSEPACK_DB_URL")
+            else "the default"
+        )
+        raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
 
 
 def api_token(config: DensepackConfig) -> str | None:
@@ -81,7 +99,7 @@ def build(
     `server.viewer_port` unless that is null."""
     path = catalog_path or config.server.catalog or DEFAULT_CATALOG
     catalog = load_catalog(path, config)
-    store = Store(database_url(config))
+    store = open_store(config)
     runner = Runner(store, loop_factory or station_factory(path, config), seed=config.cma.seed)
     view = None
     if config.server.viewer_port is not None:
@@ -104,7 +122,11 @@ def serve(config: DensepackConfig, *, on_ready: Callable[[Console, int], None] |
         sock = socket.create_server((host, port), family=socket.AF_INET6 if ":" in host else socket.AF_INET)
     except OSError as err:
         raise ServeError(f"cannot serve on {host}:{port}: {err.strerror or err}") from None
-    console = build(config)
+    try:
+        console = build(config)
+    except BaseException:
+        sock.close()
+        raise
     console.start()
     # SIGTERM (docker stop, systemd) ends the console as Ctrl-C does: uvicorn re-raises the
     # signal it caught once it has shut down, and SIGTERM's default action would kill the

@@ -43,6 +43,31 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_episode(tmp_path
     assert "packing" not in captured.out  # nothing ran
 
 
+def test_a_station_fault_still_writes_the_record_and_the_picture(tmp_path, capsys, monkeypatch):
+    # it returned before writing either: the placements made before the fault were lost
+    from robot.episode import PhysicsEpisode
+    from robot.loop import StationFault
+
+    perceive = PhysicsEpisode.perceive
+
+    def blind_after_the_first(self, k):
+        if k == 1:
+            raise StationFault("camera d415 returned no frame within 2.0 s")
+        return perceive(self, k)
+
+    monkeypatch.setattr(PhysicsEpisode, "perceive", blind_after_the_first)
+    out_json, out_png = tmp_path / "run.json", tmp_path / "picture"
+    argv = ["pack", "--order", "l_1,duck_1", "--mode", "sim", "--perception", "oracle", "--json", str(out_json)]
+    assert main([*argv, "--png", str(out_png)]) == 1
+    doc = json.loads(out_json.read_text())
+    assert doc["summary"]["station_fault"] == "camera d415 returned no frame within 2.0 s"
+    assert [p["object_id"] for p in doc["placements"]] == ["l_1"] and doc["placements"][0]["placed"]
+    captured = capsys.readouterr()
+    assert "station fault: camera d415" in captured.err
+    # matplotlib added the suffix; the path printed is the file it wrote
+    assert (tmp_path / "picture.png").read_bytes()[:4] == b"\x89PNG" and f"picture: {out_png}.png" in captured.out
+
+
 def test_pack_refuses_an_order_naming_an_object_twice(capsys):
     assert main(["pack", "--order", "duck_1,l_1,duck_1", "--planner", "hm-low"]) == 2
     assert "object id(s) duck_1 repeated in the order" in capsys.readouterr().err
@@ -72,6 +97,9 @@ def test_bench_paper_refuses_an_out_it_cannot_use(tmp_path, capsys):
     assert main(["bench", "paper", "--report-only", "--out", str(tmp_path / "typo")]) == 2
     assert "no such folder; nothing to report" in capsys.readouterr().err
     assert not (tmp_path / "typo").exists()  # not made by asking for its report
+    (tmp_path / "empty").mkdir()  # a folder with no trials wrote an empty report and exited 0
+    assert main(["bench", "paper", "--report-only", "--out", str(tmp_path / "empty")]) == 2
+    assert "no trials under" in capsys.readouterr().err and not (tmp_path / "empty" / "REPORT.md").exists()
     (tmp_path / "file").write_text("")
     assert main(["bench", "paper", "--quick", "--out", str(tmp_path / "file" / "x")]) == 2
     assert "cannot make the folder" in capsys.readouterr().err
@@ -181,4 +209,21 @@ def test_serve_on_a_port_in_use_says_so_before_announcing_a_console(capsys):
         assert main(["serve", "--port", str(port)]) == 2
     captured = capsys.readouterr()
     assert f"error: cannot serve on 127.0.0.1:{port}: Address already in use" in captured.err
+    assert "densepack console" not in captured.out
+
+
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        ("notaurl", "Could not parse SQLAlchemy URL"),
+        ("postgresql://densepack@127.0.0.1:1/orders", "No module named"),  # its driver is not installed
+    ],
+)
+def test_serve_on_a_database_it_cannot_open_names_the_key(tmp_path, capsys, url, message):
+    # a traceback from SQLAlchemy before
+    config = tmp_path / "c.yaml"
+    config.write_text(f"server:\n  db_url: {url}\n  viewer_port: null\n")
+    assert main(["--config", str(config), "serve", "--port", "0"]) == 2
+    captured = capsys.readouterr()
+    assert f"error: cannot open the database '{url}' (server.db_url): " in captured.err and message in captured.err
     assert "densepack console" not in captured.out

@@ -9,16 +9,15 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from core.config import aruco_dictionary
 from core.geometry import transform_points
 from core.perception.clouds import fit_plane
 from core.perception.errors import CalibrationError
 
 
 def marker_dictionary(name: str) -> cv2.aruco.Dictionary:
-    try:
-        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
-    except AttributeError:
-        raise ValueError(f"unknown ArUco dictionary {name!r} (e.g. DICT_4X4_50)") from None
+    dictionary: cv2.aruco.Dictionary = aruco_dictionary(name)
+    return dictionary
 
 
 def detect_marker(color: np.ndarray, dictionary: str, marker_id: int) -> np.ndarray | None:

@@ -18,7 +18,7 @@ import pybullet as pb
 from scipy import ndimage
 
 from core.config import MarkerConfig, SimCameraConfig
-from core.perception.calibration import marker_frame
+from core.perception.calibration import marker_dictionary, marker_frame
 from robot.base import CameraFrame, Device, requires_connection
 from robot.sim.cache import cache_root, write_atomic
 from robot.sim.world import SimWorld, matrix_to_pose
@@ -67,9 +67,9 @@ def _gl_matrices(spec: SimCameraConfig, T_base_cam: np.ndarray) -> tuple[list[fl
 
 def add_marker(world: SimWorld, marker: MarkerConfig) -> int:
     """A flat textured ArUco marker lying on the table at the configured pose; returns the body."""
-    cells = {"4X4": 4, "5X5": 5, "6X6": 6, "7X7": 7}[marker.dictionary.split("_")[1]] + 2
+    dictionary = marker_dictionary(marker.dictionary)
+    cells = dictionary.markerSize + 2
     px = 40 * cells  # pixels of the black square, border bits included
-    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, marker.dictionary))
     image = cv2.aruco.generateImageMarker(dictionary, marker.id, px)
     pad = px // cells * MARKER_BORDER_CELLS
     image = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)

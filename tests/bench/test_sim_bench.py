@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from bench.sim_bench import format_run, summarise_runs, summary_lines
 
 
@@ -63,3 +65,29 @@ def test_a_run_that_a_station_fault_ended_before_any_placement_is_reported_not_a
     assert summary["A0"]["planning_seconds_median"] == 2.0 and summary["A0"]["end_to_end"] == 1
     only = summarise_runs([faulted])["A0"]
     assert only["planning_seconds_median"] != only["planning_seconds_median"] and only["real_time_factor"] > 0  # NaN
+
+
+def test_the_episodes_done_are_on_disk_when_a_later_one_is_interrupted(printed, sim_config, monkeypatch, tmp_path):
+    # the JSON was written once, at the end: a Ctrl-C in episode 9 of 10 lost all eight before it
+    import json
+
+    import bench.sim_bench
+    from core.sequencing import SEQUENCES
+
+    oracle = sim_config.model_copy(update={"perception": sim_config.perception.model_copy(update={"source": "oracle"})})
+    monkeypatch.setitem(SEQUENCES, "optimized", ("support",))
+    episode = bench.sim_bench.run_physics_episode
+
+    def interrupted_at_seed_1(catalog, order, config, *, ablation, seed):
+        if seed == 1:
+            raise KeyboardInterrupt
+        return episode(catalog, order, config, ablation=ablation, seed=seed)
+
+    monkeypatch.setattr(bench.sim_bench, "run_physics_episode", interrupted_at_seed_1)
+    out = tmp_path / "sim.json"
+    with pytest.raises(KeyboardInterrupt):
+        bench.sim_bench.run_sim_bench(printed, oracle, ablations=("A0",), seeds=(0, 1), json_path=out, log=print)
+    doc = json.loads(out.read_text())
+    assert doc["complete"] is False and [r["seed"] for r in doc["runs"]] == [0]
+    assert doc["runs"][0]["objects_packed"] == 1 and doc["summary"]["A0"]["seeds"] == [0]
+    assert not list(tmp_path.glob("*.tmp"))

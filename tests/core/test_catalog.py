@@ -234,12 +234,26 @@ class TestCatalogErrors:
             ("scale", ".nan", r"'scale': Input should be a finite number"),
             ("grasp", "{xyz: [.nan, 0, 0.02], rpy: [3.14159265, 0, 0], width: 0.05}", r"'grasp\.xyz\.0'"),
             ("grasp", "{xyz: [0, 0, 0.02], rpy: [3.14159265, 0, 0], width: 0}", r"'grasp\.width'.*greater than 0"),
+            # grams: the sim's 120 kg box failed as a "grasp failure" that named nothing
+            ("mass", "120", r"'mass': Value error, 120 kg is more than the arm's 3 kg payload \(mass is in kg"),
+            ("mass", "true", r"'mass': Input should be a valid number"),  # not 1 kg
         ],
     )
     def test_values_that_can_never_work_are_refused_by_key(self, tmp_path, field, value, message):
         entry = {"id": "cube", "mesh": "meshes/c.stl", "mass": 1, "friction": 1, field: value}
         path = write_catalog(tmp_path, [entry], {"c.stl": box(0.05, 0.05, 0.05)})
         with pytest.raises(CatalogError, match=rf"object 'cube'.*{message}"):
+            load_catalog(path)
+
+    def test_a_key_beside_objects_is_refused_by_name(self, tmp_path):
+        # a grasp dedented out of its object was dropped unseen and a generated one used
+        path = write_catalog(
+            tmp_path,
+            [{"id": "cube", "mesh": "meshes/c.stl", "mass": 1, "friction": 1}],
+            {"c.stl": box(0.05, 0.05, 0.05)},
+        )
+        path.write_text(path.read_text() + "grasp:\n  xyz: [0, 0, 0.02]\n  rpy: [3.14159265, 0, 0]\n  width: 0.05\n")
+        with pytest.raises(CatalogError, match=r"unknown top-level key 'grasp': a catalog holds only 'objects:'"):
             load_catalog(path)
 
     def test_an_id_an_order_could_not_name_is_refused(self, tmp_path):
@@ -249,6 +263,13 @@ class TestCatalogErrors:
             {"c.stl": box(0.05, 0.05, 0.05)},
         )
         with pytest.raises(CatalogError, match=r"object 'a, b'.*'id': String should match pattern"):
+            load_catalog(path)
+        path = write_catalog(
+            tmp_path,
+            [{"id": '".."', "mesh": "meshes/c.stl", "mass": 1, "friction": 1}],
+            {"c.stl": box(0.05, 0.05, 0.05)},
+        )
+        with pytest.raises(CatalogError, match=r"object '\.\.'.*'\.\.' is no id: a URL path names an object"):
             load_catalog(path)
 
     def test_a_path_that_is_no_catalog_file_is_named(self, tmp_path):

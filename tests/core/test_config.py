@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from core.config import ConfigError, config_from_dict, load_config
+from core.config import DEFAULT_CONFIG_PATH, ConfigError, config_from_dict, load_config
 
 
 def test_default_config_has_the_paper_values():
@@ -26,6 +26,49 @@ def test_default_config_has_the_paper_values():
 def test_bad_value_names_the_key():
     with pytest.raises(ConfigError, match=r"objective\.weights\.collision"):
         config_from_dict({"objective": {"weights": {"collision": -1}}})
+
+
+def test_a_real_station_whose_speeds_the_panda_refuses_is_refused_by_both_keys():
+    # the driver refused each move above hardware.panda.max_speed as an "unreachable pose": every
+    # pick failed, order after order, instead of the config once
+    slow_arm = {"hardware": {"panda": {"max_speed": 0.2}}}
+    with pytest.raises(
+        ConfigError, match=r"execution\.transport_speed 0\.3 m/s is above hardware\.panda\.max_speed 0\.2"
+    ):
+        config_from_dict({**slow_arm, "server": {"station": "real"}})
+    assert config_from_dict(slow_arm).server.station == "sim"  # the simulator has no such limit
+    # the shipped real config passes
+    assert load_config(DEFAULT_CONFIG_PATH.parent / "panda.yaml").server.station == "real"
+
+
+@pytest.mark.parametrize(
+    ("section", "message"),
+    [
+        # 346 GiB heightmap
+        (
+            {"container": {"inner": [152.4, 304.8, 101.6]}},
+            r"container\.inner.*152\.4 m is longer than the arm can reach",
+        ),
+        ({"container": {"height_limit": 105}}, r"container\.height_limit.*lengths are in metres"),
+        # planned nothing
+        ({"heightmap": {"cell": 5}}, r"heightmap\.cell 5 m is coarser than a quarter of the container's smallest side"),
+        ({"geometry": {"cloud_spacing": 4}}, r"geometry\.cloud_spacing 4 m"),  # blamed the catalog
+        ({"hm": {"low": {"cell": 10, "yaws": 8}}}, r"hm\.low\.cell 10 m"),
+    ],
+)
+def test_a_length_in_millimetres_is_refused_by_its_key(section, message):
+    with pytest.raises(ConfigError, match=message):
+        config_from_dict(section)
+
+
+def test_a_marker_opencv_does_not_know_is_refused_by_its_key():
+    # each was a traceback (KeyError, cv2.error) at the first calibration
+    with pytest.raises(ConfigError, match=r"perception\.marker\.dictionary': .*unknown ArUco dictionary 'DICT_4x4_50'"):
+        config_from_dict({"perception": {"marker": {"dictionary": "DICT_4x4_50"}}})
+    with pytest.raises(ConfigError, match=r"perception\.marker': .*id 60 is not in DICT_4X4_50, which holds ids 0-49"):
+        config_from_dict({"perception": {"marker": {"id": 60}}})
+    marker = config_from_dict({"perception": {"marker": {"dictionary": "DICT_APRILTAG_36h11", "id": 300}}})
+    assert marker.perception.marker.id == 300
 
 
 def test_unknown_key_is_refused():
