@@ -9,7 +9,6 @@ but /api/health needs `Authorization: Bearer <token>` (the WebSocket: `?token=`)
 from __future__ import annotations
 
 import asyncio
-import json
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -27,6 +26,7 @@ from fastapi import Path as PathParam
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, JsonValue, field_validator
+from pydantic_core import to_json
 from starlette.routing import Match
 
 from core.catalog import Catalog
@@ -158,7 +158,9 @@ class EventHub:
     def publish(self, event: dict[str, Any]) -> None:
         """Called from the station's thread."""
         if self.queues and self.loop is not None and not self.loop.is_closed():
-            self.loop.call_soon_threadsafe(self._fan_out, json.dumps(event))
+            # inf and nan as null, as the REST responses have them: json.dumps writes `Infinity`
+            # (an unplanned placement's score), which the browser's JSON.parse rejects, frame and all
+            self.loop.call_soon_threadsafe(self._fan_out, to_json(event, inf_nan_mode="null").decode())
 
     def _fan_out(self, text: str) -> None:
         for queue in self.queues:

@@ -57,8 +57,9 @@ TERMINAL = {State.DONE, State.FAILED, State.ABORTED}
 
 #: every allowed state change; anything else is a bug and raises
 TRANSITIONS: dict[State, set[State]] = {
-    # an order that was paused or faulted when the console went down comes back paused
-    State.IDLE: {State.PERCEIVING, State.PAUSED, State.ABORTED},
+    # an order that was paused or faulted when the console went down comes back paused; one
+    # whose every object was already down (a fault after the last release) just ends
+    State.IDLE: {State.PERCEIVING, State.PAUSED, State.DONE, State.FAILED, State.ABORTED},
     State.PERCEIVING: {State.PLANNING, State.VERIFYING, State.FAULTED, State.PAUSED, State.ABORTED},
     State.PLANNING: {
         State.AWAITING_APPROVAL,
@@ -72,8 +73,9 @@ TRANSITIONS: dict[State, set[State]] = {
     State.EXECUTING: {State.EXECUTING, State.VERIFYING, State.FAULTED, State.PAUSED, State.ABORTED},
     State.VERIFYING: {State.PERCEIVING, State.DONE, State.FAILED, State.FAULTED, State.PAUSED, State.ABORTED},
     State.PAUSED: ACTIVE | {State.IDLE, State.ABORTED},
-    # a fault needs the operator: resume re-perceives (the scene may have changed), abort ends
-    State.FAULTED: {State.PERCEIVING, State.ABORTED},
+    # a fault needs the operator: resume re-perceives (the scene may have changed), abort ends;
+    # resumed after a fault that came once the last object was let go, the order ends
+    State.FAULTED: {State.PERCEIVING, State.DONE, State.FAILED, State.ABORTED},
     State.DONE: set(),
     State.FAILED: set(),
     State.ABORTED: set(),

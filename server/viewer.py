@@ -174,7 +174,9 @@ class StationView:
         station's own thread, where the simulator may be touched)."""
 
         def on_event(event: dict[str, Any]) -> None:
-            if event["type"] in REDRAW or (event["type"] == "state" and event["to"] == "planning"):
+            # perceiving too: a new order's first object is perceived (the simulator loading) long
+            # before it is planned, and the view showed the last order's container meanwhile
+            if event["type"] in REDRAW or (event["type"] == "state" and event["to"] in ("perceiving", "planning")):
                 view = current_scene()
                 if view is not None:
                     self.show(view)

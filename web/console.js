@@ -16,7 +16,8 @@ const ui = {
   lastRunning: null,   // the running order the results last followed
   requests: { station: 0, results: 0 },  // sequence numbers: an older response never paints over a newer one
   shown: { station: 0, results: 0 },
-  pollFailed: false,   // the last poll of the station failed: its panel is stale
+  error: null,         // the banner's {source: "poll" | "action", state: the station's state when it came}
+  viewerPort: undefined,  // the 3D view's port from /api/health: undefined until it answers, null when off
 };
 
 /** A sequence number for a refresh of `what`, and whether its response is still the newest. */
@@ -43,14 +44,20 @@ async function api(path, options = {}) {
   return body;
 }
 
-function showError(err) {
+/** The error banner. A failed poll's error stays until a poll succeeds; any other (a refused
+ * action, a failed refresh) until something succeeds or the station moves on from that state. */
+function showError(err, source = "action") {
   const box = $("error");
   box.textContent = err ? String(err.message || err) : "";
   box.hidden = !err;
+  ui.error = err ? { source, state: ui.station ? ui.station.state : null } : null;
 }
 
 async function guarded(fn) {
-  try { await fn(); showError(null); } catch (err) { showError(err); }
+  try {
+    await fn();
+    if (ui.error && ui.error.source !== "poll") showError(null);  // the station may still be unreachable
+  } catch (err) { showError(err); }
 }
 
 // --- catalog and the order form -----------------------------------------------------------------
@@ -132,6 +139,7 @@ async function refreshStation() {
   const s = await api("/station");
   if (!newest("station", seq)) return;
   ui.station = s;
+  if (ui.error && ui.error.source !== "poll" && ui.error.state !== s.state) showError(null);  // moved on
   const state = $("state");
   state.textContent = s.state.replace("_", " ");
   state.className = `badge ${s.state}`;
@@ -157,9 +165,12 @@ async function refreshStation() {
     // the chart too, unless this order's first progress has already come in on the stream
     if (!String(ui.progressKey).startsWith(`${s.order_id}:`)) { ui.progress = []; ui.progressKey = null; scheduleDraw(); }
   }
-  if (s.last_plan) {
-    showPlan(s.last_plan);
-    if (ui.progressKey === null) { ui.progressKey = `${s.order_id}:${s.k}`; chartFromHistory(s.last_plan); }  // page opened mid-order
+  if (s.last_plan) showPlan(s.last_plan);
+  if (running && ui.progressKey === null) {  // page opened mid-order
+    ui.progressKey = `${s.order_id}:${s.k}`;
+    // while object k is perceived or planned, last_plan is object k-1's: its history is not this chart's
+    if (s.last_plan && !["perceiving", "planning"].includes(s.state)) chartFromHistory(s.last_plan);
+    else { ui.progress = []; scheduleDraw(); }
   }
   // follow an order when it starts, but leave the operator on whichever order they clicked since
   if (started) { ui.shownOrder = s.order_id; refreshResults().catch(showError); }
@@ -169,11 +180,10 @@ async function refreshStation() {
 async function pollStation() {
   try {
     await refreshStation();
-    if (ui.pollFailed) { ui.pollFailed = false; showError(null); }
+    if (ui.error && ui.error.source === "poll") showError(null);
   } catch (err) {
     // a stale panel must not look live: say why, and offer no action on it
-    ui.pollFailed = true;
-    showError(err);
+    showError(err, "poll");
     $("state").textContent = "unknown"; $("state").className = "badge off"; $("state").dataset.state = "unknown";
     document.querySelectorAll("[data-action]").forEach((b) => { b.disabled = true; });
   }
@@ -348,13 +358,26 @@ async function start() {
   $("order-form").addEventListener("submit", submitOrder);
   document.querySelectorAll("[data-action]").forEach((b) => b.addEventListener("click", () => act(b.dataset.action)));
   // a server down at load time must not stop the page: the polls below pick it up when it is back
-  const health = await fetch("/api/health").then((r) => r.json()).catch(() => ({}));
-  if (health.viewer_port) $("viewer").src = `${location.protocol}//${location.hostname}:${health.viewer_port}/`;
-  else { $("viewer").hidden = true; $("viewer-off").hidden = false; }
+  await refreshHealth().catch(() => {});
   await guarded(async () => { await loadCatalog(); await refreshOrders(); await refreshStation(); });
   connectEvents();
   setInterval(pollStation, 1500);  // the stream is the fast path; this heals gaps
-  setInterval(() => { refreshOrders().catch(() => {}); }, 5000);
+  setInterval(() => {
+    refreshOrders().catch(() => {});
+    // the view's port may change when the server restarts (viewer_port 0, or the port taken)
+    refreshHealth().catch(() => {});
+    if (!ui.catalog.length) loadCatalog().catch(() => {});  // it failed at load time
+  }, 5000);
+}
+
+async function refreshHealth() {
+  const health = await fetch("/api/health").then((r) => r.json());
+  const port = health.viewer_port ?? null;
+  if (port === ui.viewerPort) return;
+  ui.viewerPort = port;
+  if (port) $("viewer").src = `${location.protocol}//${location.hostname}:${port}/`;
+  $("viewer").hidden = !port;
+  $("viewer-off").hidden = Boolean(port);
 }
 
 start();

@@ -148,13 +148,26 @@ def test_a_supervised_order_waits_for_approval_and_refuses_other_actions(served)
     _wait_status(client, order["id"], {"done"})
 
 
-def test_the_websocket_streams_state_changes_and_placements(served):
-    client, *_ = served
-    with client.websocket_connect("/api/events?token=s3cret") as ws:
-        client.post("/api/orders", json={"items": ["l_1"]})
-        seen = []
-        while not any(e["type"] == "placement" for e in seen):
-            seen.append(ws.receive_json())
+def _events_until_a_placement(tmp_path, config, loop_factory, items) -> list[str]:
+    """The event stream's frames, as sent, of a console on loopback (uvicorn, not the TestClient,
+    whose websocket close raced its cancel and failed 2 of 6 runs on a loaded machine) until the
+    first placement."""
+    server = config.server.model_copy(
+        update={"port": 0, "viewer_port": None, "token": "s3cret", "db_url": f"sqlite:///{tmp_path / 'live.db'}"}
+    )
+    with Serving(config.model_copy(update={"server": server}), loop_factory=loop_factory) as serving:
+        url = serving.url.replace("http://", "ws://") + "/api/events?token=s3cret"
+        with connect(url, open_timeout=10) as ws:
+            headers = {"Authorization": "Bearer s3cret"}
+            assert httpx.post(serving.url + "/api/orders", json={"items": items}, headers=headers, timeout=5).is_success
+            frames: list[str] = []
+            while not frames or json.loads(frames[-1])["type"] != "placement":
+                frames.append(str(ws.recv(timeout=10)))
+    return frames
+
+
+def test_the_websocket_streams_state_changes_and_placements(tmp_path, config):
+    seen = [json.loads(f) for f in _events_until_a_placement(tmp_path, config, lambda o, f: ScriptedLoop(), ["l_1"])]
     states = [e["to"] for e in seen if e["type"] == "state"]
     assert states[:2] == ["perceiving", "planning"] and "executing" in states
     # CMA-ES progress per generation arrives between planning and the plan, with best and sigma
@@ -164,6 +177,22 @@ def test_the_websocket_streams_state_changes_and_placements(served):
     assert kinds.index("progress") < kinds.index("plan") < kinds.index("phase") < kinds.index("placement")
     phases = [e["phase"] for e in seen if e["type"] == "phase"]
     assert phases == ["pick", "descend", "release", "push"]
+
+
+def test_a_placement_perception_failed_on_streams_as_json_a_browser_parses(tmp_path, config):
+    # an unplanned placement's score is inf: json.dumps sent `Infinity`, JSON.parse threw, and the
+    # page never showed "no object found"
+    class Unseen(ScriptedLoop):
+        def verify(self, k, failure):
+            return {**super().verify(k, failure), "score": float("inf"), "z_star": float("nan")}
+
+    def strict(token):
+        raise ValueError(f"{token} is not JSON")
+
+    unseen = lambda o, f: Unseen(failures={("perceive", 0): "no object found"})  # noqa: E731
+    last = json.loads(_events_until_a_placement(tmp_path, config, unseen, ["l_1"])[-1], parse_constant=strict)
+    assert last["placement"]["failure"] == "no object found"
+    assert last["placement"]["score"] is None and last["placement"]["z_star"] is None
 
 
 def test_a_cancelled_queued_order_never_runs(served):

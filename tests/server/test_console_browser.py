@@ -208,3 +208,56 @@ def test_a_new_order_does_not_show_the_last_orders_plan(tmp_path, sim_config, pa
         finally:
             hold.set()
         page.wait_for_function("() => document.getElementById('plan-object').textContent !== ''", timeout=15000)
+
+
+class HeldAtSecond(ScriptedLoop):
+    """Plans object 1 at once and object 2 once `hold` is set; each plan named for its object."""
+
+    def __init__(self, hold: threading.Event) -> None:
+        super().__init__()
+        self.hold = hold
+
+    def plan(self, k, seed, progress):
+        if k == 1:
+            self.hold.wait(30)
+        progress({"generation": 1, "best": 0.5, "sigma": 0.9})
+        summary = {"object_id": f"object {k}", "planner": "cma", "feasible": True, "terms": {"volume": 0.1}}
+        return PlanOutcome(True, summary | {"score": 0.25, "history": [0.5, 0.25]}, None)
+
+
+@pytest.mark.timeout(120)
+def test_a_page_opened_mid_plan_charts_only_that_plan_and_a_refused_action_clears_once_the_station_moves_on(
+    tmp_path, sim_config, page
+):
+    # opened while object 2 was planned, the chart took object 1's finished history as object 2's
+    # and appended object 2's generations to it; a refused action's banner stayed up all order
+    hold = threading.Event()
+    server = sim_config.server.model_copy(
+        update={"port": 0, "viewer_port": None, "token": TOKEN, "db_url": f"sqlite:///{tmp_path / 'console.db'}"}
+    )
+    serving = Serving(sim_config.model_copy(update={"server": server}), loop_factory=lambda o, f: HeldAtSecond(hold))
+    with serving:
+        try:
+            page.goto(serving.url + "/")
+            page.fill("#token", TOKEN)
+            page.click("#token-save")
+            page.wait_for_selector("#connection.on")
+            page.select_option("#mode", "auto")
+            page.fill("#items", "support, l_1")
+            page.click("#submit")
+            page.wait_for_function(
+                "() => document.getElementById('k').textContent === '2' && "
+                "document.getElementById('state').dataset.state === 'planning'",
+                timeout=15000,
+            )
+            page.reload()  # the operator opens the page now
+            page.wait_for_function("() => ui.progressKey === '1:1'", timeout=10000)
+            assert page.evaluate("() => ui.progress.length") == 0  # object 1's two generations are not this plan's
+            page.evaluate("() => act('approve')")  # nothing awaits approval in auto mode: refused
+            page.wait_for_function("() => !document.getElementById('error').hidden", timeout=5000)
+            assert "cannot approve while planning" in page.inner_text("#error")
+        finally:
+            hold.set()
+        page.wait_for_function("() => document.getElementById('error').hidden", timeout=10000)  # it moved on
+        # the chart ends as object 2's finished history
+        page.wait_for_function("() => ui.progress.map((p) => p.best).join() === '0.5,0.25'", timeout=10000)

@@ -179,6 +179,25 @@ def test_a_fault_after_the_release_keeps_the_placement_and_resume_goes_on_with_t
     assert [e["k"] for e in events if e["type"] == "placement"] == [0, 1]
 
 
+def test_a_fault_after_the_last_release_ends_the_order_on_resume_or_on_a_restart():
+    # the last object lay in the container when the reflex came: resume went faulted -> done,
+    # an illegal transition, and the packed order was stored as a station error; so did a
+    # restart of the console with every object finished (idle -> done)
+    record = {"k": 1, "failure": None, "detail": "released, then a reflex"}
+    loop = ScriptedLoop(faults={("push", 1): record})
+    station = Station(loop, 2)
+    worker = _start(station)
+    _until(station, State.FAULTED)
+    station.act("resume")
+    worker.join(5)
+    assert station.state is State.DONE and [p["k"] for p in station.placements] == [0, 1]
+    assert [c for c in loop.calls if c[0] == "perceive"] == [("perceive", 0), ("perceive", 1)]
+    restarted = Station(ScriptedLoop(), 2, finished=[{"k": 0, "failure": None}, record])
+    assert restarted.run() is State.DONE
+    failed = Station(ScriptedLoop(), 2, finished=[{"k": 0, "failure": "insertion abort"}, record])
+    assert failed.run() is State.FAILED
+
+
 def test_a_second_resume_is_refused_and_the_next_fault_still_waits_for_the_operator():
     loop = ScriptedLoop(faults={("release", 0): True, ("release", 1): True})
     station = Station(loop, 2)
