@@ -18,8 +18,12 @@ COPY bench ./bench
 COPY cli ./cli
 COPY config ./config
 COPY web ./web
-# the same pinned path as the README (torch==2.13.0 first, then the package), into /opt/densepack/.venv
-RUN EXTRAS= make install && rm -rf /root/.cache/pip
+# the same pinned path as the README (torch==2.13.0 first, then the package), into /opt/densepack/.venv;
+# torch from PyTorch's CPU index first: PyPI's x86_64 wheel pulls ~20 CUDA packages (GBs) the demo
+# never uses, and 2.13.0+cpu satisfies the install's torch==2.13.0
+RUN python -m venv .venv \
+    && .venv/bin/pip install -q torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu \
+    && EXTRAS= make install && rm -rf /root/.cache/pip
 
 ENV PATH=/opt/densepack/.venv/bin:$PATH \
     OMP_NUM_THREADS=1

@@ -1,10 +1,15 @@
 VENV ?= .venv
-STAMP := $(VENV)/.densepack-installed
+# the optional dependency groups installed (dev: tests and drivers' test doubles; the Docker image
+# sets it empty): the stamp names them, so `make test` after a bare install installs dev
+EXTRAS ?= dev
+export EXTRAS
+STAMP := $(VENV)/.densepack-installed-$(or $(EXTRAS),bare)
 
 .PHONY: install browser demo test lint clean
 
 $(STAMP): pyproject.toml scripts/install.sh
 	VENV=$(VENV) bash scripts/install.sh
+	rm -f $(VENV)/.densepack-installed*
 	touch $(STAMP)
 
 install: $(STAMP)

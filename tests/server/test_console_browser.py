@@ -18,7 +18,9 @@ from server.serve import Serving
 from tests.server.scripted import ScriptedLoop
 
 #: the headless shell (Debian's chromium-headless-shell): the full browser run headless keeps its
-#: own UI's renderer spinning a core, which starves the station on a small machine
+#: own UI's renderer spinning a core, which starves the station on a small machine. Where Debian's
+#: is missing (Ubuntu has no such package) Playwright's own headless shell, which `make browser`
+#: installs there
 CHROMIUM = Path("/usr/lib/chromium/chromium-headless-shell")
 ROOT = Path(__file__).resolve().parents[2]
 SCREENSHOT = ROOT / "var" / "screenshots" / "console.png"
@@ -46,10 +48,14 @@ def console(tmp_path, sim_config):
 
 @pytest.fixture
 def page():
-    if not CHROMIUM.exists():
-        pytest.fail(f"the browser test needs Debian's headless Chromium at {CHROMIUM}; `make test` installs it")
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        own = {"executable_path": str(CHROMIUM)} if CHROMIUM.exists() else {}
+        try:
+            browser = p.chromium.launch(args=CHROMIUM_ARGS, **own)
+        except Exception as err:  # playwright's Error: no browser at all
+            pytest.fail(
+                f"the browser test needs a headless Chromium ({CHROMIUM}, or Playwright's): make browser ({err})"
+            )
         page = browser.new_page(viewport={"width": 1600, "height": 1000})
         # what the page said, shown by pytest when the test fails: a spinning or erroring page
         # is otherwise invisible from the test's side
