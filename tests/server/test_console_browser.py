@@ -68,6 +68,22 @@ def page():
         browser.close()
 
 
+def _scripted(tmp_path, sim_config, loop_factory) -> Serving:
+    """A console on loopback whose orders run `loop_factory`'s loops; no 3D view."""
+    server = sim_config.server.model_copy(
+        update={"port": 0, "viewer_port": None, "token": TOKEN, "db_url": f"sqlite:///{tmp_path / 'console.db'}"}
+    )
+    return Serving(sim_config.model_copy(update={"server": server}), loop_factory=loop_factory)
+
+
+def _sign_in(page: Page, url: str) -> None:
+    """Open the console, give it the token, and wait until its event stream is live."""
+    page.goto(url + "/")
+    page.fill("#token", TOKEN)
+    page.click("#token-save")
+    page.wait_for_selector("#connection.on")
+
+
 def _decide(page: Page, action: str, timeout: float) -> str:
     """Wait until the station holds for approval (then press `action`) or the order ends."""
     deadline = time.monotonic() + timeout
@@ -143,14 +159,8 @@ def test_why_an_order_failed_is_shown_in_the_queue_and_the_results(tmp_path, sim
     def no_station(order, finished):  # e.g. a device or the station process that does not start
         raise KeyError("the Panda at 127.0.0.1 is unreachable")
 
-    server = sim_config.server.model_copy(
-        update={"port": 0, "viewer_port": None, "token": TOKEN, "db_url": f"sqlite:///{tmp_path / 'console.db'}"}
-    )
-    with Serving(sim_config.model_copy(update={"server": server}), loop_factory=no_station) as serving:
-        page.goto(serving.url + "/")
-        page.fill("#token", TOKEN)
-        page.click("#token-save")
-        page.wait_for_selector("#connection.on")
+    with _scripted(tmp_path, sim_config, no_station) as serving:
+        _sign_in(page, serving.url)
         page.fill("#items", "support, l_1")
         page.click("#submit")
         reason = "the station could not start: the Panda at 127.0.0.1 is unreachable"
@@ -184,16 +194,9 @@ class NamedPlans(ScriptedLoop):
 def test_a_new_order_does_not_show_the_last_orders_plan(tmp_path, sim_config, page):
     hold = threading.Event()
     loops = [NamedPlans(), NamedPlans(hold)]
-    server = sim_config.server.model_copy(
-        update={"port": 0, "viewer_port": None, "token": TOKEN, "db_url": f"sqlite:///{tmp_path / 'console.db'}"}
-    )
-    serving = Serving(sim_config.model_copy(update={"server": server}), loop_factory=lambda o, f: loops.pop(0))
-    with serving:
+    with _scripted(tmp_path, sim_config, lambda o, f: loops.pop(0)) as serving:
         try:
-            page.goto(serving.url + "/")
-            page.fill("#token", TOKEN)
-            page.click("#token-save")
-            page.wait_for_selector("#connection.on")
+            _sign_in(page, serving.url)
             page.select_option("#mode", "auto")
             page.fill("#items", "support")
             page.click("#submit")
@@ -238,16 +241,9 @@ def test_a_page_opened_mid_plan_charts_only_that_plan_and_a_refused_action_clear
     # opened while object 2 was planned, the chart took object 1's finished history as object 2's
     # and appended object 2's generations to it; a refused action's banner stayed up all order
     hold = threading.Event()
-    server = sim_config.server.model_copy(
-        update={"port": 0, "viewer_port": None, "token": TOKEN, "db_url": f"sqlite:///{tmp_path / 'console.db'}"}
-    )
-    serving = Serving(sim_config.model_copy(update={"server": server}), loop_factory=lambda o, f: HeldAtSecond(hold))
-    with serving:
+    with _scripted(tmp_path, sim_config, lambda o, f: HeldAtSecond(hold)) as serving:
         try:
-            page.goto(serving.url + "/")
-            page.fill("#token", TOKEN)
-            page.click("#token-save")
-            page.wait_for_selector("#connection.on")
+            _sign_in(page, serving.url)
             page.select_option("#mode", "auto")
             page.fill("#items", "support, l_1")
             page.click("#submit")
