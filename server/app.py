@@ -142,17 +142,21 @@ class EventHub:
     handed to the event loop once, however many clients listen (CMA-ES progress comes at the
     rate of the planner's generations)."""
 
+    #: events a client may fall behind by: a client that stops reading is then let go (its queue
+    #: grew without bound); the console reconnects and reads the station again
+    BACKLOG = 1000
+
     def __init__(self) -> None:
-        self.queues: set[asyncio.Queue[str]] = set()
+        self.queues: set[asyncio.Queue[str | None]] = set()
         self.loop: asyncio.AbstractEventLoop | None = None
 
-    def subscribe(self, loop: asyncio.AbstractEventLoop) -> asyncio.Queue[str]:
+    def subscribe(self, loop: asyncio.AbstractEventLoop) -> asyncio.Queue[str | None]:
         self.loop = loop
-        queue: asyncio.Queue[str] = asyncio.Queue()
+        queue: asyncio.Queue[str | None] = asyncio.Queue(maxsize=self.BACKLOG + 1)  # + the farewell
         self.queues.add(queue)
         return queue
 
-    def unsubscribe(self, queue: asyncio.Queue[str]) -> None:
+    def unsubscribe(self, queue: asyncio.Queue[str | None]) -> None:
         self.queues.discard(queue)
 
     def publish(self, event: dict[str, Any]) -> None:
@@ -163,8 +167,12 @@ class EventHub:
             self.loop.call_soon_threadsafe(self._fan_out, to_json(event, inf_nan_mode="null").decode())
 
     def _fan_out(self, text: str) -> None:
-        for queue in self.queues:
-            queue.put_nowait(text)
+        for queue in list(self.queues):
+            if queue.qsize() >= self.BACKLOG:
+                self.queues.discard(queue)
+                queue.put_nowait(None)  # into the slot kept for it: its connection ends there
+            else:
+                queue.put_nowait(text)
 
 
 def create_app(
@@ -324,8 +332,9 @@ def create_app(
         queue = hub.subscribe(asyncio.get_running_loop())
 
         async def forward() -> None:
-            while True:
-                await ws.send_text(await queue.get())
+            while (text := await queue.get()) is not None:
+                await ws.send_text(text)
+            await ws.close(code=1013, reason="fell too far behind the event stream; reconnect")
 
         async def until_closed() -> None:
             # the close comes in as a message: a handler that only sends would never see the

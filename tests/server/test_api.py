@@ -195,6 +195,30 @@ def test_a_placement_perception_failed_on_streams_as_json_a_browser_parses(tmp_p
     assert last["placement"]["score"] is None and last["placement"]["z_star"] is None
 
 
+def test_a_client_that_stops_reading_is_let_go_not_queued_for_ever():
+    # each client's queue grew without bound: a browser tab asleep in the background held every
+    # progress event of every order in the server's memory
+    import asyncio
+
+    from server.app import EventHub
+
+    hub = EventHub()
+    loop = asyncio.new_event_loop()
+    try:
+        asleep, awake = hub.subscribe(loop), hub.subscribe(loop)
+        for i in range(EventHub.BACKLOG + 5):
+            hub._fan_out(str(i))
+            if awake.qsize() > 10:  # this one reads
+                while not awake.empty():
+                    awake.get_nowait()
+        assert asleep not in hub.queues and awake in hub.queues
+        held = [asleep.get_nowait() for _ in range(asleep.qsize())]
+        assert len(held) == EventHub.BACKLOG + 1 and held[-1] is None  # the farewell ends its connection
+        assert held[:2] == ["0", "1"]
+    finally:
+        loop.close()
+
+
 def test_a_cancelled_queued_order_never_runs(served):
     client, _, runner, loops = served
     gate = threading.Event()
