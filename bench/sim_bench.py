@@ -67,21 +67,21 @@ def run_sim_bench(
             runs.append(run)
             log(format_run(run))
             if json_path:  # after every episode: a fault or Ctrl-C later loses none of those done
-                _write(json_path, runs, complete=False)
+                _write(json_path, runs, summarise_runs(runs), complete=False)
     summary = summarise_runs(runs)
     for line in summary_lines(summary):
         log(line)
     if json_path:
-        _write(json_path, runs, complete=True)
+        _write(json_path, runs, summary, complete=True)
         log(f"json: {json_path}")
     return {"summary": summary, "runs": runs}
 
 
-def _write(json_path: str | Path, runs: list[dict[str, Any]], *, complete: bool) -> None:
+def _write(json_path: str | Path, runs: list[dict[str, Any]], summary: dict[str, Any], *, complete: bool) -> None:
     """The runs so far and their summary; `complete` false while episodes are still to come."""
     path = Path(json_path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"complete": complete, "summary": summarise_runs(runs), "runs": runs}
+    doc = {"complete": complete, "summary": summary, "runs": runs}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2))
     tmp.replace(path)  # whole or not at all, should the process die while writing

@@ -13,6 +13,8 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from core.perception.calibration import marker_dictionary  # the marker a config names must be one OpenCV has
+
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parents[1] / "config" / "default.yaml"
 
 Positive = Annotated[float, Field(gt=0)]
@@ -415,26 +417,15 @@ class MarkerConfig(_Model):
     @field_validator("dictionary")
     @classmethod
     def _a_dictionary_opencv_knows(cls, name: str) -> str:
-        aruco_dictionary(name)
+        marker_dictionary(name)
         return name
 
     @model_validator(mode="after")
     def _an_id_the_dictionary_holds(self) -> MarkerConfig:
-        size = aruco_dictionary(self.dictionary).bytesList.shape[0]
+        size = marker_dictionary(self.dictionary).bytesList.shape[0]
         if self.id >= size:
             raise ValueError(f"id {self.id} is not in {self.dictionary}, which holds ids 0-{size - 1}")
         return self
-
-
-def aruco_dictionary(name: str) -> Any:
-    """OpenCV's predefined ArUco dictionary `name` (cv2.aruco.Dictionary); ValueError naming it
-    when OpenCV has none of that name."""
-    import cv2  # here, not at the top: the config is read where no image ever is
-
-    value = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
-    if not isinstance(value, int):
-        raise ValueError(f"unknown ArUco dictionary {name!r} (e.g. DICT_4X4_50)")
-    return cv2.aruco.getPredefinedDictionary(value)
 
 
 class PerceptionConfig(_Model):

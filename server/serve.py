@@ -34,24 +34,27 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CATALOG = ROOT / "core" / "objects" / "printed" / "catalog.yaml"
 
 
+def database_source(config: DensepackConfig) -> tuple[str, str]:
+    """The order store's URL and where it came from: server.db_url, else DENSEPACK_DB_URL, else
+    the default SQLite file under var/."""
+    if config.server.db_url:
+        return config.server.db_url, "server.db_url"
+    if os.environ.get("DENSEPACK_DB_URL"):
+        return os.environ["DENSEPACK_DB_URL"], "DENSEPACK_DB_URL"
+    return f"sqlite:///{ROOT / 'var' / 'densepack.db'}", "the default"
+
+
 def database_url(config: DensepackConfig) -> str:
-    return config.server.db_url or os.environ.get("DENSEPACK_DB_URL") or f"sqlite:///{ROOT / 'var' / 'densepack.db'}"
+    return database_source(config)[0]
 
 
 def open_store(config: DensepackConfig) -> Store:
     """The order store at `database_url`; ServeError naming where the URL came from when it
     cannot be opened (no such URL form, a folder that cannot be made, a driver not installed)."""
-    url = database_url(config)
+    url, source = database_source(config)
     try:
         return Store(url)
     except (SQLAlchemyError, OSError, ImportError) as err:
-        source = (
-            "server.db_url"
-            if config.server.db_url
-            else "DENSEPACK_DB_URL"
-            if os.environ.get("DENSEPACK_DB_URL")
-            else "the default"
-        )
         raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
 
 

@@ -9,15 +9,17 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from core.config import aruco_dictionary
 from core.geometry import transform_points
 from core.perception.clouds import fit_plane
 from core.perception.errors import CalibrationError
 
 
 def marker_dictionary(name: str) -> cv2.aruco.Dictionary:
-    dictionary: cv2.aruco.Dictionary = aruco_dictionary(name)
-    return dictionary
+    """OpenCV's predefined ArUco dictionary `name`; ValueError naming it when OpenCV has none."""
+    value = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
+    if not isinstance(value, int):
+        raise ValueError(f"unknown ArUco dictionary {name!r} (e.g. DICT_4X4_50)")
+    return cv2.aruco.getPredefinedDictionary(value)
 
 
 def detect_marker(color: np.ndarray, dictionary: str, marker_id: int) -> np.ndarray | None:
