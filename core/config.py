@@ -29,12 +29,17 @@ class _Model(BaseModel):
 
 class _UniqueKeyLoader(yaml.SafeLoader):
     """YAML whose mappings refuse a repeated key (PyYAML keeps the last one silently: a second
-    `cma:` block would drop the first's settings)."""
+    `cma:` block would drop the first's settings) and a key YAML reads as a boolean (`on:` became
+    True, reported as the key '1')."""
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         seen: set[Any] = set()
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=deep)
+            if isinstance(key, bool):
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key_node.value!r} reads as {str(key).lower()}: quote it", key_node.start_mark
+                )
             if key in seen:
                 raise yaml.constructor.ConstructorError(None, None, f"repeated key {key!r}", key_node.start_mark)
             seen.add(key)

@@ -94,6 +94,11 @@ def test_inf_nan_a_repeated_key_and_a_non_mapping_are_refused_by_name(tmp_path):
     twice.write_text("cma: {seed: 1}\nheightmap: {cell: 0.005}\ncma: {population: 64}\n")
     with pytest.raises(ConfigError, match=r"twice\.yaml: not valid YAML: repeated key 'cma'"):
         load_config(twice)
+    # YAML 1.1 reads on/off/yes/no as booleans: the key was reported as 'heightmap.1'
+    boolean = tmp_path / "on.yaml"
+    boolean.write_text("heightmap:\n  on: 3\n")
+    with pytest.raises(ConfigError, match=r"on\.yaml: not valid YAML: key 'on' reads as true: quote it"):
+        load_config(boolean)
     listed = tmp_path / "list.yaml"
     listed.write_text("[]\n")
     with pytest.raises(ConfigError, match="top level must be a mapping, got list"):
