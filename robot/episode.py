@@ -24,7 +24,7 @@ from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound,
 from core.planner import PlanResult
 from core.push import PushOutcome, pushed
 from core.scene import ContainerState, PlanningBody, build_container_state
-from robot.base import CameraFault, DeviceError, UnreachablePoseError
+from robot.base import CameraFault, DeviceError, MotionStopped, UnreachablePoseError
 from robot.loop import PlanOutcome, SceneView, StationFault, plan_detail, plan_failure, relocate_detail
 from robot.perception import CameraPerception, Percept, Perception
 from robot.sim.drivers import SimArm, SimForceTorqueSensor, SimGripper
@@ -36,6 +36,7 @@ from robot.skills import (
     Station,
     consolidation_push,
     guarded_descent,
+    hand_in_container,
     move_above,
     pick,
     release,
@@ -198,12 +199,17 @@ class PhysicsEpisode:
             self.world.remove_object(key)
 
     def _recover(self) -> None:
-        """After a failed placement: let go, go back up and home, whatever the arm was doing."""
+        """After a failed placement: let go, go back up and home. An arm that cannot go up out of
+        the container faults the station, as the real one does: a joint move home from there
+        sweeps the hand through the packed parts."""
         try:
             self.gripper.open(self.config.gripper.max_opening)
             retract(self.station)
-        except DeviceError:
-            pass
+        except MotionStopped:
+            raise  # the operator's abort: the arm stays where it stopped
+        except DeviceError as err:
+            if hand_in_container(self.station):
+                raise StationFault(f"the arm cannot go up out of the container: {err}") from None
         self.arm.home(self.config.execution.joint_speed)
 
     # --- the placement loop: one phase at a time (the station state machine drives it) ----------
@@ -304,12 +310,21 @@ class PhysicsEpisode:
         category ends the placement (recovered: gripper open, arm home), or None."""
         a = self._attempt
         try:
+            return self._phase(a, phase)
+        except StationFault as fault:
+            if a.key in self.placed:  # let go, then stuck (see _recover): the order keeps its record
+                a.detail = f"released in the container, then: {fault}"
+                fault.record = self.verify(k, "unreachable pose")
+            raise
+
+    def _phase(self, a: _Attempt, phase: str) -> str | None:
+        try:
             return getattr(self, f"_{phase}")(a)
         except UnreachablePoseError as err:
             self.world.watch = None
+            a.detail = str(err)
             self._recover()
             self._discard(a.key)
-            a.detail = str(err)
             return "unreachable pose"
 
     def _pick(self, a: _Attempt) -> str | None:

@@ -349,6 +349,14 @@ def release(station: Station, width: float) -> None:
     station.gripper.open(hand.release_width(held, station.config.execution.release_opening))
 
 
+def hand_in_container(station: Station) -> bool:
+    """Whether the fingertips (the tcp) are below the container's rim, over its floor: from there
+    a joint move home sweeps the hand through whatever is packed."""
+    x, y, z = np.linalg.solve(station.T_base_ws, station.arm.tcp_pose()[:, 3])[:3]
+    sx, sy, sz = station.config.container.inner
+    return bool(0.0 <= x <= sx and 0.0 <= y <= sy and z < sz)
+
+
 def retract(station: Station, height: float | None = None) -> None:
     """Straight up, first slowly off the object, then to the travel height. Where the straight
     line runs out of joint range (near the base the elbow folds to its limit), the rest of the

@@ -8,7 +8,9 @@ import pytest
 from core.geometry import transform_points
 from core.sequencing import SEQUENCES
 from robot.episode import PhysicsEpisode
+from robot.loop import StationFault
 from robot.sim.drivers import SimArm
+from robot.skills import hand_in_container
 from server.headless import run_order, run_physics_episode
 
 
@@ -178,12 +180,22 @@ def test_a_part_let_go_stays_in_the_cell_when_the_retract_fails_and_a_resumed_or
     with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
         episode.begin(["support", "duck_1"])
         assert episode.perceive(0) is None and episode.plan(0, 0, lambda e: None).feasible
-        for phase in ("pick", "descend"):
-            assert episode.execute(0, phase) is None
+        assert episode.execute(0, "pick") is None
+        assert not hand_in_container(episode.station)  # over the staging area: a joint move home is safe
+        assert episode.execute(0, "descend") is None
         monkeypatch.setattr(robot.episode, "retract", retract_out_of_reach)
-        assert episode.execute(0, "release") == "unreachable pose"
+        # nor does the arm, unable to go up, swing home through the packed parts: it stops, as
+        # the real station does, and the fault carries the part's record (it was homed by a
+        # joint move from the container's floor)
+        with pytest.raises(
+            StationFault, match="the arm cannot go up out of the container: sim arm: the line up"
+        ) as fault:
+            episode.execute(0, "release")
+        assert hand_in_container(episode.station)
         assert "0:support" in episode.world.objects  # left where it was let go
-        record = episode.verify(0, "unreachable pose")
+        record = fault.value.record
+        assert record is not None and record["failure"] == "unreachable pose"
+        assert record["detail"].startswith("released in the container, then: the arm cannot go up")
         rest = episode.world.object_pose_ws("0:support")
     assert record["released"] and not record["placed"]
     assert np.allclose(record["T_ws_obj"], rest, atol=1e-6)
