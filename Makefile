@@ -27,7 +27,7 @@ lint: install
 	$(VENV)/bin/mypy
 
 test: install lint
-	@[ -x /usr/lib/chromium/chromium-headless-shell ] || $(MAKE) browser
+	@[ -x /usr/lib/chromium/chromium-headless-shell ] || ls -d $${PLAYWRIGHT_BROWSERS_PATH:-$$HOME/.cache/ms-playwright}/chromium_headless_shell-* >/dev/null 2>&1 || $(MAKE) browser
 	$(VENV)/bin/python -m pytest -q
 
 clean:

@@ -365,7 +365,7 @@ def cmd_check_hardware(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="densepack", description="Gripper-aware dense packing of irregular objects")
-    p.add_argument("--config", help="YAML config (default: config/default.yaml)")
+    p.add_argument("--config", help="YAML config laid over config/default.yaml (it sets only what differs)")
     sub = p.add_subparsers(dest="command", required=True)
 
     pack = sub.add_parser("pack", help="run a packing episode (kinematic, or in physics with --mode sim)")

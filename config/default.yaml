@@ -1,6 +1,7 @@
 # densepack defaults. Every value is validated by the pydantic models in core/config.py;
 # SI units throughout (metres, radians, seconds). Values marked "paper" come from
 # Qin et al., "Gripper-Aware Automatic Dense Packing of Irregular Objects", Table opt_config.
+# Another config (densepack --config FILE) is laid over this file: it needs only what differs.
 
 container:
   inner: [0.1524, 0.3048, 0.1016]   # x, y, z inner size (6 x 12 x 4 in)
@@ -206,6 +207,7 @@ perception:                         # the camera pipeline (core/perception, robo
   icp_iterations: 40
   model_spacing: 0.002              # m, catalog surface samples for matching
   unrecognised_chamfer: 0.004       # m: a best match worse than this is "unrecognised object"
+  threads: 1                        # open3d's CPU threads (0: all); more than 1 makes ICP, and the plans, differ run to run
 
 hardware:                           # the real station (robot/real); addresses live in config/panda.yaml
   panda:

@@ -7,6 +7,7 @@ frozen `DensepackConfig` and raises `ConfigError` naming the offending key.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -662,11 +663,13 @@ class ConfigError(ValueError):
     """A configuration file that cannot be used; the message names the key."""
 
 
-def _format_errors(source: str, err: ValidationError) -> str:
+def _format_errors(source: str | Callable[[tuple[Any, ...]], str], err: ValidationError) -> str:
+    """One line per error; `source` names the file, or says which file a key's value came from."""
     lines = []
     for e in err.errors():
         key = ".".join(str(p) for p in e["loc"]) or "<root>"
-        lines.append(f"{source}: config key '{key}': {e['msg']} (got {e.get('input')!r})")
+        where = source(tuple(e["loc"])) if callable(source) else source
+        lines.append(f"{where}: config key '{key}': {e['msg']} (got {e.get('input')!r})")
     return "\n".join(lines)
 
 
@@ -677,15 +680,54 @@ def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> DensepackC
         raise ConfigError(_format_errors(source, err)) from None
 
 
-def load_config(path: str | Path | None = None) -> DensepackConfig:
-    """Read and validate a YAML config; `None` reads `config/default.yaml`."""
-    path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
+def _read_mapping(path: Path) -> dict[str, Any]:
     try:
         data = read_yaml(path, "config")
     except ValueError as err:
         raise ConfigError(str(err)) from None
     if data is None:  # an empty file: the defaults
-        data = {}
+        return {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
-    return config_from_dict(data, str(path))
+    return data
+
+
+def _layered(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`over` on top of `base`, mapping by mapping (a list or a value replaces the base's whole)."""
+    merged = dict(base)
+    for key, value in over.items():
+        below = merged.get(key)
+        merged[key] = _layered(below, value) if isinstance(below, dict) and isinstance(value, dict) else value
+    return merged
+
+
+def _sets(data: Any, loc: tuple[Any, ...]) -> bool:
+    """Whether the YAML data names the key at `loc` (a validation error's location)."""
+    for part in loc:
+        listed = isinstance(data, list) and isinstance(part, int) and 0 <= part < len(data)
+        if not (listed or (isinstance(data, dict) and part in data)):
+            return False
+        data = data[part]
+    return True
+
+
+def load_config(path: str | Path | None = None) -> DensepackConfig:
+    """Read and validate a YAML config; `None` reads `config/default.yaml`. Another file is laid
+    over `config/default.yaml`: what it does not set comes from there (a user's edits of the
+    defaults reach `config/panda.yaml` and their own files); an error names the file the key's
+    value came from."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
+    data = _read_mapping(path)
+    if path.resolve() == DEFAULT_CONFIG_PATH or not DEFAULT_CONFIG_PATH.is_file():
+        return config_from_dict(data, str(path))
+    base = _read_mapping(DEFAULT_CONFIG_PATH)
+
+    def source(loc: tuple[Any, ...]) -> str:
+        if _sets(data, loc) or not _sets(base, loc):
+            return str(path)
+        return f"{DEFAULT_CONFIG_PATH} (under {path})"
+
+    try:
+        return DensepackConfig.model_validate(_layered(base, data))
+    except ValidationError as err:
+        raise ConfigError(_format_errors(source, err)) from None

@@ -42,8 +42,11 @@ if newer_than_311 "$PYTHON"; then
     "$PYTHON" -c 'import os, sys, sysconfig; sys.exit(not os.path.exists(sysconfig.get_paths()["include"] + "/Python.h"))' \
         || missing+=("python3-dev")
 fi
-# Debian's own python3 leaves venv's ensurepip to a package of its own
-"$PYTHON" -c "import ensurepip" 2>/dev/null || missing+=("python3-venv")
+# Debian's own python3 leaves venv's ensurepip to a package of its own, one per version
+# (python3-venv is the default python3's: on Ubuntu 24.04 that is 3.12's, not python3.11's)
+venv_package=python3-venv
+case "${PYTHON##*/}" in python3.[0-9]*) venv_package="${PYTHON##*/}-venv" ;; esac
+"$PYTHON" -c "import ensurepip" 2>/dev/null || missing+=("$venv_package")
 [ ${#missing[@]} -eq 0 ] || apt_install "${missing[@]}"
 # the console's browser test drives Debian's headless Chromium (make test sets WITH_BROWSER=1):
 # the headless shell, not the full browser, whose own UI renderer spins a core with no display.

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from core.config import DEFAULT_CONFIG_PATH, ConfigError, config_from_dict, load_config
+from core.config import DEFAULT_CONFIG_PATH, ConfigError, DensepackConfig, config_from_dict, load_config
 
 
 def test_default_config_has_the_paper_values():
@@ -107,10 +107,42 @@ def test_inf_nan_a_repeated_key_and_a_non_mapping_are_refused_by_name(tmp_path):
         load_config(tmp_path)
 
 
-def test_default_yaml_documents_exactly_the_schema_defaults():
-    from core.config import DensepackConfig
+def test_another_config_is_laid_over_default_yaml_and_an_error_names_the_file_it_came_from(tmp_path, monkeypatch):
+    # config/panda.yaml says "everything not set here comes from config/default.yaml", but only
+    # the given file was read: an edit of default.yaml never reached panda.yaml or a user's file
+    import core.config
 
+    defaults = tmp_path / "default.yaml"
+    defaults.write_text(DEFAULT_CONFIG_PATH.read_text().replace("population: 128", "population: 96"))
+    monkeypatch.setattr(core.config, "DEFAULT_CONFIG_PATH", defaults)
+    mine = tmp_path / "mine.yaml"
+    mine.write_text("cma:\n  max_generations: 50\nheightmap:\n  cell: 0.004\n")
+    config = load_config(mine)
+    assert (config.cma.population, config.cma.max_generations, config.heightmap.cell) == (96, 50, 0.004)
+    assert config.cma.restarts == DensepackConfig().cma.restarts  # the rest of the block stays
+    assert load_config(defaults).cma.max_generations == DensepackConfig().cma.max_generations
+    mine.write_text("cma:\n  population: -3\n")
+    with pytest.raises(ConfigError, match=r"mine\.yaml: config key 'cma\.population'"):
+        load_config(mine)
+    defaults.write_text("cma:\n  patience: -1\n")
+    with pytest.raises(ConfigError, match=r"default\.yaml \(under .*mine\.yaml\): config key 'cma\.patience'"):
+        load_config(mine)
+
+
+def test_default_yaml_documents_exactly_the_schema_defaults():
     assert load_config() == DensepackConfig()
+    import yaml
+
+    def keys(tree: dict, prefix: str = "") -> set[str]:
+        out = set()
+        for k, v in tree.items():
+            out.add(prefix + k)
+            if isinstance(v, dict):
+                out |= keys(v, f"{prefix}{k}.")
+        return out
+
+    # every setting is there to read and edit (perception.threads was not)
+    assert keys(DensepackConfig().model_dump()) - keys(yaml.safe_load(DEFAULT_CONFIG_PATH.read_text())) == set()
 
 
 def test_cuda_is_refused_by_its_key_where_torch_cannot_reach_a_gpu():
