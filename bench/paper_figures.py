@@ -21,7 +21,13 @@ from core.metrics import inside_container
 
 def config_bars(stats: dict[str, ConfigStats], path: str | Path) -> Path:
     """Mean utilisation and objects packed per configuration with one-sigma error bars, ours beside
-    the paper's (paper Fig. config_bars)."""
+    the paper's (paper Fig. config_bars), as a PNG."""
+    return _save(config_bars_figure(stats), path)
+
+
+def config_bars_figure(stats: dict[str, ConfigStats]) -> Any:
+    """The figure of `config_bars`: two panels (utilisation, objects packed), in each a bar
+    container of ours, then one of the paper's, a bar per configuration in CONFIGURATIONS order."""
     names = [c.name for c in CONFIGURATIONS if c.name in stats]
     x = np.arange(len(names))
     fig, axes = plt.subplots(1, 2, figsize=(max(8.0, 1.5 * len(names) + 2), 4.2))
@@ -52,7 +58,7 @@ def config_bars(stats: dict[str, ConfigStats], path: str | Path) -> Path:
         ax.grid(axis="y", lw=0.3)
     fig.suptitle("mean over trials, error bars one standard deviation; dotted: objects in the order", fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def packings_grid(

@@ -13,17 +13,26 @@ def test_pack_unknown_id_lists_the_known_ones(capsys):
     assert "teapot" in err and "support, vase_1, vase_2, duck_1" in err
 
 
-def test_pack_writes_json_and_png(tmp_path, capsys):
+def test_pack_writes_json_and_png(tmp_path, capsys, printed, config):
     out_json, out_png = tmp_path / "run.json", tmp_path / "run.png"
     rc = main(["pack", "--order", "support,l_1", "--planner", "hm-low", "--json", str(out_json), "--png", str(out_png)])
     assert rc == 0
     doc = json.loads(out_json.read_text())
     s = doc["summary"]
-    assert {"utilization", "fill_density", "objects_packed", "objects_total", "planner_seconds"} <= set(s)
-    assert s["objects_total"] == 2 and len(s["planner_seconds"]) == 2
+    assert [(p["object_id"], p["feasible"], p["failure"]) for p in doc["placements"]] == [
+        ("support", True, None),
+        ("l_1", True, None),
+    ]
+    assert s["objects_total"] == 2 and s["objects_packed"] == 2 and len(s["planner_seconds"]) == 2
+    assert s["utilization"] == pytest.approx(1.0)  # of the order's own volume: both are in
+    volume = printed["support"].volume + printed["l_1"].volume
+    W, D, _ = config.container.inner  # the planform up to the height limit objects must stay under
+    assert s["fill_density"] == pytest.approx(volume / (W * D * config.container.height_limit), rel=1e-6)
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = capsys.readouterr().out
-    assert "utilization" in text and str(out_png) in text
+    # the printed table says what the JSON does
+    assert f"utilization {100 * s['utilization']:.1f} %   fill density {100 * s['fill_density']:.1f} %" in text
+    assert "objects packed 2/2" in text and str(out_png) in text
 
 
 @pytest.mark.parametrize(
@@ -43,7 +52,7 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_episode(tmp_path
     assert "packing" not in captured.out  # nothing ran
 
 
-def test_a_station_fault_still_writes_the_record_and_the_picture(tmp_path, capsys, monkeypatch):
+def test_a_station_fault_still_writes_the_record_and_the_picture(tmp_path, capsys, monkeypatch, sim_config):
     # it returned before writing either: the placements made before the fault were lost
     from robot.episode import PhysicsEpisode
     from robot.loop import StationFault
@@ -57,7 +66,10 @@ def test_a_station_fault_still_writes_the_record_and_the_picture(tmp_path, capsy
 
     monkeypatch.setattr(PhysicsEpisode, "perceive", blind_after_the_first)
     out_json, out_png = tmp_path / "run.json", tmp_path / "picture"
-    argv = ["pack", "--order", "l_1,duck_1", "--mode", "sim", "--perception", "oracle", "--json", str(out_json)]
+    cached = tmp_path / "cached.yaml"  # the session's simulator cache, not the user's ~/.cache
+    cached.write_text(f"sim:\n  cache_dir: {json.dumps(sim_config.sim.cache_dir)}\n")
+    argv = ["--config", str(cached), "pack", "--order", "l_1,duck_1", "--mode", "sim", "--perception", "oracle"]
+    argv += ["--json", str(out_json)]
     assert main([*argv, "--png", str(out_png)]) == 1
     doc = json.loads(out_json.read_text())
     assert doc["summary"]["station_fault"] == "camera d415 returned no frame within 2.0 s"

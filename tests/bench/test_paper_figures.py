@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import matplotlib.image as mpimg
 import numpy as np
+import pytest
+from matplotlib.container import BarContainer
 
-from bench.paper_figures import config_bars, packings_grid
+from bench.paper_figures import config_bars, config_bars_figure, packings_grid
+from bench.paper_plan import PAPER
 from bench.paper_report import all_stats
 
 
@@ -57,7 +60,22 @@ def test_grid_has_a_column_per_configuration_and_a_row_per_seed(tmp_path, config
 
 
 def test_bars_have_a_pair_per_configuration(tmp_path):
-    records = [_trial(n, s, {}) for n in ("Optimized", "A1 prism", "HM_Low") for s in (0, 1, 2)]
-    path = config_bars(all_stats(records), tmp_path / "bars.png")
-    img = mpimg.imread(path)
+    # (the picture's shape alone, asserted before, is fixed by its figsize: no bars passed too)
+    names = ("Optimized", "A1 prism", "HM_Low")
+    records = [_trial(n, s, {}) for n in names for s in (0, 1, 2)]
+    records += [{**_trial("HM_Low", 3, {}), "summary": {**_trial("HM_Low", 3, {})["summary"], "objects_packed": 6}}]
+    fig = config_bars_figure(all_stats(records))
+
+    def bars(ax) -> list[list[float]]:
+        return [[bar.get_height() for bar in c] for c in ax.containers if isinstance(c, BarContainer)]
+
+    utilisation, packed = fig.axes
+    for ax in fig.axes:
+        assert [t.get_text() for t in ax.get_xticklabels()] == list(names)
+        assert [len(b) for b in bars(ax)] == [len(names), len(names)]  # ours, the paper's
+    ours, paper = bars(utilisation)
+    assert ours == pytest.approx([50.0, 50.0, 55.0])  # means of 40/50/60 %, and 70 % added to HM_Low's
+    assert paper == pytest.approx([PAPER[n]["utilization"].mean for n in names])
+    assert bars(packed)[0] == pytest.approx([2.0, 2.0, 3.0])
+    img = mpimg.imread(config_bars(all_stats(records), tmp_path / "bars.png"))
     assert img.ndim == 3 and img.shape[1] > img.shape[0] > 300

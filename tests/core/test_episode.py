@@ -197,3 +197,21 @@ def test_the_configs_seed_is_the_episodes_default(printed, config):
     by_config = run_episode(printed, order, five).placements[0].T_ws_obj
     assert by_config == run_episode(printed, order, config, seed=5).placements[0].T_ws_obj
     assert by_config != run_episode(printed, order, config).placements[0].T_ws_obj
+
+
+def test_a2_leaves_every_object_where_it_was_planned_and_a1_plans_the_prism_body(printed, config):
+    # no test ran either ablation: the paper's table rows A1 and A2 could lose their switch unseen
+    order = ["support", "l_1"]
+    pushed = run_episode(printed, order, config, planner="hm-low")
+    assert any(p.pushes for p in pushed.placements)  # under A0 this order's objects are pushed
+    unpushed = run_episode(printed, order, config, planner="hm-low", ablation="A2")
+    for p in unpushed.placements:
+        assert p.failure is None and p.pushes == []
+        assert np.allclose(np.asarray(p.T_ws_obj)[:3, 3], p.planned_xyz, atol=1e-9)
+    bodies = BodyCache(config)
+    state = build_container_state(np.zeros((0, 3)), config)
+    obj = printed["l_1"]
+    _, objective = plan_one(obj, state, config, bodies, planner="hm-low", ablation="A1", seed=0)
+    assert objective.body is bodies.get(obj, prism=True) and objective.body is not bodies.get(obj)
+    _, objective = plan_one(obj, state, config, bodies, planner="hm-low", ablation="A0", seed=0)
+    assert objective.body is bodies.get(obj)

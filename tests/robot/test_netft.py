@@ -156,7 +156,10 @@ def test_a_slow_arm_read_does_not_hold_the_stream_back():
         while sensor.read().force[2] < 5.0 and time.monotonic() < deadline:
             pass
         seen = time.monotonic()
-        assert seen - box.sent_at[400] < 0.05
+        # how far behind the stream the step showed, in the box's samples (a loaded machine sends
+        # fewer per second too): 700 before, a handful now
+        behind = max(i for i, t in list(box.sent_at.items()) if t <= seen) - 400
+        assert 0 <= behind < 50
     finally:
         sensor.disconnect()
         box.close()
@@ -175,26 +178,23 @@ def test_zeroed_hanging_the_offset_no_longer_turns_with_the_hand():
     tilted = Rotation.from_euler("x", 30, degrees=True).as_matrix() @ turned
     try:
         sensor.connect()
-        reading = {}
-        for name, R in (("down", tool_down), ("turned", turned)):
+
+        def turn_to(R: np.ndarray) -> np.ndarray:
+            """Turn the hand, and the force of a sample the box sent after the turn (a few on:
+            one may be in flight), instead of a sleep that assumed one had arrived."""
             pose["R"] = R
-            time.sleep(0.05)
-            reading[name] = sensor.read().force
+            return sensor.samples(3)[-1].force
+
+        reading = {name: turn_to(R) for name, R in (("down", tool_down), ("turned", turned))}
         assert np.linalg.norm(reading["turned"] - reading["down"]) > 8.0  # as it was: the offset turned
-        pose["R"] = tool_down
-        time.sleep(0.05)
+        turn_to(tool_down)
         sensor.zero_hanging(mass)
         for R in (tool_down, turned, tilted):
-            pose["R"] = R
-            time.sleep(0.05)
-            assert np.allclose(sensor.read().force, weight, atol=0.01)  # its weight, in base, and nothing else
-        pose["R"] = tool_down
-        time.sleep(0.05)
+            assert np.allclose(turn_to(R), weight, atol=0.01)  # its weight, in base, and nothing else
+        turn_to(tool_down)
         sensor.zero_hanging(None)  # no mass known: exact for turns about the vertical
-        assert np.allclose(sensor.read().force, 0.0, atol=0.01)
-        pose["R"] = turned
-        time.sleep(0.05)
-        assert np.allclose(sensor.read().force, 0.0, atol=0.01)
+        assert np.allclose(sensor.samples(1)[0].force, 0.0, atol=0.01)
+        assert np.allclose(turn_to(turned), 0.0, atol=0.01)
     finally:
         sensor.disconnect()
         box.close()

@@ -9,7 +9,7 @@ import time
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from server.app import create_app
@@ -164,6 +164,22 @@ def _events_until_a_placement(tmp_path, config, loop_factory, items) -> list[str
             while not frames or json.loads(frames[-1])["type"] != "placement":
                 frames.append(str(ws.recv(timeout=10)))
     return frames
+
+
+def test_the_event_stream_is_refused_without_the_token(tmp_path, config):
+    # every websocket test passed the token or turned it off: the check could go unseen, and the
+    # stream shows every order's events to whoever connects
+    server = config.server.model_copy(
+        update={"port": 0, "viewer_port": None, "token": "s3cret", "db_url": f"sqlite:///{tmp_path / 'guard.db'}"}
+    )
+    with Serving(config.model_copy(update={"server": server}), loop_factory=lambda o, f: ScriptedLoop()) as serving:
+        base = serving.url.replace("http://", "ws://") + "/api/events"
+        for url in (base, base + "?token=S3CRET", base + "?token="):
+            with pytest.raises(InvalidStatus) as refused, connect(url, open_timeout=10):
+                pass
+            assert refused.value.response.status_code == 403  # closed before the handshake's accept
+        with connect(base + "?token=s3cret", open_timeout=10) as ws:  # the right one is let in
+            assert ws.protocol.state.name == "OPEN"
 
 
 def test_the_websocket_streams_state_changes_and_placements(tmp_path, config):
