@@ -4,17 +4,25 @@ acknowledged order and every finished placement survive a killed server."""
 
 from __future__ import annotations
 
+import fcntl
+import os
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, ClassVar, cast
 
-from sqlalchemy import JSON, ForeignKey, String, create_engine, event, select, update
+from sqlalchemy import JSON, ForeignKey, String, create_engine, event, inspect, select, update
 from sqlalchemy.engine import CursorResult, Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 #: order statuses; queued and running orders come back after a restart
 QUEUED, RUNNING = "queued", "running"
 FINISHED = ("done", "failed", "aborted", "cancelled")
+#: the station states that end an order, each the status it ends with
+ENDING_STATES = ("done", "failed", "aborted")
+
+
+class StoreError(RuntimeError):
+    """The database cannot be used as it is (written by another version, another console's)."""
 
 
 def _now() -> datetime:
@@ -67,8 +75,9 @@ class EventRow(Base):
 
 
 def make_engine(url: str) -> Engine:
-    if url.startswith("sqlite:///") and not url.startswith("sqlite:///:memory:"):
-        Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    db = sqlite_file(url)
+    if db is not None:
+        db.parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(url)
     if engine.dialect.name == "sqlite":
 
@@ -79,7 +88,60 @@ def make_engine(url: str) -> Engine:
             conn.execute("PRAGMA foreign_keys=ON")
 
     Base.metadata.create_all(engine)
+    # create_all adds missing tables, never missing columns: a file an older densepack wrote
+    # opened fine, then failed mid-order on the first query of a new column
+    missing = [
+        f"{table.name}.{column.name}"
+        for table in Base.metadata.sorted_tables
+        for column in table.columns
+        if column.name not in {c["name"] for c in inspect(engine).get_columns(table.name)}
+    ]
+    if missing:
+        engine.dispose()
+        raise StoreError(
+            f"it was written by another densepack version: it lacks {', '.join(missing)}; move it aside "
+            "(its orders stay readable with sqlite3) or point server.db_url at a new file"
+        )
     return engine
+
+
+def sqlite_file(url: str) -> Path | None:
+    """The file of a SQLite URL; None for another database or an in-memory one."""
+    if not url.startswith("sqlite:///") or url.startswith("sqlite:///:memory:"):
+        return None
+    return Path(url.removeprefix("sqlite:///").split("?", 1)[0])
+
+
+class ConsoleLock:
+    """One console per database file. A second `densepack serve` on the same file took the first
+    one's running order back into its queue and ran it too: on a real station, two processes
+    driving one arm. The lock is the kernel's (flock), so a killed console leaves none behind;
+    another database (a server's) is not locked."""
+
+    def __init__(self, url: str) -> None:
+        db = sqlite_file(url)
+        self.path = db.with_name(db.name + ".lock") if db is not None else None
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        if self.path is None or self._fd is not None:
+            return
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "pid unknown"
+            os.close(fd)
+            raise StoreError(f"another densepack console ({holder}) is using it") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()}\n".encode(), 0)
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
 
 
 class Store:
@@ -137,9 +199,14 @@ class Store:
 
     def requeue_interrupted(self) -> list[int]:
         """After a restart: orders that were running go back to the queue (they resume by
-        re-perceiving, their finished placements kept)."""
+        re-perceiving, their finished placements kept). One whose station had already ended it
+        (a file from before record_event set the status) ends as its station did."""
+        ended = {i: state for i in self._running_ids() if (state := self.last_state(i)) in ENDING_STATES}
         with self.session() as s, s.begin():
             running = list(s.scalars(select(Order).where(Order.status == RUNNING)))
+            for order in [o for o in running if o.id in ended]:
+                order.status = ended[order.id]
+            running = [o for o in running if o.id not in ended]
             for order in running:
                 order.status, order.detail = QUEUED, "interrupted; resumes by re-perceiving"
                 s.add(
@@ -148,6 +215,10 @@ class Store:
                     )
                 )
             return [o.id for o in running]
+
+    def _running_ids(self) -> list[int]:
+        with self.session() as s:
+            return list(s.scalars(select(Order.id).where(Order.status == RUNNING)))
 
     def last_state(self, order_id: int) -> str | None:
         """The state the order's station last went to, as its timeline recorded it (None: never started)."""
@@ -158,9 +229,13 @@ class Store:
 
     # --- what the station produces ---------------------------------------------------------------
     def record_event(self, order_id: int | None, event: dict[str, Any]) -> None:
-        """Write an event, and the plan or placement it carries, in one transaction."""
+        """Write an event, and the plan or placement it carries, in one transaction. The state
+        that ends an order sets its status in the same one: written apart, a console that died
+        between the two resumed an aborted order after its restart and ran it to the end."""
         with self.session() as s, s.begin():
             s.add(EventRow(order_id=order_id, type=str(event.get("type")), payload=event))
+            if order_id is not None and event.get("type") == "state" and event.get("to") in ENDING_STATES:
+                s.execute(update(Order).where(Order.id == order_id, Order.status == RUNNING).values(status=event["to"]))
             if order_id is not None and event.get("type") == "plan":
                 s.add(PlanRow(order_id=order_id, k=event["k"], feasible=event["feasible"], plan=event["plan"]))
             if order_id is not None and event.get("type") == "placement":

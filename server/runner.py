@@ -92,7 +92,14 @@ class Runner:
 
     def _emit(self, order_id: int, loop: OrderLoop, event: dict[str, Any]) -> None:
         if event["type"] == "placement":  # the results table shows utilisation after each one
-            event["placement"]["utilization"] = loop.summary()["utilization"]
+            try:
+                event["placement"]["utilization"] = loop.summary()["utilization"]
+            except Exception:
+                # the station process died after the verify: the record is stored all the same,
+                # and the next call to the loop faults the station. Raised here, the record was
+                # lost and a resume placed the object a second time
+                log.exception("order %s: no utilisation after placement %s", order_id, event["k"])
+                event["placement"]["utilization"] = None
         if event["type"] not in STREAMED_ONLY:
             self.store.record_event(order_id, event)  # durable before anything else happens
         for listener in list(self.listeners):
@@ -103,15 +110,16 @@ class Runner:
 
     def _work(self) -> None:
         while not self._stop.is_set():
-            order = self.store.next_queued()
-            if order is None:
-                self._wake.wait(0.5)
-                self._wake.clear()
-                continue
-            try:
+            order: Order | None = None
+            try:  # the queue must outlive any one order, and a database busy for a moment
+                order = self.store.next_queued()
+                if order is None:
+                    self._wake.wait(0.5)
+                    self._wake.clear()
+                    continue
                 self._run(order)
-            except Exception:  # the queue must outlive any one order (a store error, a bug)
-                log.exception("order %s could not be run", order.id)
+            except Exception:
+                log.exception("order %s could not be run", order.id if order is not None else "(next)")
                 self._stop.wait(0.5)
 
     def _run(self, order: Order) -> None:

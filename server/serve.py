@@ -25,7 +25,7 @@ from core.config import DensepackConfig
 from robot.episode import PhysicsEpisode
 from robot.real.station import RealStation
 from server.app import create_app
-from server.db import Order, Store
+from server.db import ConsoleLock, Order, Store, StoreError
 from server.loop_process import LoopProcess
 from server.runner import LoopFactory, OrderLoop, Runner
 from server.viewer import StationView
@@ -48,14 +48,18 @@ def database_url(config: DensepackConfig) -> str:
     return database_source(config)[0]
 
 
-def open_store(config: DensepackConfig) -> Store:
-    """The order store at `database_url`; ServeError naming where the URL came from when it
-    cannot be opened (no such URL form, a folder that cannot be made, a driver not installed)."""
+def open_store(config: DensepackConfig) -> tuple[Store, ConsoleLock]:
+    """The order store at `database_url`, held for this console (ConsoleLock); ServeError naming
+    where the URL came from when it cannot be opened (no such URL form, a folder that cannot be
+    made, a driver not installed, a file another version wrote or another console holds)."""
     url, source = database_source(config)
+    lock = ConsoleLock(url)
     try:
-        return Store(url)
-    except (SQLAlchemyError, OSError, ImportError) as err:
+        store = Store(url)
+        lock.acquire()
+    except (SQLAlchemyError, OSError, ImportError, StoreError) as err:
         raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
+    return store, lock
 
 
 def api_token(config: DensepackConfig) -> str | None:
@@ -85,6 +89,7 @@ class Console:
     app: FastAPI
     runner: Runner
     view: StationView | None
+    lock: ConsoleLock
 
     def start(self) -> None:
         self.runner.start()
@@ -93,6 +98,7 @@ class Console:
         self.runner.stop()
         if self.view is not None:
             self.view.close()
+        self.lock.release()
 
 
 def build(
@@ -102,14 +108,18 @@ def build(
     `server.viewer_port` unless that is null."""
     path = catalog_path or config.server.catalog or DEFAULT_CATALOG
     catalog = load_catalog(path, config)
-    store = open_store(config)
-    runner = Runner(store, loop_factory or station_factory(path, config), seed=config.cma.seed)
-    view = None
-    if config.server.viewer_port is not None:
-        view = StationView(catalog, host=config.server.host, port=config.server.viewer_port)
-        runner.listeners.append(view.listener(runner.scene))
-    app = create_app(runner, catalog, token=api_token(config), viewer_port=view.port if view else None)
-    return Console(app, runner, view)
+    store, lock = open_store(config)
+    try:
+        runner = Runner(store, loop_factory or station_factory(path, config), seed=config.cma.seed)
+        view = None
+        if config.server.viewer_port is not None:
+            view = StationView(catalog, host=config.server.host, port=config.server.viewer_port)
+            runner.listeners.append(view.listener(runner.scene))
+        app = create_app(runner, catalog, token=api_token(config), viewer_port=view.port if view else None)
+    except BaseException:
+        lock.release()
+        raise
+    return Console(app, runner, view, lock)
 
 
 class ServeError(RuntimeError):

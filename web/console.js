@@ -266,7 +266,7 @@ async function refreshResults() {
     tr.className = p.failure ? "failed" : "placed";
     const cells = [i + 1, p.object_id, outcome(p), mm(p.planned_xyz), mm(p.final_xyz),
       p.planner_seconds === undefined ? "–" : p.planner_seconds.toFixed(2),
-      p.utilization === undefined ? "–" : `${(100 * p.utilization).toFixed(1)} %`];
+      p.utilization == null ? "–" : `${(100 * p.utilization).toFixed(1)} %`];
     cells.forEach((text, j) => {
       const td = document.createElement("td");
       td.textContent = text;

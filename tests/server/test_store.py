@@ -1,0 +1,162 @@
+"""The order store and the runner over it: what a crash, a busy database, a second console and a
+file an older densepack wrote leave behind (a real SQLite file, a scripted station loop)."""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+
+import pytest
+
+from robot.loop import StationFault
+from server.db import Store
+from server.runner import Runner
+from server.serve import ServeError, build
+from tests.server.scripted import ScriptedLoop
+
+
+def _stored_status(store: Store, order_id: int, wanted: set[str], timeout: float = 10.0) -> str:
+    deadline = time.monotonic() + timeout
+    while (status := store.order(order_id).status) not in wanted:
+        assert time.monotonic() < deadline, f"order {order_id} stayed {status}"
+        time.sleep(0.01)
+    return status
+
+
+def test_the_state_that_ends_an_order_sets_its_status_in_the_same_write(tmp_path):
+    # written apart, a console that died between the aborted state and the status resumed the
+    # aborted order after its restart and ran it to the end
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    aborted = store.add_order(["l_1", "duck_1"], "given", "auto")
+    interrupted = store.add_order(["support"], "given", "auto")
+    for order in (aborted, interrupted):
+        assert store.claim(order.id)
+    store.record_event(aborted.id, {"type": "state", "from": "executing", "to": "aborted"})
+    store.record_event(interrupted.id, {"type": "state", "from": "planning", "to": "executing"})
+    assert (store.order(aborted.id).status, store.order(interrupted.id).status) == ("aborted", "running")
+    assert Store(url).requeue_interrupted() == [interrupted.id]  # the restart
+    assert (store.order(aborted.id).status, store.order(interrupted.id).status) == ("aborted", "queued")
+
+
+def test_a_file_that_left_an_ended_order_running_ends_it_on_the_restart(tmp_path):
+    # as the code before wrote it: the station's last state 'done', the order still 'running'
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    order = store.add_order(["l_1"], "given", "auto")
+    assert store.claim(order.id)
+    store.record_event(order.id, {"type": "placement", "k": 0, "placement": {"k": 0, "failure": None}})
+    store.record_event(order.id, {"type": "state", "from": "verifying", "to": "done"})
+    store.set_status(order.id, "running")
+    loops: list[ScriptedLoop] = []
+    runner = Runner(Store(url), lambda o, finished: loops.append(ScriptedLoop()) or loops[-1])
+    runner.start()
+    try:
+        assert store.order(order.id).status == "done"
+        time.sleep(0.7)  # a worker's poll of the queue: nothing there to run
+    finally:
+        runner.stop()
+    assert loops == [] and [p["k"] for p in store.placements(order.id)] == [0]
+
+
+def test_a_placement_is_stored_when_the_station_dies_before_its_utilisation(tmp_path):
+    # the utilisation came first from the loop (a pipe to the station process): its failure
+    # lost the verified record, and a resume placed the object again
+    class DiesAfterTheFirstVerify(ScriptedLoop):
+        life = "alive"  # then "dead" (summary and the next perceive fault), then "revived" (the resume)
+
+        def summary(self):
+            if self.life == "alive" and any(c[0] == "verify" for c in self.calls):
+                self.life = "dead"
+            if self.life == "dead":
+                raise StationFault("the station process died (exit code -9)")
+            return super().summary()
+
+        def perceive(self, k):
+            if self.life == "dead":
+                self.life = "revived"
+                raise StationFault("the station process died (exit code -9)")
+            return super().perceive(k)
+
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    order = store.add_order(["l_1", "duck_1"], "given", "auto")
+    loop = DiesAfterTheFirstVerify()
+    runner = Runner(Store(url), lambda o, finished: loop)
+    runner.start()
+    try:
+        deadline = time.monotonic() + 10
+        while runner.station is None or runner.station.state != "faulted":
+            assert time.monotonic() < deadline, "the station never faulted"
+            time.sleep(0.01)
+        assert [(p["k"], p["utilization"]) for p in store.placements(order.id)] == [(0, None)]
+        runner.station.act("resume")
+        assert _stored_status(store, order.id, {"done", "failed"}) == "done"
+    finally:
+        runner.stop()
+    assert [c[1] for c in loop.calls if c[0] == "verify"] == [0, 1]  # object 0 once
+    assert [p["k"] for p in store.placements(order.id)] == [0, 1]
+
+
+def test_the_queue_outlives_a_database_busy_for_a_moment(tmp_path):
+    # next_queued sat outside the worker's try: one 'database is locked' ended the worker, and
+    # orders were accepted and never run
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    busy = Store(url)
+    real = busy.next_queued
+    calls = {"n": 0}
+
+    def locked_once():
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise sqlite3.OperationalError("database is locked")
+        return real()
+
+    busy.next_queued = locked_once  # type: ignore[method-assign]
+    runner = Runner(busy, lambda o, finished: ScriptedLoop())
+    runner.start()
+    try:
+        order = store.add_order(["l_1"], "given", "auto")
+        runner.notify()
+        assert _stored_status(store, order.id, {"done", "failed"}) == "done"
+    finally:
+        runner.stop()
+    assert calls["n"] >= 2
+
+
+def _console_config(config, url: str):
+    server = config.server.model_copy(update={"port": 0, "viewer_port": None, "db_url": url})
+    return config.model_copy(update={"server": server})
+
+
+def test_a_second_console_on_the_same_database_is_refused_until_the_first_stops(tmp_path, config):
+    # it took the first console's running order back into its queue and ran it too: on a real
+    # station, two processes driving one arm
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    first = build(_console_config(config, url), loop_factory=lambda o, f: ScriptedLoop())
+    try:
+        with pytest.raises(ServeError, match=r"densepack\.db.*another densepack console \(pid \d+\) is using it"):
+            build(_console_config(config, url), loop_factory=lambda o, f: ScriptedLoop())
+        other = build(
+            _console_config(config, f"sqlite:///{tmp_path / 'other.db'}"), loop_factory=lambda o, f: ScriptedLoop()
+        )
+        other.stop()
+    finally:
+        first.stop()
+    again = build(_console_config(config, url), loop_factory=lambda o, f: ScriptedLoop())
+    again.stop()
+
+
+def test_a_database_an_older_version_wrote_is_refused_by_its_missing_columns(tmp_path, config):
+    # create_all adds tables, not columns: the file opened, and failed at the first query
+    db = tmp_path / "old.db"
+    with sqlite3.connect(db) as conn:
+        conn.execute(
+            "CREATE TABLE orders (id INTEGER PRIMARY KEY, items JSON, sequencing VARCHAR(20), mode VARCHAR(20), "
+            "status VARCHAR(20), detail VARCHAR, created_at DATETIME, updated_at DATETIME)"
+        )
+    with pytest.raises(
+        ServeError, match=r"old\.db.*another densepack version: it lacks orders\.summary; move it aside"
+    ):
+        build(_console_config(config, f"sqlite:///{db}"), loop_factory=lambda o, f: ScriptedLoop())
