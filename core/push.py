@@ -75,8 +75,8 @@ def slide_distance(
     """How far the object at pose T can slide along -axis before touching a wall or C_k."""
     p = config.push
     tol = config.objective.feasible_tolerance
-    hull = transform_points(T, body.obj_hull)
-    to_wall = float(hull[:, axis].min())
+    # the whole cloud, not its hull subset: that ended a banana 1.2 mm through the origin wall
+    to_wall = float(transform_points(T, body.obj_tree.points)[:, axis].min())
     steps = np.arange(0.0, min(p.max_distance, max(to_wall, 0.0)) + p.step, p.step)
     if len(state.centers) == 0:
         return max(min(to_wall, p.max_distance), 0.0)

@@ -103,6 +103,9 @@ def build_sphere_tree(points: np.ndarray, leaf_size: int = 10) -> SphereTree:
         raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
     if leaf_size < 2:
         raise ValueError(f"leaf_size must be >= 2, got {leaf_size}")
+    bad = int((~np.isfinite(points).all(axis=1)).sum())
+    if bad:  # else an eigen-solver's "did not converge" deep in the split
+        raise ValueError(f"{bad} of the {len(points)} points are not finite (nan or inf)")
     pts = points.copy()
     # Node arrays grow a level at a time; children of node i are children[i] (-1: leaf).
     starts, ends = [np.array([0])], [np.array([len(pts)])]

@@ -99,3 +99,27 @@ def test_push_keeps_an_object_on_its_support(printed, config):
     off = without_stability_rule(config)
     T3, _ = consolidate(body, T, state, off)
     assert T[0, 3] - T3[0, 3] > 0.03
+
+
+def test_a_push_to_the_origin_walls_ends_with_the_whole_cloud_inside(ycb, config):
+    # the wall distance came from the hull's 256-point subset: at some poses it misses the lowest
+    # point by over a millimetre, and a banana pushed into the corner ended 1.2 mm through the wall
+    from scipy.spatial.transform import Rotation
+
+    banana = ycb["banana"]
+    body = build_body(banana, config, with_gripper=False)
+    empty = build_container_state(np.zeros((0, 3)), config)
+    missed = 0
+    for R in Rotation.random(1000, random_state=3).as_matrix():
+        T = np.eye(4)
+        T[:3, :3] = R
+        cloud = transform_points(T, banana.cloud)
+        gap = (body.obj_hull @ R.T)[:, 0].min() - cloud[:, 0].min()
+        if gap < 0.001:
+            continue  # the hull subset holds the lowest point (within the tolerance)
+        missed += 1
+        T[:3, 3] = [0.02 - cloud[:, 0].min(), 0.05 - cloud[:, 1].min(), -cloud[:, 2].min()]
+        T_pushed, pushes = consolidate(body, T, empty, config)
+        ended = transform_points(T_pushed, banana.cloud)
+        assert ended[:, :2].min() >= -1e-9, (pushes, ended[:, :2].min(axis=0))  # the walls x = 0 and y = 0
+    assert missed >= 3  # the poses the subset misses were tried

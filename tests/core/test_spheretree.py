@@ -57,6 +57,10 @@ class TestBuildSphereTree:
             build_sphere_tree(np.zeros((0, 3)))
         with pytest.raises(ValueError, match="leaf_size"):
             build_sphere_tree(np.zeros((5, 3)), leaf_size=1)
+        cloud = np.random.default_rng(0).random((50, 3))
+        cloud[[3, 17], 1] = [np.nan, np.inf]  # was LinAlgError "Eigenvalues did not converge"
+        with pytest.raises(ValueError, match=r"2 of the 50 points are not finite \(nan or inf\)"):
+            build_sphere_tree(cloud)
 
 
 def test_ritter_sphere_is_tight_for_a_segment():
