@@ -260,7 +260,7 @@ def create_app(
     @api.get("/station", response_model=StationOut)
     def read_station() -> StationOut:
         """The station's state; `starting` while a claimed order's station is being built."""
-        station, order_id = runner.station, runner.order_id
+        station, order_id = runner.current()
         if order_id is None:
             return StationOut(
                 state="idle", mode=None, order_id=None, k=None, phase=None, held=False, fault=None, last_plan=None
@@ -281,7 +281,7 @@ def create_app(
         return StationOut(
             state=snap.state.value,
             mode=snap.mode.value,
-            order_id=runner.order_id,
+            order_id=order_id,
             k=snap.k,
             phase=snap.phase,
             held=snap.held,
@@ -291,7 +291,7 @@ def create_app(
 
     @api.post("/station/{action}", response_model=ActionOut, responses=refused)
     def station_action(action: Action) -> ActionOut:
-        station, order_id = runner.station, runner.order_id
+        station, order_id = runner.current()
         if order_id is None:
             raise HTTPException(status.HTTP_409_CONFLICT, f"cannot {action.value} while idle: no order is running")
         if station is None:

@@ -60,6 +60,12 @@ class Runner:
         if self._thread is not None:
             self._thread.join(timeout=30)
 
+    def current(self) -> tuple[Station | None, int | None]:
+        """The running order's station (None while it is built) and id (None: idle), read together:
+        read one by one, a new order's id could come with the finished order's station."""
+        with self._lock:
+            return self.station, self.order_id
+
     def notify(self) -> None:
         """A new order is queued."""
         self._wake.set()
