@@ -228,14 +228,16 @@ class Store:
             return str(row.payload["to"]) if row is not None else None
 
     # --- what the station produces ---------------------------------------------------------------
-    def record_event(self, order_id: int | None, event: dict[str, Any]) -> None:
+    def record_event(self, order_id: int | None, event: dict[str, Any], *, summary: dict | None = None) -> None:
         """Write an event, and the plan or placement it carries, in one transaction. The state
-        that ends an order sets its status in the same one: written apart, a console that died
-        between the two resumed an aborted order after its restart and ran it to the end."""
+        that ends an order sets its status (and `summary`) in the same one: written apart, a
+        console that died between the two resumed an aborted order after its restart and ran it
+        to the end."""
         with self.session() as s, s.begin():
             s.add(EventRow(order_id=order_id, type=str(event.get("type")), payload=event))
             if order_id is not None and event.get("type") == "state" and event.get("to") in ENDING_STATES:
-                s.execute(update(Order).where(Order.id == order_id, Order.status == RUNNING).values(status=event["to"]))
+                ended = {"status": event["to"], **({"summary": summary} if summary is not None else {})}
+                s.execute(update(Order).where(Order.id == order_id, Order.status == RUNNING).values(**ended))
             if order_id is not None and event.get("type") == "plan":
                 s.add(PlanRow(order_id=order_id, k=event["k"], feasible=event["feasible"], plan=event["plan"]))
             if order_id is not None and event.get("type") == "placement":

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from robot.loop import SceneView
-from server.db import Order, Store
+from server.db import ENDING_STATES, Order, Store
 from server.station import ActionRefused, Mode, PlacementLoop, State, Station
 
 
@@ -106,8 +106,14 @@ class Runner:
                 # lost and a resume placed the object a second time
                 log.exception("order %s: no utilisation after placement %s", order_id, event["k"])
                 event["placement"]["utilization"] = None
+        summary = None
+        if event["type"] == "state" and event["to"] in ENDING_STATES:  # the order is done: with its summary
+            try:
+                summary = loop.summary()
+            except Exception:
+                log.exception("order %s: no summary at its end", order_id)
         if event["type"] not in STREAMED_ONLY:
-            self.store.record_event(order_id, event)  # durable before anything else happens
+            self.store.record_event(order_id, event, summary=summary)  # durable before anything else happens
         for listener in list(self.listeners):
             try:
                 listener({"order_id": order_id, **event})
