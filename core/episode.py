@@ -177,13 +177,10 @@ def plan_one(
 
     With `objective.stability_fallback`, a search that finds no pose passing the stability rule
     is run once more without it (the paper's objective); the plan then says `stability_relaxed`.
-    Not when no candidate it scored was clear of collision and the bounds: the search without the
-    rule looks at the same collisions (a YCB pear with no room left searched twice, 10 s).
     """
     plan, objective = _plan_once(obj, state, config, bodies, planner, ablation, seed, progress, accept)
     o = config.objective
-    rule_off = o.weights.stability == 0 and not o.stability_required
-    if plan.feasible or not o.stability_fallback or rule_off or not plan.clear_seen:
+    if plan.feasible or not o.stability_fallback or (o.weights.stability == 0 and not o.stability_required):
         return plan, objective
     relaxed = without_stability_rule(config)
     again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress, accept)

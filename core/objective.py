@@ -55,10 +55,9 @@ class Evaluation:
     tilt: torch.Tensor  # radians, gripper approach axis from world -z
     unsupported: torch.Tensor | None = None  # metres the centroid lies outside its support region
 
-    def feasible(self, tolerance: float, cone: float | None, *, stability: bool = True) -> torch.Tensor:
-        """(B,) bool; `stability` False leaves the stability rule out (what its fallback may place)."""
+    def feasible(self, tolerance: float, cone: float | None) -> torch.Tensor:
         ok = (self.max_penetration <= tolerance) & (self.max_overflow <= tolerance)
-        if stability and self.unsupported is not None:
+        if self.unsupported is not None:
             ok = ok & (self.unsupported <= tolerance)
         return ok & (self.tilt <= cone + 1e-6) if cone is not None else ok
 
@@ -360,11 +359,10 @@ class Objective:
         """Weighted per-term scores of one candidate x: (5,)."""
         return self.weighted_terms(self.evaluate(torch.as_tensor(np.asarray(x, dtype=np.float32)[None])))
 
-    def is_feasible(self, ev: Evaluation, *, stability: bool = True) -> torch.Tensor:
-        """(B,) bool: within the penetration/overflow tolerance and, unless A3, inside the cone;
-        and, unless `stability` is False, resting stably where the rule is required."""
+    def is_feasible(self, ev: Evaluation) -> torch.Tensor:
+        """(B,) bool: within the penetration/overflow tolerance and, unless A3, inside the cone."""
         cone = self.cone if self.use_orientation else None
-        return ev.feasible(self.config.objective.feasible_tolerance, cone, stability=stability)
+        return ev.feasible(self.config.objective.feasible_tolerance, cone)
 
     def weighted_terms(self, ev: Evaluation, index: int = 0) -> dict[str, float]:
         """The per-term breakdown of candidate `index` of an evaluation, weights applied."""

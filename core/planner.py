@@ -55,9 +55,6 @@ class PlanResult:
     evaluations: int
     history: list[float] = field(default_factory=list)  # best score after each generation
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
-    #: some candidate scored passed every test but the stability rule: only then can planning
-    #: without the rule (objective.stability_fallback) find a pose this search did not
-    clear_seen: bool = True
     #: feasible poses the station's `Accept` turned down before this one (0: the search's best)
     rejected: int = 0
     reachable: bool = True  # False: no feasible candidate offered was accepted
@@ -125,7 +122,6 @@ class _Round:
     #: (score, x) of each restart's best feasible sample in every generation: the fallbacks
     #: offered when the chosen pose is not accepted
     pool: list[tuple[float, np.ndarray]] = field(default_factory=list)
-    clear_seen: bool = False  # a candidate passed every test but the stability rule
 
 
 #: two scan starts are distinct when they lie this far apart in normalised x or y (about 19 and
@@ -227,8 +223,6 @@ def _run_round(
             ev = objective.evaluate(X)
             f = ev.total.cpu().numpy().astype(np.float64)
             ok = objective.is_feasible(ev).cpu().numpy()
-            if not out.clear_seen:
-                out.clear_seen = bool(ok.any()) or bool(objective.is_feasible(ev, stability=False).any())
         Xn = X.numpy()
         if ok.any():
             # near a tight fit the penalised optimum can sit just past a tolerance; the best
@@ -311,7 +305,6 @@ def plan_cma(
         x = min(feasible, key=lambda r: r.feasible_f).feasible_x
         assert x is not None
     result = finish(objective, object_id, "cma", x, time.perf_counter() - t0, generations, evaluations, history)
-    result.clear_seen = any(r.clear_seen for r in rounds)
     with torch.inference_mode():
         result.candidates = objective.pose_matrices(torch.as_tensor(np.stack(best.restart_x), dtype=torch.float32))
     if accept is not None:

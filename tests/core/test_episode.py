@@ -93,11 +93,7 @@ def test_stability_fallback_plans_without_the_rule_only_when_nothing_passes_it(p
     assert plan.feasible and not plan.stability_relaxed
 
 
-def test_an_object_that_fits_nowhere_is_searched_once_and_one_that_only_tips_is_charged_for_both(
-    printed, config, monkeypatch
-):
-    # nothing clear of collision anywhere: the search without the stability rule looks at the same
-    # collisions, and ran all the same (a YCB pear with no room left: 579 generations, 10 s)
+def test_an_object_that_fits_nowhere_is_charged_for_both_searches(printed, config, monkeypatch):
     import core.episode
 
     searches: list[float] = []  # each search's seconds as it returns (the kept plan is then charged)
@@ -115,23 +111,15 @@ def test_an_object_that_fits_nowhere_is_searched_once_and_one_that_only_tips_is_
     full = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, H - 0.005)])  # filled to 5 mm below the rim
     state = build_container_state(full, config)
     plan, _ = plan_one(obj, state, config, BodyCache(config), seed=0)
-    assert not plan.feasible and not plan.stability_relaxed and not plan.clear_seen
-    assert len(searches) == 1
-    # on an empty floor with a margin no pose meets, every pose is clear but tips: the search
-    # without the rule places it, and the plan is charged for both searches
-    searches.clear()
-    empty = build_container_state(np.zeros((0, 3)), config)
-    strict = config.model_copy(update={"objective": config.objective.model_copy(update={"stability_margin": 0.5})})
-    plan, _ = plan_one(obj, empty, strict, BodyCache(strict), seed=0)
-    assert plan.feasible and plan.stability_relaxed
+    assert not plan.feasible and not plan.stability_relaxed
     assert len(searches) == 2 and plan.seconds == pytest.approx(sum(searches))
-    first_only = strict.model_copy(
-        update={"objective": strict.objective.model_copy(update={"stability_fallback": False})}
+    first_only = config.model_copy(
+        update={"objective": config.objective.model_copy(update={"stability_fallback": False})}
     )
-    first, _ = plan_one(obj, empty, first_only, BodyCache(first_only), seed=0)
+    first, _ = plan_one(obj, state, first_only, BodyCache(first_only), seed=0)
     relaxed = without_stability_rule(first_only)
-    second, _ = plan_one(obj, empty, relaxed, BodyCache(relaxed), seed=0)
-    assert not first.feasible and first.clear_seen and second.feasible
+    second, _ = plan_one(obj, state, relaxed, BodyCache(relaxed), seed=0)
+    assert not first.feasible and not second.feasible
     assert plan.evaluations == first.evaluations + second.evaluations
     assert plan.generations == first.generations + second.generations
 
