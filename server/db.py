@@ -201,7 +201,9 @@ class Store:
         """After a restart: orders that were running go back to the queue (they resume by
         re-perceiving, their finished placements kept). One whose station had already ended it
         (a file from before record_event set the status) ends as its station did."""
-        ended = {i: state for i in self._running_ids() if (state := self.last_state(i)) in ENDING_STATES}
+        last = {i: e for i in self._running_ids() if (e := self._last_state_event(i)) is not None}
+        ended = {i: str(e["to"]) for i, e in last.items() if e["to"] in ENDING_STATES}
+        faults = {i: e.get("fault") or "no message" for i, e in last.items() if e["to"] == "faulted"}
         with self.session() as s, s.begin():
             running = list(s.scalars(select(Order).where(Order.status == RUNNING)))
             for order in [o for o in running if o.id in ended]:
@@ -209,6 +211,8 @@ class Store:
             running = [o for o in running if o.id not in ended]
             for order in running:
                 order.status, order.detail = QUEUED, "interrupted; resumes by re-perceiving"
+                if order.id in faults:  # it comes back held: the operator must know what to check
+                    order.detail = f"interrupted while faulted ({faults[order.id]}); held until resumed"
                 s.add(
                     EventRow(
                         order_id=order.id, type="interrupted", payload={"type": "interrupted", "detail": order.detail}
@@ -222,10 +226,14 @@ class Store:
 
     def last_state(self, order_id: int) -> str | None:
         """The state the order's station last went to, as its timeline recorded it (None: never started)."""
+        event = self._last_state_event(order_id)
+        return str(event["to"]) if event is not None else None
+
+    def _last_state_event(self, order_id: int) -> dict[str, Any] | None:
         with self.session() as s:
             rows = select(EventRow).where(EventRow.order_id == order_id, EventRow.type == "state")
             row = s.scalars(rows.order_by(EventRow.id.desc()).limit(1)).first()
-            return str(row.payload["to"]) if row is not None else None
+            return row.payload if row is not None else None
 
     # --- what the station produces ---------------------------------------------------------------
     def record_event(self, order_id: int | None, event: dict[str, Any], *, summary: dict | None = None) -> None:
@@ -249,6 +257,8 @@ class Store:
             return [r.record for r in rows]
 
     def events(self, order_id: int, limit: int = 1000) -> list[dict[str, Any]]:
+        """The order's newest `limit` events, oldest first (the oldest went when it had more: the
+        newest, where the order now stands, did before)."""
         with self.session() as s:
-            rows = s.scalars(select(EventRow).where(EventRow.order_id == order_id).order_by(EventRow.id).limit(limit))
-            return [r.payload for r in rows]
+            newest = select(EventRow).where(EventRow.order_id == order_id).order_by(EventRow.id.desc()).limit(limit)
+            return [r.payload for r in reversed(list(s.scalars(newest)))]

@@ -160,3 +160,25 @@ def test_a_database_an_older_version_wrote_is_refused_by_its_missing_columns(tmp
         ServeError, match=r"old\.db.*another densepack version: it lacks orders\.summary; move it aside"
     ):
         build(_console_config(config, f"sqlite:///{db}"), loop_factory=lambda o, f: ScriptedLoop())
+
+
+def test_an_order_faulted_at_the_restart_comes_back_held_saying_why(tmp_path):
+    # it came back paused, and the fault that had stopped it was gone from what the console showed
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    order = store.add_order(["l_1"], "given", "auto")
+    assert store.claim(order.id)
+    fault = "camera 'd415' returned no frame within 2.0 s; check the device, clear the cell"
+    store.record_event(order.id, {"type": "state", "from": "perceiving", "to": "faulted", "fault": fault})
+    assert store.requeue_interrupted() == [order.id]
+    assert store.order(order.id).detail == f"interrupted while faulted ({fault}); held until resumed"
+
+
+def test_the_timeline_keeps_the_newest_events_when_it_is_cut(tmp_path):
+    # it returned the oldest 1000 and dropped the newest: where the order stands now
+    store = Store(f"sqlite:///{tmp_path / 'densepack.db'}")
+    order = store.add_order(["l_1"], "given", "auto")
+    for i in range(6):
+        store.record_event(order.id, {"type": "phase", "k": i})
+    assert [e["k"] for e in store.events(order.id, limit=4)] == [2, 3, 4, 5]
+    assert [e["k"] for e in store.events(order.id)] == [0, 1, 2, 3, 4, 5]
