@@ -365,7 +365,14 @@ def retract(station: Station, height: float | None = None) -> None:
     ex = station.config.execution
     arm = station.arm
     here = arm.tcp_pose()
-    arm.move_linear(shifted(here, dz=ex.approach_offset), ex.approach_speed)
+    off = shifted(here, dz=ex.approach_offset)
+    try:
+        arm.move_linear(off, ex.approach_speed)
+    except UnreachablePoseError:
+        # the line runs out of joint range even this low (a Panda reaching far over the
+        # container, seen in a sim episode at 98 mm): a joint move to the pose 4 cm up, short
+        # enough to stay near the line; where that too fails, the caller faults the station
+        arm.move_to(off, ex.joint_speed)
     z = max(station.transport_z if height is None else height, here[2, 3] + ex.approach_offset)
     top = at_height(arm.tcp_pose(), z)
     try:

@@ -222,6 +222,28 @@ class TestDrivers:
         assert T[2, 3] == pytest.approx(station.station.transport_z, abs=2e-3)
         assert np.linalg.norm(T[:2, 3] - low[:2, 3]) < 2e-3  # straight above where it was
 
+    def test_retract_lifts_off_by_a_joint_move_where_even_the_first_line_up_leaves_the_joint_range(
+        self, station, monkeypatch
+    ):
+        """Seen in a sim episode (Optimized seed 2, l_2 let go at 98 mm): the slow line off the
+        object had no IK, the retract raised, and the episode stopped on "the arm cannot go up out
+        of the container". A short joint move to the same pose lifts it off instead."""
+        arm = station.arm
+        low = _travel_pose(0.46, 0.0, 45, z=0.10)
+        assert arm.move_to(low, 0.8).reached
+        line = arm.move_linear
+
+        def no_line_below(T: np.ndarray, speed: float, guard=None):
+            if T[2, 3] < 0.15:
+                raise UnreachablePoseError("no IK on the line off the object (injected)")
+            return line(T, speed, guard)
+
+        monkeypatch.setattr(arm, "move_linear", no_line_below)
+        retract(station.station)
+        T = station.world.tcp_pose()
+        assert T[2, 3] == pytest.approx(station.station.transport_z, abs=2e-3)
+        assert np.linalg.norm(T[:2, 3] - low[:2, 3]) < 2e-3  # straight above where it was
+
 
 def _travel_pose(x: float, y: float, yaw_deg: float, z: float = 0.259) -> np.ndarray:
     """A tcp pose, hand pointing down, at the given yaw (default height: travel height)."""
