@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 from robot.loop import PlanOutcome, SceneView, StationFault
 
@@ -92,3 +93,12 @@ class SlowLoop:
 
     def close(self):
         pass
+
+
+def stored_status(store, order_id: int, wanted: set[str], timeout: float = 10.0) -> str:
+    """The order's status in the store once it is one of `wanted` (a runner without an API)."""
+    deadline = time.monotonic() + timeout
+    while (status := store.order(order_id).status) not in wanted:
+        assert time.monotonic() < deadline, f"order {order_id} stayed {status}"
+        time.sleep(0.01)
+    return status

@@ -16,7 +16,7 @@ from server.app import create_app
 from server.db import Store
 from server.runner import Runner
 from server.serve import Serving
-from tests.server.scripted import ScriptedLoop
+from tests.server.scripted import ScriptedLoop, stored_status
 
 
 @pytest.fixture
@@ -45,15 +45,6 @@ def _wait_status(client, order_id, wanted, timeout=10.0):
             return order
         time.sleep(0.01)
     raise AssertionError(f"order {order_id} stayed {order['status']}")
-
-
-def _stored_status(store, order_id, wanted, timeout=10.0) -> str:
-    """The order's status in the store once it is one of `wanted` (a runner without an API)."""
-    deadline = time.monotonic() + timeout
-    while (status := store.order(order_id).status) not in wanted:
-        assert time.monotonic() < deadline, f"order {order_id} stayed {status}"
-        time.sleep(0.01)
-    return status
 
 
 def test_an_order_runs_to_done_with_its_placements_and_summary(served):
@@ -258,7 +249,7 @@ def test_after_a_restart_an_interrupted_order_resumes_at_its_first_unfinished_ob
     runner = Runner(Store(url), lambda o, finished: loops.append((finished, ScriptedLoop())) or loops[-1][1])
     runner.start()
     try:
-        _stored_status(store, order.id, {"done"})
+        stored_status(store, order.id, {"done"})
     finally:
         runner.stop()
     finished, loop = loops[0]
@@ -341,7 +332,7 @@ def test_a_resumed_order_that_failed_an_object_before_the_restart_ends_failed(tm
     runner = Runner(Store(url), lambda o, finished: ScriptedLoop())
     runner.start()
     try:
-        _stored_status(store, order.id, {"done", "failed"})
+        stored_status(store, order.id, {"done", "failed"})
     finally:
         runner.stop()
     assert store.order(order.id).status == "failed"
@@ -394,7 +385,7 @@ def test_a_shutdown_stops_the_arm_and_leaves_the_running_order_to_resume(tmp_pat
     runner = Runner(Store(url), lambda o, finished: loops.append(ScriptedLoop()) or loops[-1])
     runner.start()
     try:
-        _stored_status(store, order.id, {"done"})
+        stored_status(store, order.id, {"done"})
     finally:
         runner.stop()
     assert [c for c in loops[0].calls if c[0] == "perceive"] == [("perceive", 0), ("perceive", 1)]
@@ -419,7 +410,7 @@ def test_an_order_waiting_for_the_operator_when_the_console_went_down_comes_back
         time.sleep(0.1)
         assert loops[0].calls == [] and runner.station.snapshot().k == 1  # nothing moved
         runner.station.act("resume")
-        _stored_status(store, order.id, {"done"})
+        stored_status(store, order.id, {"done"})
     finally:
         runner.stop()
     assert [c for c in loops[0].calls if c[0] == "perceive"] == [("perceive", 1)]

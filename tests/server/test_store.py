@@ -12,15 +12,7 @@ from robot.loop import StationFault
 from server.db import Store
 from server.runner import Runner
 from server.serve import ServeError, build
-from tests.server.scripted import ScriptedLoop
-
-
-def _stored_status(store: Store, order_id: int, wanted: set[str], timeout: float = 10.0) -> str:
-    deadline = time.monotonic() + timeout
-    while (status := store.order(order_id).status) not in wanted:
-        assert time.monotonic() < deadline, f"order {order_id} stayed {status}"
-        time.sleep(0.01)
-    return status
+from tests.server.scripted import ScriptedLoop, stored_status
 
 
 def test_the_state_that_ends_an_order_sets_its_status_in_the_same_write(tmp_path):
@@ -91,7 +83,7 @@ def test_a_placement_is_stored_when_the_station_dies_before_its_utilisation(tmp_
             time.sleep(0.01)
         assert [(p["k"], p["utilization"]) for p in store.placements(order.id)] == [(0, None)]
         runner.station.act("resume")
-        assert _stored_status(store, order.id, {"done", "failed"}) == "done"
+        assert stored_status(store, order.id, {"done", "failed"}) == "done"
     finally:
         runner.stop()
     assert [c[1] for c in loop.calls if c[0] == "verify"] == [0, 1]  # object 0 once
@@ -119,7 +111,7 @@ def test_the_queue_outlives_a_database_busy_for_a_moment(tmp_path):
     try:
         order = store.add_order(["l_1"], "given", "auto")
         runner.notify()
-        assert _stored_status(store, order.id, {"done", "failed"}) == "done"
+        assert stored_status(store, order.id, {"done", "failed"}) == "done"
     finally:
         runner.stop()
     assert calls["n"] >= 2
