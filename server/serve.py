@@ -55,9 +55,13 @@ def open_store(config: DensepackConfig) -> tuple[Store, ConsoleLock]:
     url, source = database_source(config)
     lock = ConsoleLock(url)
     try:
-        store = Store(url)
-        lock.acquire()
+        store = Store(url)  # first: it makes the folder the lock file goes in
     except (SQLAlchemyError, OSError, ImportError, StoreError) as err:
+        raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
+    try:
+        lock.acquire()
+    except (OSError, StoreError) as err:
+        store.engine.dispose()
         raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
     return store, lock
 
