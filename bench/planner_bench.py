@@ -19,6 +19,7 @@ from core.catalog import Catalog
 from core.config import DensepackConfig
 from core.episode import BodyCache, run_episode
 from core.sequencing import SEQUENCES
+from robot.sim.cache import write_atomic
 
 CONFIGS: tuple[tuple[str, str, str], ...] = (
     # label, planner, ablation
@@ -122,8 +123,7 @@ def run_planner_bench(
             rows.append(row)
             log(format_row(row))
             if json_path:  # after every configuration: an interruption loses none of those done
-                Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-                Path(json_path).write_text(json.dumps(rows, indent=2))
+                write_atomic(Path(json_path), lambda tmp: tmp.write_text(json.dumps(rows, indent=2)))
     log(summary_lines(rows))
     return rows
 

@@ -20,6 +20,7 @@ from typing import Any
 from core.catalog import Catalog
 from core.config import DensepackConfig
 from core.sequencing import SEQUENCES
+from robot.sim.cache import write_atomic
 from server.headless import run_physics_episode
 
 HEADER = (
@@ -79,12 +80,9 @@ def run_sim_bench(
 
 def _write(json_path: str | Path, runs: list[dict[str, Any]], summary: dict[str, Any], *, complete: bool) -> None:
     """The runs so far and their summary; `complete` false while episodes are still to come."""
-    path = Path(json_path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     doc = {"complete": complete, "summary": summary, "runs": runs}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2))
-    tmp.replace(path)  # whole or not at all, should the process die while writing
+    # whole or not at all, should the process die while writing
+    write_atomic(Path(json_path), lambda tmp: tmp.write_text(json.dumps(doc, indent=2)))
 
 
 def _median(values: list[float]) -> float:
