@@ -673,7 +673,10 @@ def _format_errors(source: str | Callable[[tuple[Any, ...]], str], err: Validati
     return "\n".join(lines)
 
 
-def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> DensepackConfig:
+def config_from_dict(
+    data: dict[str, Any], source: str | Callable[[tuple[Any, ...]], str] = "<dict>"
+) -> DensepackConfig:
+    """Validate `data`; a ConfigError names each bad key and `source` (see _format_errors)."""
     try:
         return DensepackConfig.model_validate(data)
     except ValidationError as err:
@@ -727,7 +730,4 @@ def load_config(path: str | Path | None = None) -> DensepackConfig:
             return str(path)
         return f"{DEFAULT_CONFIG_PATH} (under {path})"
 
-    try:
-        return DensepackConfig.model_validate(_layered(base, data))
-    except ValidationError as err:
-        raise ConfigError(_format_errors(source, err)) from None
+    return config_from_dict(_layered(base, data), source)
