@@ -17,8 +17,9 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sess
 #: order statuses; queued and running orders come back after a restart
 QUEUED, RUNNING = "queued", "running"
 FINISHED = ("done", "failed", "aborted", "cancelled")
-#: the station states that end an order, each the status it ends with
-ENDING_STATES = ("done", "failed", "aborted")
+#: the station states that end an order, each the status it ends with (all but a cancel, which
+#: ends an order no station ran)
+ENDING_STATES = tuple(status for status in FINISHED if status != "cancelled")
 
 
 class StoreError(RuntimeError):
@@ -144,6 +145,12 @@ class ConsoleLock:
             self._fd = None
 
 
+def _last_state_event(s: Session, order_id: int) -> dict[str, Any] | None:
+    rows = select(EventRow).where(EventRow.order_id == order_id, EventRow.type == "state")
+    row = s.scalars(rows.order_by(EventRow.id.desc()).limit(1)).first()
+    return row.payload if row is not None else None
+
+
 class Store:
     """The station's records; every method is one committed transaction."""
 
@@ -201,39 +208,31 @@ class Store:
         """After a restart: orders that were running go back to the queue (they resume by
         re-perceiving, their finished placements kept). One whose station had already ended it
         (a file from before record_event set the status) ends as its station did."""
-        last = {i: e for i in self._running_ids() if (e := self._last_state_event(i)) is not None}
-        ended = {i: str(e["to"]) for i, e in last.items() if e["to"] in ENDING_STATES}
-        faults = {i: e.get("fault") or "no message" for i, e in last.items() if e["to"] == "faulted"}
+        requeued = []
         with self.session() as s, s.begin():
-            running = list(s.scalars(select(Order).where(Order.status == RUNNING)))
-            for order in [o for o in running if o.id in ended]:
-                order.status = ended[order.id]
-            running = [o for o in running if o.id not in ended]
-            for order in running:
+            for order in list(s.scalars(select(Order).where(Order.status == RUNNING))):
+                last = _last_state_event(s, order.id) or {}
+                if last.get("to") in ENDING_STATES:
+                    order.status = last["to"]
+                    continue
                 order.status, order.detail = QUEUED, "interrupted; resumes by re-perceiving"
-                if order.id in faults:  # it comes back held: the operator must know what to check
-                    order.detail = f"interrupted while faulted ({faults[order.id]}); held until resumed"
+                if last.get("to") == "faulted":  # it comes back held: the operator must know what to check
+                    order.detail = (
+                        f"interrupted while faulted ({last.get('fault') or 'no message'}); held until resumed"
+                    )
                 s.add(
                     EventRow(
                         order_id=order.id, type="interrupted", payload={"type": "interrupted", "detail": order.detail}
                     )
                 )
-            return [o.id for o in running]
-
-    def _running_ids(self) -> list[int]:
-        with self.session() as s:
-            return list(s.scalars(select(Order.id).where(Order.status == RUNNING)))
+                requeued.append(order.id)
+        return requeued
 
     def last_state(self, order_id: int) -> str | None:
         """The state the order's station last went to, as its timeline recorded it (None: never started)."""
-        event = self._last_state_event(order_id)
-        return str(event["to"]) if event is not None else None
-
-    def _last_state_event(self, order_id: int) -> dict[str, Any] | None:
         with self.session() as s:
-            rows = select(EventRow).where(EventRow.order_id == order_id, EventRow.type == "state")
-            row = s.scalars(rows.order_by(EventRow.id.desc()).limit(1)).first()
-            return row.payload if row is not None else None
+            event = _last_state_event(s, order_id)
+        return str(event["to"]) if event is not None else None
 
     # --- what the station produces ---------------------------------------------------------------
     def record_event(self, order_id: int | None, event: dict[str, Any], *, summary: dict | None = None) -> None:

@@ -13,8 +13,8 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from robot.loop import SceneView
-from server.db import ENDING_STATES, Order, Store
-from server.station import ActionRefused, Mode, PlacementLoop, State, Station
+from server.db import Order, Store
+from server.station import TERMINAL, ActionRefused, Mode, PlacementLoop, State, Station
 
 
 class OrderLoop(PlacementLoop, Protocol):
@@ -107,7 +107,7 @@ class Runner:
                 log.exception("order %s: no utilisation after placement %s", order_id, event["k"])
                 event["placement"]["utilization"] = None
         summary = None
-        if event["type"] == "state" and event["to"] in ENDING_STATES:  # the order is done: with its summary
+        if event["type"] == "state" and State(event["to"]) in TERMINAL:  # the order is done: with its summary
             try:
                 summary = loop.summary()
             except Exception:
