@@ -453,8 +453,9 @@ def _push_along(
     except UnreachablePoseError:
         # out of reach part way down or along: the object moved as far as the finger got
         end, reason = arm.tcp_pose(), "push line unreachable" if pushing else "way down unreachable"
-    moved = max(float(start[axis, 3] - end[axis, 3]) - ex.push_standoff, 0.0) if pushing else 0.0
+    moved = 0.0
     if pushing:
+        moved = max(float(start[axis, 3] - end[axis, 3]) - ex.push_standoff, 0.0)
         back = end.copy()
         back[axis, 3] += 0.003  # step off the object before lifting, so friction does not drag it up
         with contextlib.suppress(UnreachablePoseError):  # else straight up from where it stands

@@ -175,14 +175,15 @@ def test_why_an_order_failed_is_shown_in_the_queue_and_the_results(tmp_path, sim
 
 
 class NamedPlans(ScriptedLoop):
-    """Plans named as the station's are; `hold` keeps plan() waiting until the test lets it go."""
+    """Plans named as the station's are; `hold` keeps plan() waiting until the test lets it go
+    (every plan's, or only object `held_at`'s)."""
 
-    def __init__(self, hold: threading.Event | None = None) -> None:
+    def __init__(self, hold: threading.Event | None = None, held_at: int | None = None) -> None:
         super().__init__()
-        self.hold = hold
+        self.hold, self.held_at = hold, held_at
 
     def plan(self, k, seed, progress):
-        if self.hold is not None:
+        if self.hold is not None and self.held_at in (None, k):
             self.hold.wait(30)
         progress({"generation": 1, "best": 0.5, "sigma": 0.9})
         summary = {"object_id": "support", "planner": "cma", "feasible": True, "terms": {"volume": 0.1}, "score": 0.25}
@@ -219,21 +220,6 @@ def test_a_new_order_does_not_show_the_last_orders_plan(tmp_path, sim_config, pa
         page.wait_for_function("() => document.getElementById('plan-object').textContent !== ''", timeout=15000)
 
 
-class HeldAtSecond(ScriptedLoop):
-    """Plans object 1 at once and object 2 once `hold` is set; each plan named for its object."""
-
-    def __init__(self, hold: threading.Event) -> None:
-        super().__init__()
-        self.hold = hold
-
-    def plan(self, k, seed, progress):
-        if k == 1:
-            self.hold.wait(30)
-        progress({"generation": 1, "best": 0.5, "sigma": 0.9})
-        summary = {"object_id": f"object {k}", "planner": "cma", "feasible": True, "terms": {"volume": 0.1}}
-        return PlanOutcome(True, summary | {"score": 0.25, "history": [0.5, 0.25]}, None)
-
-
 @pytest.mark.timeout(120)
 def test_a_page_opened_mid_plan_charts_only_that_plan_and_a_refused_action_clears_once_the_station_moves_on(
     tmp_path, sim_config, page
@@ -241,7 +227,7 @@ def test_a_page_opened_mid_plan_charts_only_that_plan_and_a_refused_action_clear
     # opened while object 2 was planned, the chart took object 1's finished history as object 2's
     # and appended object 2's generations to it; a refused action's banner stayed up all order
     hold = threading.Event()
-    with _scripted(tmp_path, sim_config, lambda o, f: HeldAtSecond(hold)) as serving:
+    with _scripted(tmp_path, sim_config, lambda o, f: NamedPlans(hold, held_at=1)) as serving:
         try:
             _sign_in(page, serving.url)
             page.select_option("#mode", "auto")
