@@ -256,20 +256,20 @@ class TestCatalogErrors:
         with pytest.raises(CatalogError, match=r"unknown top-level key 'grasp': a catalog holds only 'objects:'"):
             load_catalog(path)
 
-    def test_an_id_an_order_could_not_name_is_refused(self, tmp_path):
+    @pytest.mark.parametrize(
+        ("object_id", "refused"),
+        [
+            ('"a, b"', r"object 'a, b'.*'id': String should match pattern"),
+            ('".."', r"object '\.\.'.*'\.\.' is no id: a URL path names an object"),
+        ],
+    )
+    def test_an_id_an_order_could_not_name_is_refused(self, tmp_path, object_id, refused):
         path = write_catalog(
             tmp_path,
-            [{"id": '"a, b"', "mesh": "meshes/c.stl", "mass": 1, "friction": 1}],
+            [{"id": object_id, "mesh": "meshes/c.stl", "mass": 1, "friction": 1}],
             {"c.stl": box(0.05, 0.05, 0.05)},
         )
-        with pytest.raises(CatalogError, match=r"object 'a, b'.*'id': String should match pattern"):
-            load_catalog(path)
-        path = write_catalog(
-            tmp_path,
-            [{"id": '".."', "mesh": "meshes/c.stl", "mass": 1, "friction": 1}],
-            {"c.stl": box(0.05, 0.05, 0.05)},
-        )
-        with pytest.raises(CatalogError, match=r"object '\.\.'.*'\.\.' is no id: a URL path names an object"):
+        with pytest.raises(CatalogError, match=refused):
             load_catalog(path)
 
     def test_a_path_that_is_no_catalog_file_is_named(self, tmp_path):
