@@ -18,7 +18,9 @@ from fastapi import (
     FastAPI,
     Header,
     HTTPException,
+    Query,
     Request,
+    Response,
     WebSocket,
     status,
 )
@@ -31,7 +33,7 @@ from starlette.routing import Match
 
 from core.catalog import Catalog
 from core.sequencing import SEQUENCES, largest_first
-from server.db import Order
+from server.db import Order, OrderStatus
 from server.runner import Runner
 from server.station import Action, ActionRefused
 
@@ -70,6 +72,8 @@ def order_model(catalog: Catalog) -> type[OrderIn]:
 
 #: order ids are SQLite integers: anything else is a 422, not a database error
 OrderId = Annotated[int, PathParam(ge=1, le=2**63 - 1, description="the order's id")]
+#: orders one GET /api/orders returns unless asked (`limit`), and the most it returns
+DEFAULT_PAGE, MAX_PAGE = 100, 1000
 
 
 class Problem(BaseModel):
@@ -210,8 +214,21 @@ def create_app(
     api.post("/orders", status_code=status.HTTP_201_CREATED, response_model=OrderOut)(create_order)
 
     @api.get("/orders", response_model=list[OrderOut])
-    def list_orders() -> list[OrderOut]:
-        return [_order_out(o) for o in store.orders()]
+    def list_orders(
+        request: Request,
+        response: Response,
+        statuses: Annotated[list[OrderStatus], Query(alias="status")] = [],  # noqa: B006
+        before: Annotated[int | None, Query(ge=1, le=2**63 - 1, description="only orders with a lower id")] = None,
+        limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = DEFAULT_PAGE,
+    ) -> list[OrderOut]:
+        """The newest `limit` orders (with one of the given statuses, below `before`), oldest
+        first; where older ones remain, a `Link: <...>; rel="next"` header reads the page before."""
+        rows = store.orders(statuses=statuses, before=before, limit=limit + 1)
+        if len(rows) > limit:  # the one extra row says an older page exists
+            rows = rows[1:]
+            older = request.url.include_query_params(before=rows[0].id, limit=limit)
+            response.headers["Link"] = f'<{older}>; rel="next"'
+        return [_order_out(o) for o in rows]
 
     @api.get("/orders/{order_id}", response_model=OrderOut, responses=missing)
     def read_order(order_id: OrderId) -> OrderOut:

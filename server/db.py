@@ -6,17 +6,20 @@ from __future__ import annotations
 
 import fcntl
 import os
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar, Literal, cast, get_args
 
 from sqlalchemy import JSON, ForeignKey, String, create_engine, event, inspect, select, update
 from sqlalchemy.engine import CursorResult, Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 #: order statuses; queued and running orders come back after a restart
-QUEUED, RUNNING = "queued", "running"
-FINISHED = ("done", "failed", "aborted", "cancelled")
+OrderStatus = Literal["queued", "running", "done", "failed", "aborted", "cancelled"]
+ORDER_STATUSES: tuple[str, ...] = get_args(OrderStatus)
+QUEUED, RUNNING = ORDER_STATUSES[:2]
+FINISHED = ORDER_STATUSES[2:]
 #: the station states that end an order, each the status it ends with (all but a cancel, which
 #: ends an order no station ran)
 ENDING_STATES = tuple(status for status in FINISHED if status != "cancelled")
@@ -172,9 +175,19 @@ class Store:
         with self.session() as s:
             return s.get(Order, order_id)
 
-    def orders(self) -> list[Order]:
+    def orders(
+        self, *, statuses: Sequence[str] = (), before: int | None = None, limit: int | None = None
+    ) -> list[Order]:
+        """Orders oldest first: the newest `limit` of those with one of `statuses` (any when
+        empty) and an id below `before`."""
+        query = select(Order)
+        if statuses:
+            query = query.where(Order.status.in_(statuses))
+        if before is not None:
+            query = query.where(Order.id < before)
         with self.session() as s:
-            return list(s.scalars(select(Order).order_by(Order.id)))
+            newest = list(s.scalars(query.order_by(Order.id.desc()).limit(limit)))
+        return newest[::-1]
 
     def set_status(self, order_id: int, status: str, *, detail: str = "", summary: dict | None = None) -> None:
         with self.session() as s, s.begin():

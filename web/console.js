@@ -105,7 +105,10 @@ async function submitOrder(event) {
 
 // --- queue --------------------------------------------------------------------------------------
 async function refreshOrders() {
-  ui.orders = await api("/orders");
+  // every order still to run, and the newest 50 of all: the list is paged (newest 100 by default)
+  const [open, recent] = await Promise.all([api("/orders?status=queued&status=running&limit=1000"), api("/orders?limit=50")]);
+  const byId = new Map([...open, ...recent].map((o) => [o.id, o]));
+  ui.orders = [...byId.values()].sort((a, b) => a.id - b.id);
   const rows = ui.orders.slice().reverse().map((o) => {
     const tr = document.createElement("tr");
     tr.dataset.order = o.id;

@@ -65,6 +65,39 @@ def test_an_order_runs_to_done_with_its_placements_and_summary(served):
     assert [p["utilization"] for p in run] == [0.25, 0.5, 0.75]  # each placement's, as it was then
 
 
+def test_the_order_list_pages_newest_first_by_link_and_filters_by_status(tmp_path, printed):
+    store = Store(f"sqlite:///{tmp_path / 'densepack.db'}")
+    ids = [store.add_order(["l_1"], "given", "auto").id for _ in range(7)]
+    for i in ids[1:5]:
+        store.set_status(i, "done")
+    store.set_status(ids[5], "failed", detail="station error")
+    # a runner not started: the queued ones stay queued
+    with TestClient(create_app(Runner(store, lambda order, finished: ScriptedLoop()), printed)) as client:
+
+        def page(url):
+            r = client.get(url)
+            assert r.status_code == 200, r.text
+            return [o["id"] for o in r.json()], r.links.get("next", {}).get("url")
+
+        assert page("/api/orders") == (ids, None)  # seven: one page
+        got, url = page("/api/orders?limit=3")
+        assert got == ids[4:] and url is not None
+        got, url = page(url)
+        assert got == ids[1:4] and "limit=3" in url
+        assert page(url) == (ids[:1], None)
+        assert page("/api/orders?status=queued") == ([ids[0], ids[6]], None)
+        got, url = page("/api/orders?status=done&status=failed&limit=2")
+        assert got == ids[4:6]
+        got, url = page(url)
+        assert got == ids[2:4] and "status=done" in url and "status=failed" in url
+        assert page(url) == (ids[1:2], None)
+        assert page(f"/api/orders?before={ids[2]}") == (ids[:2], None)
+        r = client.get("/api/orders?status=finished")
+        assert r.status_code == 422 and "'cancelled'" in r.json()["detail"][0]["msg"]  # the statuses named
+        for bad in ("limit=0", "limit=1001", "before=0", "before=x"):
+            assert client.get(f"/api/orders?{bad}").status_code == 422, bad
+
+
 def test_bad_requests_are_answered_with_what_is_wrong(served):
     client, *_ = served
     r = client.post("/api/orders", json={"items": ["support", "teapot"]})

@@ -14,6 +14,7 @@ from playwright.sync_api import Page, sync_playwright
 from core.objective import TERMS
 from core.sequencing import SEQUENCES
 from robot.loop import PlanOutcome
+from server.db import Store
 from server.serve import Serving
 from tests.server.scripted import ScriptedLoop
 
@@ -249,3 +250,30 @@ def test_a_page_opened_mid_plan_charts_only_that_plan_and_a_refused_action_clear
         page.wait_for_function("() => document.getElementById('error').hidden", timeout=10000)  # it moved on
         # the chart ends as object 2's finished history
         page.wait_for_function("() => ui.progress.map((p) => p.best).join() === '0.5,0.25'", timeout=10000)
+
+
+@pytest.mark.timeout(120)
+def test_the_queue_keeps_a_running_order_that_sixty_newer_finished_ones_push_off_the_newest_page(
+    tmp_path, sim_config, page
+):
+    hold = threading.Event()
+    with _scripted(tmp_path, sim_config, lambda o, f: NamedPlans(hold)) as serving:
+        try:
+            _sign_in(page, serving.url)
+            page.select_option("#mode", "auto")
+            page.fill("#items", "support")
+            page.click("#submit")
+            page.locator("#queue tbody tr.order-running").wait_for(timeout=15000)
+            # another client's orders, finished: the console's newest-50 page no longer holds order 1
+            other = Store(f"sqlite:///{tmp_path / 'console.db'}")  # the console's file (_scripted)
+            for _ in range(60):
+                other.set_status(other.add_order(["l_1"], "given", "auto").id, "done")
+            other.engine.dispose()
+            page.wait_for_function(
+                "() => document.querySelectorAll('#queue tbody tr').length === 51", timeout=15000
+            )  # the queue refreshes every 5 s
+            ids = [int(r.get_attribute("data-order")) for r in page.locator("#queue tbody tr").all()]
+            assert ids == [*range(61, 11, -1), 1]  # newest first, the running order last
+            assert page.locator('#queue tbody tr[data-order="1"]').get_attribute("class") == "order-running"
+        finally:
+            hold.set()
