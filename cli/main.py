@@ -50,6 +50,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _days(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of days") from None
+    if not 0 <= value < 1e6:  # also refuses nan and inf
+        raise argparse.ArgumentTypeError(f"{text} days is not between 0 and a million")
+    return value
+
+
 def _port(text: str) -> int:
     value = _int_at_least(0)(text)
     if value > 65535:
@@ -348,6 +358,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_db_prune(args: argparse.Namespace) -> int:
+    from server.serve import ServeError, prune_store
+
+    config = load_config(args.config)
+    try:
+        print(prune_store(config, args.older_than, whole_orders=args.orders, vacuum=args.vacuum))
+    except ServeError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def cmd_check_hardware(args: argparse.Namespace) -> int:
     from robot.real.check import check_hardware
 
@@ -406,6 +428,18 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--viewer-port", type=_port, help="3D view port (default 8080; 0: any free port)")
     srv.add_argument("--config", default=argparse.SUPPRESS, help="YAML config (also accepted before `serve`)")
     srv.set_defaults(func=cmd_serve)
+
+    db = sub.add_parser("db", help="the order database (server.db_url, DENSEPACK_DB_URL or var/densepack.db)")
+    db_sub = db.add_subparsers(dest="db_command", required=True)
+    prune = db_sub.add_parser(
+        "prune", help="drop the timelines and plans of old finished orders (their summaries and placements stay)"
+    )
+    prune.add_argument(
+        "--older-than", type=_days, required=True, metavar="DAYS", help="orders finished more than DAYS ago"
+    )
+    prune.add_argument("--orders", action="store_true", help="remove those orders and their placements as well")
+    prune.add_argument("--vacuum", action="store_true", help="then give the freed space back to the file system")
+    prune.set_defaults(func=cmd_db_prune)
 
     check = sub.add_parser(
         "check-hardware", help="try the real station's devices (--config config/panda.yaml) and report each"

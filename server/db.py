@@ -11,7 +11,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, ClassVar, Literal, cast, get_args
 
-from sqlalchemy import JSON, ForeignKey, String, create_engine, event, inspect, select, update
+from sqlalchemy import JSON, ForeignKey, String, create_engine, delete, event, func, inspect, select, update
 from sqlalchemy.engine import CursorResult, Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
@@ -246,6 +246,36 @@ class Store:
         with self.session() as s:
             event = _last_state_event(s, order_id)
         return str(event["to"]) if event is not None else None
+
+    # --- retention -----------------------------------------------------------------------------
+    def prune(self, finished_before: datetime, *, whole_orders: bool = False) -> dict[str, int]:
+        """Drop the timelines (events) and plan rows of the orders that finished before
+        `finished_before`; their order rows, summaries and placements stay, so what each order
+        packed stays readable. `whole_orders` removes those orders and their placements too.
+        Queued and running orders are never touched. Returns the rows removed per table, and
+        "pruned": how many orders it concerned."""
+        cutoff = finished_before.astimezone(UTC).replace(tzinfo=None)  # stored naive, in UTC
+        old = select(Order.id).where(Order.status.in_(FINISHED), Order.updated_at < cutoff)
+        tables: list[type[EventRow | PlanRow | PlacementRow]] = [EventRow, PlanRow]
+        if whole_orders:
+            tables.append(PlacementRow)
+        with self.session() as s, s.begin():
+            removed = {"pruned": s.scalar(select(func.count()).select_from(old.subquery())) or 0}
+            for table in tables:
+                gone = s.execute(delete(table).where(table.order_id.in_(old)))
+                removed[table.__tablename__] = cast(CursorResult[Any], gone).rowcount
+            if whole_orders:
+                gone = s.execute(delete(Order).where(Order.id.in_(old)))
+                removed[Order.__tablename__] = cast(CursorResult[Any], gone).rowcount
+        return removed
+
+    def vacuum(self) -> None:
+        """Give the pages freed by deletes back to the file system (SQLite keeps them otherwise)."""
+        if self.engine.dialect.name in ("sqlite", "postgresql"):
+            with self.engine.connect().execution_options(isolation_level="AUTOCOMMIT") as c:
+                c.exec_driver_sql("VACUUM")
+                if self.engine.dialect.name == "sqlite":  # in WAL mode the file shrinks at a checkpoint
+                    c.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
 
     # --- what the station produces ---------------------------------------------------------------
     def record_event(self, order_id: int | None, event: dict[str, Any], *, summary: dict | None = None) -> None:

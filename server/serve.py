@@ -11,6 +11,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
 from functools import partial
 from pathlib import Path
 from types import FrameType
@@ -25,7 +26,7 @@ from core.config import DensepackConfig
 from robot.episode import PhysicsEpisode
 from robot.real.station import RealStation
 from server.app import create_app
-from server.db import ConsoleLock, Order, Store, StoreError
+from server.db import ConsoleLock, Order, Store, StoreError, sqlite_file
 from server.loop_process import LoopProcess
 from server.runner import LoopFactory, OrderLoop, Runner
 from server.viewer import StationView
@@ -64,6 +65,44 @@ def open_store(config: DensepackConfig) -> tuple[Store, ConsoleLock]:
         store.engine.dispose()
         raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
     return store, lock
+
+
+def prune_store(config: DensepackConfig, older_than_days: float, *, whole_orders: bool, vacuum: bool) -> str:
+    """`densepack db prune`: drop the timelines and plans of orders finished more than
+    `older_than_days` ago (Store.prune) and say what went; ServeError when there is no such
+    database or it cannot be opened. A running console may keep its file open meanwhile: only
+    finished orders are touched."""
+    url, source = database_source(config)
+    db = sqlite_file(url)
+    if db is not None and not db.is_file():
+        raise ServeError(f"there is no database at {db} ({source})")
+    try:
+        store = Store(url)
+    except (SQLAlchemyError, OSError, ImportError, StoreError) as err:
+        raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
+    before = datetime.now(UTC) - timedelta(days=older_than_days)
+    try:
+        removed = store.prune(before, whole_orders=whole_orders)
+        if vacuum:
+            store.vacuum()
+    except SQLAlchemyError as err:
+        raise ServeError(f"the database {url!r} ({source}) refused the prune: {err}") from None
+    finally:
+        store.engine.dispose()
+    kept = "the orders and their placements went too" if whole_orders else "their orders, summaries and placements kept"
+
+    def count(n: int, noun: str) -> str:
+        return f"{n} {noun}{'' if n == 1 else 's'}"
+
+    line = (
+        f"{count(removed['pruned'], 'order')} finished before {before:%Y-%m-%d %H:%M} UTC: "
+        f"{count(removed['events'], 'event')} and {count(removed['plans'], 'plan')} removed ({kept})"
+    )
+    if db is not None:
+        size = db.stat().st_size
+        line += f"; {db} is {size / 1e6:.1f} MB" if size >= 1e5 else f"; {db} is {size / 1e3:.0f} kB"
+        line += "" if vacuum else " (--vacuum gives the freed pages back)"
+    return line
 
 
 def api_token(config: DensepackConfig) -> str | None:

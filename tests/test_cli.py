@@ -239,3 +239,31 @@ def test_serve_on_a_database_it_cannot_open_names_the_key(tmp_path, capsys, url,
     captured = capsys.readouterr()
     assert f"error: cannot open the database '{url}' (server.db_url): " in captured.err and message in captured.err
     assert "densepack console" not in captured.out
+
+
+def test_db_prune_says_what_it_removed_and_refuses_a_database_that_is_not_there(tmp_path, capsys):
+    from server.db import Store
+
+    db = tmp_path / "orders.db"
+    store = Store(f"sqlite:///{db}")
+    order = store.add_order(["l_1"], "given", "auto")
+    assert store.claim(order.id)
+    store.record_event(order.id, {"type": "plan", "k": 0, "feasible": True, "plan": {"score": 0.5}})
+    store.record_event(order.id, {"type": "state", "from": "verifying", "to": "done"}, summary={"n": 1})
+    store.engine.dispose()
+    config = tmp_path / "console.yaml"
+    config.write_text(f"server:\n  db_url: sqlite:///{db}\n")
+    assert main(["--config", str(config), "db", "prune", "--older-than", "1"]) == 0
+    assert capsys.readouterr().out.startswith("0 orders finished before ")  # it ended just now
+    assert main(["--config", str(config), "db", "prune", "--older-than", "0", "--vacuum"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("1 order finished before ") and "2 events and 1 plan removed" in out
+    assert f"{db} is " in out and "--vacuum" not in out
+    assert Store(f"sqlite:///{db}").order(order.id).summary == {"n": 1}
+    config.write_text(f"server:\n  db_url: sqlite:///{tmp_path / 'typo.db'}\n")
+    assert main(["--config", str(config), "db", "prune", "--older-than", "30"]) == 2
+    assert f"there is no database at {tmp_path / 'typo.db'} (server.db_url)" in capsys.readouterr().err
+    assert not (tmp_path / "typo.db").exists()  # none was made
+    with pytest.raises(SystemExit):
+        main(["db", "prune", "--older-than", "nan"])
+    assert "nan days is not between 0 and a million" in capsys.readouterr().err

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sqlite3
 import time
+from datetime import UTC, datetime, timedelta
 
 import pytest
 
@@ -174,3 +175,40 @@ def test_the_timeline_keeps_the_newest_events_when_it_is_cut(tmp_path):
         store.record_event(order.id, {"type": "phase", "k": i})
     assert [e["k"] for e in store.events(order.id, limit=4)] == [2, 3, 4, 5]
     assert [e["k"] for e in store.events(order.id)] == [0, 1, 2, 3, 4, 5]
+
+
+def _ran(store: Store, items: list[str], status: str, days_ago: float) -> int:
+    """An order run to `status` (a plan, a placement, its states), ended `days_ago` days ago."""
+    order = store.add_order(items, "given", "auto")
+    if status != "queued":
+        assert store.claim(order.id)
+        store.record_event(order.id, {"type": "plan", "k": 0, "feasible": True, "plan": {"score": 0.5}})
+        store.record_event(order.id, {"type": "placement", "k": 0, "placement": {"k": 0, "failure": None}})
+        if status != "running":
+            store.record_event(order.id, {"type": "state", "from": "verifying", "to": status}, summary={"n": 1})
+    with sqlite3.connect(store.engine.url.database) as db:  # the clock moved on
+        db.execute("UPDATE orders SET updated_at = datetime('now', ?) WHERE id = ?", (f"-{days_ago} days", order.id))
+    return order.id
+
+
+def test_a_prune_drops_old_finished_orders_timelines_and_keeps_what_they_packed(tmp_path):
+    store = Store(f"sqlite:///{tmp_path / 'densepack.db'}")
+    old_done, old_failed = _ran(store, ["l_1"], "done", 40), _ran(store, ["l_1"], "failed", 31)
+    recent, running, queued = (
+        _ran(store, ["l_1"], "done", 29),
+        _ran(store, ["l_1"], "running", 90),
+        _ran(store, ["l_1"], "queued", 90),
+    )
+    before = {i: (store.events(i), store.placements(i)) for i in (recent, running, queued)}
+    removed = store.prune(datetime.now(UTC) - timedelta(days=30))
+    assert removed == {"pruned": 2, "events": 6, "plans": 2}  # plan, placement, state of each old one
+    for i in (old_done, old_failed):
+        assert store.events(i) == [] and store.placements(i) == [{"k": 0, "failure": None}]
+        assert store.order(i).summary == {"n": 1}
+    assert store.order(old_failed).status == "failed"
+    assert {i: (store.events(i), store.placements(i)) for i in (recent, running, queued)} == before
+    with sqlite3.connect(store.engine.url.database) as db:
+        assert db.execute("SELECT order_id FROM plans ORDER BY order_id").fetchall() == [(recent,), (running,)]
+    removed = store.prune(datetime.now(UTC) - timedelta(days=30), whole_orders=True)
+    assert removed == {"pruned": 2, "events": 0, "plans": 0, "placements": 2, "orders": 2}
+    assert [o.id for o in store.orders()] == [recent, running, queued]
