@@ -91,22 +91,81 @@ def make_engine(url: str) -> Engine:
             conn.execute("PRAGMA synchronous=FULL")
             conn.execute("PRAGMA foreign_keys=ON")
 
-    Base.metadata.create_all(engine)
-    # create_all adds missing tables, never missing columns: a file an older densepack wrote
-    # opened fine, then failed mid-order on the first query of a new column
-    missing = [
-        f"{table.name}.{column.name}"
-        for table in Base.metadata.sorted_tables
-        for column in table.columns
-        if column.name not in {c["name"] for c in inspect(engine).get_columns(table.name)}
-    ]
-    if missing:
+    try:
+        migrate(engine)
+    except BaseException:
         engine.dispose()
-        raise StoreError(
-            f"it was written by another densepack version: it lacks {', '.join(missing)}; move it aside "
-            "(its orders stay readable with sqlite3) or point server.db_url at a new file"
-        )
+        raise
     return engine
+
+
+#: the schema's migrations (Alembic); revision BASELINE is what densepack made before it had any
+MIGRATIONS = Path(__file__).with_name("migrations")
+BASELINE = "0001"
+
+
+def migrate(engine: Engine) -> None:
+    """Bring the database to the newest schema revision, in one transaction. A file from before
+    migrations (the baseline's tables, no alembic_version) is taken as the baseline; one a newer
+    densepack wrote, or one lacking part of the baseline, is refused (StoreError)."""
+    from alembic import command
+    from alembic.runtime.migration import MigrationContext
+    from alembic.script import ScriptDirectory
+
+    with engine.begin() as connection:
+        config = _alembic_config(connection)
+        known = {r.revision for r in ScriptDirectory.from_config(config).walk_revisions()}
+        current = MigrationContext.configure(connection).get_current_revision()
+        if current is None and set(inspect(connection).get_table_names()) & set(Base.metadata.tables):
+            # create_all made it: it added missing tables, never missing columns, so a file an
+            # older densepack wrote opened fine, then failed mid-order at its first query of one
+            lacks = _lacks(_columns(connection), _baseline_columns())
+            if lacks:
+                raise StoreError(
+                    f"it was written by another densepack version: it lacks {', '.join(lacks)}; move it "
+                    "aside (its orders stay readable with sqlite3) or point server.db_url at a new file"
+                )
+            command.stamp(config, BASELINE)
+        elif current is not None and current not in known:
+            raise StoreError(
+                f"a newer densepack wrote it (schema revision {current}; this one knows "
+                f"{', '.join(sorted(known))}): use that version, or point server.db_url at a new file"
+            )
+        command.upgrade(config, "head")
+
+
+def _alembic_config(connection: Any) -> Any:
+    from alembic.config import Config
+
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS))
+    config.attributes["connection"] = connection
+    return config
+
+
+def _columns(connection: Any) -> dict[str, set[str]]:
+    """Each of the store's tables in the database, with its column names."""
+    tables = set(inspect(connection).get_table_names()) & set(Base.metadata.tables)
+    return {t: {c["name"] for c in inspect(connection).get_columns(t)} for t in tables}
+
+
+def _baseline_columns() -> dict[str, set[str]]:
+    """The baseline revision's tables and columns, as its migration makes them (in memory)."""
+    from alembic import command
+
+    scratch = create_engine("sqlite://")
+    try:
+        with scratch.begin() as connection:
+            command.upgrade(_alembic_config(connection), BASELINE)
+            return _columns(connection)
+    finally:
+        scratch.dispose()
+
+
+def _lacks(have: dict[str, set[str]], wanted: dict[str, set[str]]) -> list[str]:
+    """Tables and table.columns of `wanted` that `have` lacks."""
+    out = [t for t in sorted(wanted) if t not in have]
+    return out + [f"{t}.{c}" for t in sorted(wanted) if t in have for c in sorted(wanted[t] - have[t])]
 
 
 def sqlite_file(url: str) -> Path | None:

@@ -150,7 +150,8 @@ def test_a_database_an_older_version_wrote_is_refused_by_its_missing_columns(tmp
             "status VARCHAR(20), detail VARCHAR, created_at DATETIME, updated_at DATETIME)"
         )
     with pytest.raises(
-        ServeError, match=r"old\.db.*another densepack version: it lacks orders\.summary; move it aside"
+        ServeError,
+        match=r"old\.db.*another densepack version: it lacks events, placements, plans, orders\.summary; move it",
     ):
         build(_console_config(config, f"sqlite:///{db}"), loop_factory=lambda o, f: ScriptedLoop())
 

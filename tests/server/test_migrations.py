@@ -1,0 +1,61 @@
+"""The order store's schema migrations (Alembic): a file densepack wrote before it had any is
+taken as the baseline and keeps its orders, the models and the migrations agree, and a file a
+newer densepack wrote is refused rather than half read."""
+
+from __future__ import annotations
+
+import sqlite3
+
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+from sqlalchemy import create_engine
+
+from server.db import BASELINE, Base, Store, StoreError
+
+
+def test_a_file_from_before_migrations_is_taken_as_the_baseline_and_keeps_its_orders(tmp_path):
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    engine = create_engine(url)
+    Base.metadata.create_all(engine)  # what every densepack before migrations did at open
+    with engine.begin() as c:
+        c.exec_driver_sql(
+            "INSERT INTO orders (items, sequencing, mode, status, detail, created_at, updated_at) "
+            "VALUES ('[\"l_1\"]', 'given', 'auto', 'done', '', '2026-12-01 10:00:00', '2026-12-01 10:05:00')"
+        )
+    engine.dispose()
+    store = Store(url)
+    assert [(o.items, o.status) for o in store.orders()] == [(["l_1"], "done")]
+    with store.engine.connect() as c:
+        assert MigrationContext.configure(c).get_current_revision() == BASELINE
+    store.add_order(["duck_1"], "given", "auto")
+    assert len(Store(url).orders()) == 2  # opened again: nothing to migrate, nothing lost
+
+
+def test_the_migrations_make_exactly_the_models_tables(tmp_path):
+    # a model changed without its migration fails here (alembic.ini says how to write one)
+    store = Store(f"sqlite:///{tmp_path / 'densepack.db'}")
+    with store.engine.connect() as c:
+        assert compare_metadata(MigrationContext.configure(c), Base.metadata) == []
+
+
+def test_a_file_a_newer_densepack_wrote_is_refused_naming_its_revision(tmp_path):
+    db = tmp_path / "densepack.db"
+    Store(f"sqlite:///{db}").engine.dispose()
+    with sqlite3.connect(db) as c:
+        c.execute("UPDATE alembic_version SET version_num = '0042'")
+    with pytest.raises(StoreError, match=r"a newer densepack wrote it \(schema revision 0042; this one knows 0001"):
+        Store(f"sqlite:///{db}")
+
+
+def test_a_file_without_a_revision_that_lacks_part_of_the_baseline_is_refused(tmp_path):
+    db = tmp_path / "densepack.db"
+    engine = create_engine(f"sqlite:///{db}")
+    Base.metadata.create_all(engine)
+    engine.dispose()
+    with sqlite3.connect(db) as c:
+        c.execute("ALTER TABLE events DROP COLUMN created_at")
+    with pytest.raises(StoreError, match=r"another densepack version: it lacks events\.created_at; move it aside"):
+        Store(f"sqlite:///{db}")
+    with sqlite3.connect(db) as c:  # refused before anything was written
+        assert c.execute("SELECT name FROM sqlite_master WHERE name = 'alembic_version'").fetchall() == []
