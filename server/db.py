@@ -43,7 +43,7 @@ class Order(Base):
     items: Mapped[list[Any]]
     sequencing: Mapped[str] = mapped_column(String(20))
     mode: Mapped[str] = mapped_column(String(20))
-    status: Mapped[str] = mapped_column(String(20), default=QUEUED)
+    status: Mapped[str] = mapped_column(String(20), default=QUEUED, index=True)  # the queue polls by it
     detail: Mapped[str] = mapped_column(default="")
     summary: Mapped[dict[str, Any] | None] = mapped_column(default=None)
     created_at: Mapped[datetime] = mapped_column(default=_now)

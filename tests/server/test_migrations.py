@@ -5,20 +5,30 @@ newer densepack wrote is refused rather than half read."""
 from __future__ import annotations
 
 import sqlite3
+from pathlib import Path
 
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import create_engine
+from sqlalchemy import create_engine, inspect
 
 from server.db import BASELINE, Base, Store, StoreError
+
+HEAD = "0002"
+#: a file densepack wrote before it had migrations, as its tables were (sqlite3's .schema)
+BEFORE_MIGRATIONS = [
+    statement
+    for statement in Path(__file__).with_name("before_migrations.sql").read_text().split(";")
+    if "CREATE" in statement
+]
 
 
 def test_a_file_from_before_migrations_is_taken_as_the_baseline_and_keeps_its_orders(tmp_path):
     url = f"sqlite:///{tmp_path / 'densepack.db'}"
     engine = create_engine(url)
-    Base.metadata.create_all(engine)  # what every densepack before migrations did at open
     with engine.begin() as c:
+        for statement in BEFORE_MIGRATIONS:
+            c.exec_driver_sql(statement)
         c.exec_driver_sql(
             "INSERT INTO orders (items, sequencing, mode, status, detail, created_at, updated_at) "
             "VALUES ('[\"l_1\"]', 'given', 'auto', 'done', '', '2026-12-01 10:00:00', '2026-12-01 10:05:00')"
@@ -27,7 +37,8 @@ def test_a_file_from_before_migrations_is_taken_as_the_baseline_and_keeps_its_or
     store = Store(url)
     assert [(o.items, o.status) for o in store.orders()] == [(["l_1"], "done")]
     with store.engine.connect() as c:
-        assert MigrationContext.configure(c).get_current_revision() == BASELINE
+        assert MigrationContext.configure(c).get_current_revision() == HEAD != BASELINE  # stamped, then upgraded
+        assert "ix_orders_status" in {i["name"] for i in inspect(c).get_indexes("orders")}  # 0002's
     store.add_order(["duck_1"], "given", "auto")
     assert len(Store(url).orders()) == 2  # opened again: nothing to migrate, nothing lost
 
@@ -44,16 +55,17 @@ def test_a_file_a_newer_densepack_wrote_is_refused_naming_its_revision(tmp_path)
     Store(f"sqlite:///{db}").engine.dispose()
     with sqlite3.connect(db) as c:
         c.execute("UPDATE alembic_version SET version_num = '0042'")
-    with pytest.raises(StoreError, match=r"a newer densepack wrote it \(schema revision 0042; this one knows 0001"):
+    with pytest.raises(
+        StoreError, match=r"a newer densepack wrote it \(schema revision 0042; this one knows 0001, 0002"
+    ):
         Store(f"sqlite:///{db}")
 
 
 def test_a_file_without_a_revision_that_lacks_part_of_the_baseline_is_refused(tmp_path):
     db = tmp_path / "densepack.db"
-    engine = create_engine(f"sqlite:///{db}")
-    Base.metadata.create_all(engine)
-    engine.dispose()
     with sqlite3.connect(db) as c:
+        for statement in BEFORE_MIGRATIONS:
+            c.execute(statement)
         c.execute("ALTER TABLE events DROP COLUMN created_at")
     with pytest.raises(StoreError, match=r"another densepack version: it lacks events\.created_at; move it aside"):
         Store(f"sqlite:///{db}")
