@@ -336,7 +336,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server.serve import Console, ServeError, database_url, serve
 
     config = load_config(args.config)
-    given = (("host", args.host), ("port", args.port), ("viewer_port", args.viewer_port))
+    catalog = str(Path(args.catalog).resolve()) if args.catalog else None
+    given = (("host", args.host), ("port", args.port), ("viewer_port", args.viewer_port), ("catalog", catalog))
     updates = {k: v for k, v in given if v is not None}
     config = config.model_copy(update={"server": config.server.model_copy(update=updates)})
     s = config.server
@@ -426,6 +427,9 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--host", help="bind address (default 127.0.0.1)")
     srv.add_argument("--port", type=_port, help="API port (default 8000)")
     srv.add_argument("--viewer-port", type=_port, help="3D view port (default 8080; 0: any free port)")
+    srv.add_argument(
+        "--catalog", help="catalog.yaml the orders pick from (default: server.catalog, else the printed-like set)"
+    )
     srv.add_argument("--config", default=argparse.SUPPRESS, help="YAML config (also accepted before `serve`)")
     srv.set_defaults(func=cmd_serve)
 

@@ -6,6 +6,7 @@ frozen `DensepackConfig` and raises `ConfigError` naming the offending key.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -714,13 +715,37 @@ def _sets(data: Any, loc: tuple[Any, ...]) -> bool:
     return True
 
 
+def _files_beside(data: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """`data` with its relative file paths made absolute from `folder` (the config file's)."""
+
+    def beside(value: Any) -> Any:
+        if not isinstance(value, str) or not value:
+            return value
+        given = Path(value).expanduser()
+        return str(given if given.is_absolute() else (folder / given).resolve())
+
+    def at(section: Any, key: str) -> None:
+        if isinstance(section, dict) and key in section:
+            section[key] = beside(section[key])
+
+    data = copy.deepcopy(data)
+    at(data.get("server"), "catalog")
+    at(data.get("sim"), "cache_dir")
+    hardware = data.get("hardware")
+    for camera in hardware.get("cameras") or [] if isinstance(hardware, dict) else []:
+        at(camera, "playback")
+    return data
+
+
 def load_config(path: str | Path | None = None) -> DensepackConfig:
     """Read and validate a YAML config; `None` reads `config/default.yaml`. Another file is laid
     over `config/default.yaml`: what it does not set comes from there (a user's edits of the
     defaults reach `config/panda.yaml` and their own files); an error names the file the key's
-    value came from."""
+    value came from. A relative file path in it (server.catalog, sim.cache_dir, a camera's
+    playback) is taken from the config file's folder, as a catalog's mesh paths are from the
+    catalog's."""
     path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
-    data = _read_mapping(path)
+    data = _files_beside(_read_mapping(path), path.parent)
     if path.resolve() == DEFAULT_CONFIG_PATH or not DEFAULT_CONFIG_PATH.is_file():
         return config_from_dict(data, str(path))
     base = _read_mapping(DEFAULT_CONFIG_PATH)

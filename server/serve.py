@@ -21,7 +21,7 @@ import uvicorn
 from fastapi import FastAPI
 from sqlalchemy.exc import SQLAlchemyError
 
-from core.catalog import load_catalog
+from core.catalog import CatalogError, load_catalog
 from core.config import DensepackConfig
 from robot.episode import PhysicsEpisode
 from robot.real.station import RealStation
@@ -150,7 +150,12 @@ def build(
     """The console on the configured station (or `loop_factory`'s); the 3D view on
     `server.viewer_port` unless that is null."""
     path = catalog_path or config.server.catalog or DEFAULT_CATALOG
-    catalog = load_catalog(path, config)
+    try:
+        catalog = load_catalog(path, config)
+    except CatalogError as err:
+        if catalog_path is None and config.server.catalog:  # the message says which setting named it
+            raise CatalogError(f"server.catalog: {err}") from None
+        raise
     store, lock = open_store(config)
     try:
         runner = Runner(store, loop_factory or station_factory(path, config), seed=config.cma.seed)

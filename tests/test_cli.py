@@ -267,3 +267,11 @@ def test_db_prune_says_what_it_removed_and_refuses_a_database_that_is_not_there(
     with pytest.raises(SystemExit):
         main(["db", "prune", "--older-than", "nan"])
     assert "nan days is not between 0 and a million" in capsys.readouterr().err
+
+
+def test_serve_names_the_setting_of_a_catalog_it_cannot_find(tmp_path, capsys, monkeypatch):
+    config = tmp_path / "console.yaml"
+    config.write_text(f"server:\n  catalog: parts.yaml\n  db_url: sqlite:///{tmp_path / 'orders.db'}\n")
+    monkeypatch.chdir("/")
+    assert main(["--config", str(config), "serve", "--port", "0", "--viewer-port", "0"]) == 2
+    assert f"error: server.catalog: catalog file not found: {tmp_path / 'parts.yaml'}" in capsys.readouterr().err

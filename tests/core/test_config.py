@@ -179,3 +179,20 @@ def test_wrist_sensor_values_in_the_wrong_units_are_refused_by_key(ft, refused):
     with pytest.raises(ConfigError, match=refused):
         config_from_dict({"hardware": {"ft": ft}})
     assert config_from_dict({"hardware": {"ft": {"mount_rpy": [0.0, 0.0, 0.785], "stack_height": 0.035}}})
+
+
+def test_relative_file_paths_in_a_config_are_taken_from_its_folder(tmp_path, monkeypatch):
+    # `cd /tmp && densepack serve --config /tmp/review/my.yaml` looked for ./catalog.yaml
+    folder = tmp_path / "site"
+    folder.mkdir()
+    (folder / "my.yaml").write_text(
+        "server:\n  catalog: parts/catalog.yaml\nsim:\n  cache_dir: ../cache\n"
+        "hardware:\n  cameras:\n    - {name: left, playback: left.bag}\n"
+        "    - {name: right, playback: /data/right.bag}\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    config = load_config(folder / "my.yaml")
+    assert config.server.catalog == str(folder / "parts" / "catalog.yaml")
+    assert config.sim.cache_dir == str(tmp_path / "cache")
+    assert [c.playback for c in config.hardware.cameras] == [str(folder / "left.bag"), "/data/right.bag"]
+    assert load_config().server.catalog is None  # the defaults name no file
