@@ -167,7 +167,11 @@ class Runner:
                 log.warning("order %s interrupted by the shutdown; it resumes when the console starts again", order.id)
                 return
             status = {State.DONE: "done", State.FAILED: "failed", State.ABORTED: "aborted"}[end]
-            self.store.set_status(order.id, status, summary=loop.summary())
+            summary, detail = loop.summary(), ""
+            if station.fault:  # aborted while faulted: the order says why, not only its timeline
+                summary["station_fault"] = station.fault
+                detail = f"{status} at a station fault: {station.fault}"
+            self.store.set_status(order.id, status, detail=detail, summary=summary)
         except Exception as err:  # a bug or a device fault the loop did not turn into StationFault
             what = err.args[0] if isinstance(err, KeyError) and err.args else err  # KeyError's repr quotes
             where = "station error" if loop is not None else "the station could not start"

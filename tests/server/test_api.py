@@ -464,3 +464,21 @@ def test_a_console_with_a_websocket_client_connected_shuts_down(tmp_path, config
         while True:
             ws.recv(timeout=5)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1012  # service restart
+
+
+def test_an_order_aborted_at_a_fault_says_why_in_its_detail_and_summary(tmp_path):
+    # it read aborted with an empty detail and station_fault null: the fault lived only in its timeline
+    store = Store(f"sqlite:///{tmp_path / 'densepack.db'}")
+    order = store.add_order(["support", "duck_1"], "given", "auto")
+    runner = Runner(store, lambda o, finished: ScriptedLoop(faults={("descend", 1): True}))
+    runner.start()
+    try:
+        _until_state(store, order.id, "faulted")
+        runner.station.act("abort")
+        stored_status(store, order.id, {"aborted"})
+    finally:
+        runner.stop()  # after the order's end is written
+    ended = store.order(order.id)
+    fault = "camera 'd455' returned no depth during descend"
+    assert ended.detail == f"aborted at a station fault: {fault}"
+    assert ended.summary["station_fault"] == fault and ended.summary["objects_packed"] == 1
