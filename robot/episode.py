@@ -364,8 +364,16 @@ class PhysicsEpisode:
             a.notes.append(f"{watch.part} hit {watch.other} ({watch.max_force:.1f} N at {watch.point}) while carrying")
             if carried.stopped_by_guard:
                 self._recover()
-                self.placed.append(a.key)  # it dropped where it was stopped; judge it with the rest
                 a.notes[-1] += "; the force guard stopped the arm"
+                self.world.step(int(0.3 / self.world.dt))  # where it dropped, at rest
+                outside = self.judge.left_container(a.key, a.obj)
+                if outside is None:
+                    self.placed.append(a.key)  # it is in the cell now; judge it with the rest
+                else:
+                    # back in the staging area, say: taken away, as an operator clears it, or the
+                    # next object is dropped onto it there (physics blew up)
+                    self.world.remove_object(a.key)
+                    a.notes.append(f"{outside}: taken away")
                 return "approach collision"
             a.late_failure = "approach collision"  # it went on; judged after the release
         self.world.watch = a.touch = ContactWatch()

@@ -165,6 +165,36 @@ def test_an_object_whose_placement_failed_is_not_packed_though_it_rests_in_the_c
     assert result.summary["objects_packed"] == 0 and result.summary["utilization"] == 0.0
 
 
+def test_a_part_dropped_outside_the_container_by_a_stopped_carry_is_taken_away_before_the_next_is_staged(
+    printed, oracle_config, monkeypatch
+):
+    # it stayed in the world, counted as let go into the cell, wherever it fell: the next part
+    # was staged onto it (physics blew up: "object '2:capsule' at [0.9, 1.3, -470]"), and it was
+    # judged as a packed neighbour ("disturbed 0:capsule")
+    import robot.episode
+    from robot.base import MotionResult
+
+    carry = robot.episode.move_above
+    calls = []
+
+    def first_carry_stopped_at_once(station, goal, hang):  # over the staging area, as it sets off
+        calls.append(goal)
+        if len(calls) == 1:
+            return MotionResult(False, True, station.arm.tcp_pose(), 0.0)
+        return carry(station, goal, hang)
+
+    monkeypatch.setattr(robot.episode, "move_above", first_carry_stopped_at_once)
+    with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
+        result = run_order(episode, ["l_1", "duck_1"])
+        assert "0:l_1" not in episode.world.objects and episode.placed == ["1:duck_1"]
+    first, second = result.placements
+    assert first.failure == "approach collision" and not first.released
+    assert "the force guard stopped the arm" in first.detail and "0:l_1 ended outside the container" in first.detail
+    assert first.detail.endswith(": taken away")
+    assert second.failure is None and second.placed and "0:l_1" not in second.detail
+    assert result.summary["station_fault"] is None and result.summary["objects_packed"] == 1
+
+
 def test_a_part_let_go_stays_in_the_cell_when_the_retract_fails_and_a_resumed_order_puts_it_back(
     printed, oracle_config, monkeypatch
 ):
