@@ -9,9 +9,12 @@ import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+import numpy as np
+
 from core.catalog import CatalogError, catalog_summary, load_catalog
 from core.choices import ABLATIONS, PLANNERS
 from core.config import ConfigError, DensepackConfig, load_config
+from core.geometry import transform_points
 from core.sequencing import SEQUENCES
 
 OBJECTS = Path(__file__).resolve().parents[1] / "core" / "objects"
@@ -163,8 +166,11 @@ def cmd_pack(args: argparse.Namespace) -> int:
             status += ", stability relaxed"
         pushes = ", ".join(f"{q['axis']}: {q['reason']} {q['distance'] * 1000:.0f} mm" for q in p.pushes)
         executed = f"  exec {p.execution_seconds:5.1f} s" if args.mode == "sim" else ""
+        # where the part is, its bounding box's centre: its mesh frame's origin may lie off it
+        # (a CAD export's), and read as outside the container when the part is inside
+        centre = transform_points(np.asarray(p.T_ws_obj), catalog[p.object_id].mesh.bounds.mean(axis=0)[None])[0]
         print(
-            f"{p.object_id:<16} {status:<30} xyz(mm) {[round(v * 1000) for v in p.final_xyz]!s:<16} "
+            f"{p.object_id:<16} {status:<30} centre(mm) {[round(v * 1000) for v in centre]!s:<16} "
             f"plan {p.planner_seconds:5.2f} s{executed}  gens {p.generations:3d}  {pushes}",
             flush=True,
         )

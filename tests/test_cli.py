@@ -2,6 +2,7 @@ import json
 import re
 import socket
 
+import numpy as np
 import pytest
 
 from cli.main import main
@@ -33,6 +34,13 @@ def test_pack_writes_json_and_png(tmp_path, capsys, printed, config):
     # the printed table says what the JSON does
     assert f"utilization {100 * s['utilization']:.1f} %   fill density {100 * s['fill_density']:.1f} %" in text
     assert "objects packed 2/2" in text and str(out_png) in text
+    # each row says where the part's box centre ended, inside the container (not its mesh origin)
+    for p in doc["placements"]:
+        T = np.asarray(p["T_ws_obj"])
+        centre = T[:3, :3] @ printed[p["object_id"]].mesh.bounds.mean(axis=0) + T[:3, 3]
+        row = next(line for line in text.splitlines() if line.startswith(p["object_id"] + " "))
+        assert f"centre(mm) {[round(v * 1000) for v in centre]}" in row
+        assert 0 < centre[0] < W and 0 < centre[1] < D
 
 
 @pytest.mark.parametrize(
