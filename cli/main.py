@@ -6,12 +6,14 @@ import argparse
 import json
 import os
 import sys
+import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from core.catalog import CatalogError, catalog_summary, load_catalog
+from core.catalog import CatalogError, CatalogWarning, catalog_summary, load_catalog
 from core.choices import ABLATIONS, PLANNERS
 from core.config import ConfigError, DensepackConfig, load_config
 from core.geometry import transform_points
@@ -552,7 +554,18 @@ def check_output(path: str | None, option: str) -> None:
         raise OutputError(f"{option} {path}: not writable")
 
 
+def _format_warning(message: Warning | str, category: type[Warning], *args: Any, **kwargs: Any) -> str:
+    """A catalog's warning as one line a user reads (not Python's file:line and source line)."""
+    if issubclass(category, CatalogWarning):
+        return f"warning: {message}\n"
+    return _python_format_warning(message, category, *args, **kwargs)
+
+
+_python_format_warning = warnings.formatwarning
+
+
 def main(argv: list[str] | None = None) -> int:
+    warnings.formatwarning = _format_warning
     args = build_parser().parse_args(argv)
     args.argv = argv
     try:

@@ -14,10 +14,12 @@ from __future__ import annotations
 import multiprocessing as mp
 import pickle
 import threading
+import warnings
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
 
+from core.catalog import CatalogWarning
 from robot.loop import PlanOutcome, SceneView, StationFault
 
 #: seconds to wait for the child to build its loop (imports, simulator, catalog)
@@ -34,6 +36,8 @@ def _portable(err: BaseException) -> BaseException:
 
 
 def _child(conn: Connection, stop: Any, make: Callable[[], Any]) -> None:
+    # the console warned about its catalog when it loaded it: not again in every order's log
+    warnings.simplefilter("ignore", CatalogWarning)
     try:
         loop = make()
     except BaseException as err:

@@ -1,6 +1,7 @@
 import json
 import re
 import socket
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -283,3 +284,28 @@ def test_serve_names_the_setting_of_a_catalog_it_cannot_find(tmp_path, capsys, m
     monkeypatch.chdir("/")
     assert main(["--config", str(config), "serve", "--port", "0", "--viewer-port", "0"]) == 2
     assert f"error: server.catalog: catalog file not found: {tmp_path / 'parts.yaml'}" in capsys.readouterr().err
+
+
+def test_a_catalog_warning_prints_as_one_line_without_pythons_source_line(tmp_path):
+    import subprocess
+    import sys
+
+    from trimesh.creation import box
+
+    (tmp_path / "meshes").mkdir()
+    m = box((0.05, 0.05, 0.05))
+    m.update_faces(np.arange(len(m.faces)) != 0)  # knock a triangle out: not watertight
+    m.export(tmp_path / "meshes" / "open.stl")
+    (tmp_path / "catalog.yaml").write_text(
+        "objects:\n  - {id: open, mesh: meshes/open.stl, mass: 0.1, friction: 0.5}\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-m", "cli.main", "catalog", "show", str(tmp_path / "catalog.yaml")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if "pybullet build time" not in line]
+    assert len(lines) == 1 and lines[0].startswith("warning: ") and "open" in lines[0] and "not watertight" in lines[0]
