@@ -163,6 +163,10 @@ class Arm(Protocol):
         ...
 
 
+#: how far (m) the jaws may stop from the grasp's width, either way, for the grasp to hold
+GRASP_EPSILON = 0.01
+
+
 @runtime_checkable
 class Gripper(Protocol):
     name: str
@@ -175,7 +179,9 @@ class Gripper(Protocol):
         ...
 
     def grasp(self, width: float, force: float) -> bool:
-        """Close towards `width` with at most `force` N; True when something is held."""
+        """Close towards `width` with at most `force` N; True when the jaws stop within
+        GRASP_EPSILON of it on something (the Panda hand's grasp: a jaw stalled wider or narrower,
+        on the table say, or on nothing, holds nothing)."""
         ...
 
     def is_holding(self) -> bool: ...

@@ -344,7 +344,8 @@ class PhysicsEpisode:
         staged_z = self.world.object_pose(a.key)[2, 3]
         picked = pick(self.station, T_seen @ grasp, a.obj.grasp.width)
         rose = self.world.object_pose(a.key)[2, 3] - staged_z
-        if rose < ex.hold_fraction * ex.lift_height:
+        # the real station's test too: the hand says whether it holds (jaws where the grasp put them)
+        if rose < ex.hold_fraction * ex.lift_height or not picked.holding:
             self._recover()
             self._discard(a.key)
             a.detail = (

@@ -21,6 +21,7 @@ import numpy as np
 from core.config import GripperConfig, PandaConfig
 from core.gripper import FinRayGripper
 from robot.base import (
+    GRASP_EPSILON,
     Device,
     DeviceError,
     Guard,
@@ -260,7 +261,9 @@ class FrankyGripper(Device):
     def grasp(self, width: float, force: float) -> bool:
         with franky_errors(self.name):
             return bool(
-                self.hand.grasp(width, self.config.gripper_speed, force, epsilon_inner=0.01, epsilon_outer=0.01)
+                self.hand.grasp(
+                    width, self.config.gripper_speed, force, epsilon_inner=GRASP_EPSILON, epsilon_outer=GRASP_EPSILON
+                )
             )
 
     @requires_connection

@@ -16,7 +16,16 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation, Slerp
 
-from robot.base import Device, Guard, MotionResult, MotionStopped, UnreachablePoseError, Wrench, requires_connection
+from robot.base import (
+    GRASP_EPSILON,
+    Device,
+    Guard,
+    MotionResult,
+    MotionStopped,
+    UnreachablePoseError,
+    Wrench,
+    requires_connection,
+)
 from robot.sim.world import HOME_Q, SimWorld, connect, matrix_to_pose, pose_to_matrix, rotation_angle
 
 #: IK acceptance: position (m) and rotation (rad) residuals
@@ -628,6 +637,7 @@ class SimGripper(Device):
         self._target = world.config.gripper.max_opening
         self._holds: list[int] = []  # grasp constraints, one per held body
         self._held: list[int] = []  # the bodies they hold
+        self._grasp_width: float | None = None  # what the last grasp closed towards
 
     def _settle(self, max_seconds: float = 1.5) -> None:
         world = self.world
@@ -659,7 +669,7 @@ class SimGripper(Device):
     @requires_connection
     def grasp(self, width: float, force: float) -> bool:
         # squeeze past the nominal width so the force limit, not the position target, holds it
-        self._target = 0.0
+        self._target, self._grasp_width = 0.0, width
         self.world.hold_fingers(0.0, force)
         self._settle()
         # what both pads squeeze is held as the pads' friction allows; a miss holds nothing
@@ -675,7 +685,10 @@ class SimGripper(Device):
         # penetration, the pads pressed it with 24 N each and the retract lifted it 154 mm.
         if self._held:
             self.world.anchor_friction(self._held, False)
-        return self.is_holding()
+        holding = self.is_holding()
+        if not holding:  # the Panda hand's grasp failed: it says so until the next grasp, wherever the jaws go
+            self._grasp_width = None
+        return holding
 
     @requires_connection
     def width(self) -> float:
@@ -683,7 +696,12 @@ class SimGripper(Device):
 
     @requires_connection
     def is_holding(self) -> bool:
-        return self._target == 0.0 and self.width() > self.EMPTY_WIDTH
+        if self._target != 0.0 or self._grasp_width is None:
+            return False
+        # as the Panda hand judges it: jaws stopped within GRASP_EPSILON of the grasp's width (a
+        # finger on the table held a lying capsule's jaws at 68 mm with nothing between them)
+        width = self.width()
+        return width > self.EMPTY_WIDTH and abs(width - self._grasp_width) <= GRASP_EPSILON
 
 
 class SimForceTorqueSensor(Device):

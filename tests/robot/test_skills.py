@@ -10,7 +10,7 @@ import pytest
 from core.catalog import Catalog
 from core.geometry import transform_points
 from core.scene import build_container_state
-from robot.base import Arm, ForceTorqueSensor, Gripper, NotConnectedError, UnreachablePoseError
+from robot.base import GRASP_EPSILON, Arm, ForceTorqueSensor, Gripper, NotConnectedError, UnreachablePoseError
 from robot.episode import PhysicsEpisode
 from robot.sim.drivers import PandaKinematics, SimArm
 from robot.skills import (
@@ -277,6 +277,18 @@ class TestGraspAndTransport:
         after = _in_hand(station)
         assert station.gripper.is_holding()
         assert np.linalg.norm(after[:3, 3] - before[:3, 3]) < 0.004  # no slip in the hand (m)
+
+    def test_jaws_stopped_wider_than_the_grasp_hold_nothing_as_the_panda_hand_says(self, station, printed):
+        # the sim said holding for any jaw wider than 2 mm: a finger on the table kept a lying
+        # capsule's jaws at 68 mm, nothing between them, and the carry was called a collision
+        obj = printed["duck_1"]
+        station.stage("held", obj)
+        T0 = station.world.object_pose("held")
+        G = choose_flip(obj.grasp.T_obj_tcp, [T0], station.config.execution.neutral_yaw, station.arm.reachable)
+        narrow = obj.grasp.width - 2.5 * GRASP_EPSILON  # the part keeps the jaws 25 mm wider than asked
+        picked = pick(station.station, T0 @ G, narrow)
+        assert abs(station.gripper.width() - obj.grasp.width) < GRASP_EPSILON  # they stopped on the part
+        assert not picked.holding and not station.gripper.is_holding()
 
     def test_a_mug_picked_by_its_rim_is_let_go_where_it_is_set_down(self, station, ycb):
         """The rim grasp holds the 4 mm wall; the release opens past it and the hand leaves the
