@@ -541,7 +541,10 @@ class SimWorld:
         for key, o in self.objects.items():
             pos, _ = self.p.getBasePositionAndOrientation(o.body)
             if not np.all(np.isfinite(pos)) or np.linalg.norm(pos) > 3.0 or self.object_speed(key) > 5.0:
-                return f"physics blow-up: object {key!r} at {np.round(pos, 3).tolist()}"
+                return (
+                    f"physics blow-up: object {key!r} at {np.round(pos, 3).tolist()}; the simulation cannot "
+                    "go on from here: abort the order (a resume meets the same world)"
+                )
         return None
 
     def close(self) -> None:

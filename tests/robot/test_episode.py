@@ -66,6 +66,7 @@ def test_a_physics_blow_up_ends_the_episode_as_a_recorded_station_fault(printed,
 
         result = run_order(episode, ["l_1", "l_2", "duck_1"], on_placement=fling)
     assert "physics blow-up" in result.summary["station_fault"]
+    assert result.summary["station_fault"].endswith("abort the order (a resume meets the same world)")  # what to do
     assert len(result.placements) == 1 and not result.summary["end_to_end_success"]  # it stopped there
 
 
