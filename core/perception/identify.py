@@ -45,6 +45,12 @@ REST_TILT = np.radians(30.0)
 #: every one has slid into a look-alike (a banana upside down fits its visible side as well as the
 #: banana does) and ranks behind every registration that does not
 RESTING_FIT_TILT = np.radians(45.0)
+#: a registration tilted more than this from its nearest rest is tried turned towards it about each
+#: principal axis; the turn is taken when it fits within SYMMETRIC_TIE (a fraction of the Chamfer,
+#: at least SYMMETRIC_TIE_FLOOR metres) and comes SYMMETRIC_TILT_GAIN nearer the rest
+SYMMETRIC_TILT = np.radians(5.0)
+SYMMETRIC_TIE, SYMMETRIC_TIE_FLOOR = 0.05, 0.0002
+SYMMETRIC_TILT_GAIN = np.radians(3.0)
 
 
 @dataclass
@@ -253,15 +259,64 @@ def match_model(
             T_base_obj = np.linalg.inv(T_obj_base)
             coarse.append((not near_a_rest(model, T_base_obj), score(rough, T_base_obj, sparse), T_base_obj))
     coarse.sort(key=lambda c: c[:2])  # stable: ties keep the order of the starts
-    best = (True, np.inf, np.eye(4))
-    for _, _, T_base_obj in coarse[:2]:
+
+    def fine(T_base_obj: np.ndarray) -> tuple[bool, float, np.ndarray]:
         seen = _seen_target(model, T_base_obj, viewpoints, table_z)
         target = model.target if seen is None else seen
         T_fine = np.linalg.inv(_icp(source, target, np.linalg.inv(T_base_obj), max_distance / 3, iterations))
-        fine = (not near_a_rest(model, T_fine), score(model, T_fine, cluster), T_fine)
-        if fine[:2] < best[:2]:
-            best = fine
+        return not near_a_rest(model, T_fine), score(model, T_fine, cluster), T_fine
+
+    best = (True, np.inf, np.eye(4))
+    for _, _, T_base_obj in coarse[:2]:
+        refined = fine(T_base_obj)
+        if refined[:2] < best[:2]:
+            best = refined
+    # a shape that registers as well at other poses (a lying capsule at any roll about its axis)
+    # is reported at the one nearest its rests: its grasp, set in the object frame, was meant for
+    # that one (a capsule seen rolled 32 deg was grasped from 32 deg off vertical, a finger on the
+    # table). The turn is scored as it is: ICP from it slides back along the symmetry, to where the
+    # mesh's facets happen to fit a hair better
+    for turned in _turned_towards_a_rest(model, best[2]):
+        fit = score(model, turned, cluster)
+        nearer = _rest_tilt(model, turned) < _rest_tilt(model, best[2]) - SYMMETRIC_TILT_GAIN
+        if near_a_rest(model, turned) and nearer and fit <= best[1] + max(SYMMETRIC_TIE * best[1], SYMMETRIC_TIE_FLOOR):
+            best = (False, fit, turned)
     return best[1], best[2]
+
+
+def _rest_tilt(model: ModelCloud, T_base_obj: np.ndarray) -> float:
+    """How far (rad) the pose tilts the object from its nearest rest (yaw is free)."""
+    return min(_tilt_between(T_base_obj[:3, :3], R) for R in model.rests)
+
+
+def _turned_towards_a_rest(model: ModelCloud, T_base_obj: np.ndarray) -> list[np.ndarray]:
+    """The pose turned about each principal axis of the model (through its centroid) by the angle
+    that brings it nearest its nearest rest; none when it lies within SYMMETRIC_TILT of a rest."""
+    if _rest_tilt(model, T_base_obj) <= SYMMETRIC_TILT:
+        return []
+    c = model.points.mean(axis=0)
+    axes = np.linalg.eigh(np.cov((model.points - c).T))[1].T
+    up = T_base_obj[2, :3]  # the table's up in the object frame
+    rest = max(model.rests, key=lambda R: float(R[2] @ up))[2]
+    turned = []
+    for u in axes:
+        # turning the object by t about u moves its up direction to R_u(-t) up; the angle that
+        # brings it nearest the rest's: maximise rest . R_u(t)^T up = (R_u(t) rest) . up
+        a = float(rest @ up - (u @ rest) * (u @ up))
+        b = float(np.cross(u, rest) @ up)
+        t = float(np.arctan2(b, a))
+        if abs(t) < SYMMETRIC_TILT:
+            continue
+        R = _axis_angle(u, t)
+        about = np.eye(4)
+        about[:3, :3], about[:3, 3] = R, c - R @ c
+        turned.append(T_base_obj @ about)
+    return turned
+
+
+def _axis_angle(u: np.ndarray, t: float) -> np.ndarray:
+    k = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+    return np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * (k @ k)
 
 
 def refine_pose(

@@ -27,7 +27,16 @@ from core.perception.clouds import (
     register_depth,
 )
 from core.perception.errors import CalibrationError, UnrecognisedObject
-from core.perception.identify import identify, model_library, near_a_rest, refine_pose, visible_points
+from core.perception.identify import (
+    _rest_tilt,
+    _turned_towards_a_rest,
+    identify,
+    match_model,
+    model_library,
+    near_a_rest,
+    refine_pose,
+    visible_points,
+)
 from core.perception.metrics import pose_error, symmetries
 from core.perception.tracking import TRACK_DISTANCE, View, track, track_placed
 from tests.synthetic import K, marker_image, pose
@@ -389,6 +398,44 @@ def test_a_pose_is_near_a_rest_at_any_yaw_up_to_45_degrees_of_tilt_and_never_ups
         assert near_a_rest(box, turned @ pose([np.radians(44), 0, 0], [0, 0, 0]))
         assert not near_a_rest(box, turned @ pose([0, np.radians(46), 0], [0, 0, 0]))
         assert not near_a_rest(box, turned @ pose([np.pi, 0, 0], [0, 0, 0]))
+
+
+def test_a_lying_capsule_registered_rolled_about_its_axis_is_turned_back_to_its_rest_and_a_tilted_box_is_not():
+    # any roll of a lying capsule fits its view as well; the grasp is set in the object frame, so
+    # a registration rolled 32 deg was grasped 32 deg off vertical and a finger landed on the table
+    capsule = trimesh.creation.capsule(height=0.06, radius=0.02).apply_transform(pose([0, np.pi / 2, 0], [0, 0, 0]))
+    capsule.apply_translation([0, 0, 0.02])  # lying along x on z = 0, as modelled
+    model = model_library([("capsule", capsule)], 0.002)[0]
+    rng = np.random.default_rng(5)
+    truth = pose([0, 0, 0.4], [0.45, 0.35, 0.0])
+    centre = np.eye(4)
+    centre[:3, 3] = model.points.mean(axis=0)
+    rolled = truth @ centre @ pose([np.radians(32), 0, 0], [0, 0, 0]) @ np.linalg.inv(centre)
+    assert np.degrees(_rest_tilt(model, rolled)) == pytest.approx(32, abs=0.5)
+    [back] = [T for T in _turned_towards_a_rest(model, rolled) if np.degrees(_rest_tilt(model, T)) < 1.5]
+    turned_back = np.degrees(Rotation.from_matrix(truth[:3, :3].T @ back[:3, :3]).magnitude())
+    assert turned_back < 1.5 and np.allclose(
+        transform_points(back, centre[None, :3, 3]), transform_points(truth, centre[None, :3, 3])
+    )
+    # end to end, a view of it registers within 2 deg of its rest, as well as before
+    cluster = _observe(model, truth, VIEWPOINTS, rng)
+    chamfer, found = match_model(
+        cluster, model, table_z=0.0, viewpoints=VIEWPOINTS, yaws=12, max_distance=0.015, iterations=40
+    )
+    assert np.degrees(_rest_tilt(model, found)) < 2.0 and chamfer < 0.0015
+    # a box the view shows leaning 20 deg (on a neighbour, say) keeps its lean: upright fits it worse
+    box = model_library([("box", _box((0.09, 0.05, 0.04)))], 0.002)[0]
+    leaning = pose([0, 0, 0.4], [0.45, 0.35, 0.01]) @ pose([np.radians(20), 0, 0], [0, 0, 0])
+    chamfer, found = match_model(
+        _observe(box, leaning, VIEWPOINTS, rng),
+        box,
+        table_z=0.0,
+        viewpoints=VIEWPOINTS,
+        yaws=12,
+        max_distance=0.015,
+        iterations=40,
+    )
+    assert np.degrees(pose_error(found, leaning, box.points, symmetries(box.points, 0.0003))[1]) < 2.0
 
 
 def test_symmetries_of_a_box_a_cylinder_a_sphere_and_an_l():
