@@ -9,6 +9,7 @@ but /api/health needs `Authorization: Bearer <token>` (the WebSocket: `?token=`)
 from __future__ import annotations
 
 import asyncio
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -90,6 +91,8 @@ class OrderOut(BaseModel):
     status: str
     detail: str
     summary: dict[str, Any] | None
+    created_at: datetime = Field(description="when it was submitted (UTC)")
+    updated_at: datetime = Field(description="when its status or detail last changed (UTC)")
 
 
 class CatalogItem(BaseModel):
@@ -138,6 +141,8 @@ def _order_out(o: Order) -> OrderOut:
         status=o.status,
         detail=o.detail,
         summary=o.summary,
+        created_at=o.created_at.replace(tzinfo=UTC),  # stored naive, in UTC
+        updated_at=o.updated_at.replace(tzinfo=UTC),
     )
 
 

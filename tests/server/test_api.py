@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from datetime import UTC, datetime, timedelta
 
 import httpx
 import pytest
@@ -80,6 +81,13 @@ def test_the_order_list_pages_newest_first_by_link_and_filters_by_status(tmp_pat
             return [o["id"] for o in r.json()], r.links.get("next", {}).get("url")
 
         assert page("/api/orders") == (ids, None)  # seven: one page
+        # when each was submitted and last changed, in UTC: a client can page by time
+        listed = client.get("/api/orders").json()
+        created = [datetime.fromisoformat(o["created_at"]) for o in listed]
+        changed = [datetime.fromisoformat(o["updated_at"]) for o in listed]
+        assert all(t.utcoffset() == timedelta(0) for t in created + changed)
+        assert created == sorted(created) and all(c <= u for c, u in zip(created, changed, strict=True))
+        assert abs(datetime.now(UTC) - created[0]) < timedelta(minutes=1)
         got, url = page("/api/orders?limit=3")
         assert got == ids[4:] and url is not None
         got, url = page(url)
