@@ -116,10 +116,10 @@ def migrate(engine: Engine) -> None:
         config = _alembic_config(connection)
         known = {r.revision for r in ScriptDirectory.from_config(config).walk_revisions()}
         current = MigrationContext.configure(connection).get_current_revision()
-        if current is None and set(inspect(connection).get_table_names()) & set(Base.metadata.tables):
+        if current is None and (have := _columns(connection)):
             # create_all made it: it added missing tables, never missing columns, so a file an
             # older densepack wrote opened fine, then failed mid-order at its first query of one
-            lacks = _lacks(_columns(connection), _baseline_columns())
+            lacks = _lacks(have, _baseline_columns())
             if lacks:
                 raise StoreError(
                     f"it was written by another densepack version: it lacks {', '.join(lacks)}; move it "

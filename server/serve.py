@@ -49,16 +49,21 @@ def database_url(config: DensepackConfig) -> str:
     return database_source(config)[0]
 
 
+def _store_at(url: str, source: str) -> Store:
+    """The order store at `url`; ServeError naming where the URL came from when it cannot be opened."""
+    try:
+        return Store(url)
+    except (SQLAlchemyError, OSError, ImportError, StoreError) as err:
+        raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
+
+
 def open_store(config: DensepackConfig) -> tuple[Store, ConsoleLock]:
     """The order store at `database_url`, held for this console (ConsoleLock); ServeError naming
     where the URL came from when it cannot be opened (no such URL form, a folder that cannot be
     made, a driver not installed, a file another version wrote or another console holds)."""
     url, source = database_source(config)
     lock = ConsoleLock(url)
-    try:
-        store = Store(url)  # first: it makes the folder the lock file goes in
-    except (SQLAlchemyError, OSError, ImportError, StoreError) as err:
-        raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
+    store = _store_at(url, source)  # first: it makes the folder the lock file goes in
     try:
         lock.acquire()
     except (OSError, StoreError) as err:
@@ -76,10 +81,7 @@ def prune_store(config: DensepackConfig, older_than_days: float, *, whole_orders
     db = sqlite_file(url)
     if db is not None and not db.is_file():
         raise ServeError(f"there is no database at {db} ({source})")
-    try:
-        store = Store(url)
-    except (SQLAlchemyError, OSError, ImportError, StoreError) as err:
-        raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
+    store = _store_at(url, source)
     before = datetime.now(UTC) - timedelta(days=older_than_days)
     try:
         removed = store.prune(before, whole_orders=whole_orders)

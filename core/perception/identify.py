@@ -146,7 +146,7 @@ def _tilt_between(R: np.ndarray, Q: np.ndarray) -> float:
 
 def near_a_rest(model: ModelCloud, T_base_obj: np.ndarray) -> bool:
     """Whether the pose tilts the object within RESTING_FIT_TILT of one of its resting orientations."""
-    return min(_tilt_between(T_base_obj[:3, :3], R) for R in model.rests) <= RESTING_FIT_TILT
+    return _rest_tilt(model, T_base_obj) <= RESTING_FIT_TILT
 
 
 def seen_mask(
