@@ -189,6 +189,7 @@ class ConsoleLock:
     def acquire(self) -> None:
         if self.path is None or self._fd is not None:
             return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

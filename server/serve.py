@@ -63,13 +63,15 @@ def open_store(config: DensepackConfig) -> tuple[Store, ConsoleLock]:
     made, a driver not installed, a file another version wrote or another console holds)."""
     url, source = database_source(config)
     lock = ConsoleLock(url)
-    store = _store_at(url, source)  # first: it makes the folder the lock file goes in
-    try:
+    try:  # first: a second console must not migrate the file under the one running on it
         lock.acquire()
     except (OSError, StoreError) as err:
-        store.engine.dispose()
         raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
-    return store, lock
+    try:
+        return _store_at(url, source), lock
+    except BaseException:
+        lock.release()
+        raise
 
 
 def prune_store(config: DensepackConfig, older_than_days: float, *, whole_orders: bool, vacuum: bool) -> str:

@@ -12,7 +12,8 @@ from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import create_engine, inspect
 
-from server.db import BASELINE, Base, Store, StoreError
+from server.db import BASELINE, Base, ConsoleLock, Store, StoreError
+from server.serve import ServeError, open_store
 
 HEAD = "0002"
 #: a file densepack wrote before it had migrations, as its tables were (sqlite3's .schema)
@@ -71,3 +72,27 @@ def test_a_file_without_a_revision_that_lacks_part_of_the_baseline_is_refused(tm
         Store(f"sqlite:///{db}")
     with sqlite3.connect(db) as c:  # refused before anything was written
         assert c.execute("SELECT name FROM sqlite_master WHERE name = 'alembic_version'").fetchall() == []
+
+
+def test_a_console_refused_a_file_another_console_holds_leaves_its_schema_alone(tmp_path, config):
+    # it migrated the file first and found the lock after: a newer densepack started beside an
+    # older console changed the schema under the orders that one was running
+    db = tmp_path / "densepack.db"
+    with sqlite3.connect(db) as c:
+        for statement in BEFORE_MIGRATIONS:
+            c.execute(statement)
+    url = f"sqlite:///{db}"
+    older = ConsoleLock(url)
+    older.acquire()
+    try:
+        server = config.server.model_copy(update={"port": 0, "viewer_port": None, "db_url": url})
+        with pytest.raises(ServeError, match=r"another densepack console \(pid \d+\) is using it"):
+            open_store(config.model_copy(update={"server": server}))
+        with sqlite3.connect(db) as c:
+            assert c.execute("SELECT name FROM sqlite_master WHERE name = 'alembic_version'").fetchall() == []
+    finally:
+        older.release()
+    store, lock = open_store(config.model_copy(update={"server": server}))
+    lock.release()
+    with store.engine.connect() as c:
+        assert MigrationContext.configure(c).get_current_revision() == HEAD
