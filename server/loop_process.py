@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import pickle
+import signal
 import threading
 import warnings
 from collections.abc import Callable
@@ -38,6 +39,10 @@ def _portable(err: BaseException) -> BaseException:
 def _child(conn: Connection, stop: Any, make: Callable[[], Any]) -> None:
     # the console warned about its catalog when it loaded it: not again in every order's log
     warnings.simplefilter("ignore", CatalogWarning)
+    # Ctrl-C in a terminal reaches the whole process group: here a KeyboardInterrupt would end the
+    # call in flight wherever it stood (a real motion's polling loop included) before the server's
+    # shutdown, which stops the loop through `stop` and then closes it, could do so in order
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         loop = make()
     except BaseException as err:

@@ -141,17 +141,18 @@ class FrankyArm(Device):
             # join with a timeout of one sensor period: the guard and the stop are checked between
             while not self.robot.join_motion(1.0 / self.config.guard_rate):
                 aborted = self._stopped.is_set()
-                try:
-                    tripped = guard is not None and guard()
-                except Exception:  # a guard that cannot read (a silent sensor) must not let the arm go on
-                    halt()
-                    raise
+                tripped = guard is not None and guard()
                 if aborted or tripped:
                     halt()
                     stopped = True
                     break
         except franky.Exception as err:
             raise DeviceError(f"{self.name}: {err} (call recover() before the next motion)") from None
+        except BaseException:
+            # a guard that cannot read (a silent sensor), Ctrl-C: the motion runs on asynchronously
+            # on the robot unless it is stopped here; nothing polls the stop once this loop is left
+            halt()
+            raise
         if aborted:
             raise MotionStopped(f"{self.name}: stopped by an abort")
         T = self.tcp_pose()

@@ -21,9 +21,13 @@ HOLDING = np.array([0.2, -0.1, 5.9, 0.0, 0.0, 0.0])
 class ScriptedRobot:
     """Moves nowhere: `join_motion` says whether the motion has ended (after `ends_after` polls)."""
 
-    def __init__(self, at: np.ndarray, ends_after: int | None = None, state_error: bool = False) -> None:
+    def __init__(
+        self, at: np.ndarray, ends_after: int | None = None, state_error: bool = False, speed_limit: float = 1.7
+    ) -> None:
         self.at, self.ends_after, self.state_error = at, ends_after, state_error
         self.motions: list[str] = []
+        self.sent: list = []
+        self.translation_velocity_limit = SimpleNamespace(get=lambda: speed_limit)
         self.polls = 0
         # the robot's external-force estimate while it holds a 0.6 kg object the load model lacks
         self.state = SimpleNamespace(F_T_EE=SimpleNamespace(matrix=np.eye(4)), O_F_ext_hat_K=HOLDING)
@@ -36,6 +40,7 @@ class ScriptedRobot:
 
     def move(self, motion, asynchronous=False):
         self.motions.append(type(motion).__name__)
+        self.sent.append(motion)
 
     def join_motion(self, timeout):
         self.polls += 1
@@ -169,3 +174,19 @@ def test_a_hand_that_does_not_open_or_refuses_is_a_device_error(sim_config):
     with pytest.raises(DeviceError, match="command failed"):
         refused.grasp(0.03, 20.0)
     _hand(ScriptedHand(True), sim_config).open(0.07)  # opened: no error
+
+
+def test_ctrl_c_during_a_motion_stops_the_arm_before_it_goes_up(sim_config):
+    # KeyboardInterrupt left the polling loop with the asynchronous motion still running on the
+    # robot: a descent went on to its goal guarded only by the robot's own reflexes
+    robot = ScriptedRobot(np.eye(4))
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        arm.move_linear(goal, 0.02, interrupted)
+    assert robot.motions == ["CartesianMotion", "CartesianStopMotion"]
+

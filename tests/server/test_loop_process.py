@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import threading
 import time
 
@@ -45,6 +46,21 @@ def test_an_abort_reaches_the_child_while_a_call_is_in_flight(loop):
     loop.stop()
     call.join(5)
     # "stopped" only comes back if the stop reached the child: unstopped, the call blocks 10 s
+    assert result == ["stopped"]
+
+
+def test_ctrl_c_in_the_terminal_leaves_the_call_in_flight_to_the_servers_shutdown(loop):
+    # the terminal sends SIGINT to the whole process group: the child's KeyboardInterrupt ended a
+    # real motion's polling loop before the server's shutdown could stop the arm in order
+    result: list = []
+    call = threading.Thread(target=lambda: result.append(loop.execute(0, "descend")))
+    call.start()
+    time.sleep(0.3)
+    os.kill(loop._process.pid, signal.SIGINT)
+    time.sleep(0.3)
+    assert call.is_alive() and loop._process.is_alive()
+    loop.stop()  # what the server's shutdown does
+    call.join(5)
     assert result == ["stopped"]
 
 
