@@ -214,7 +214,6 @@ hardware:                           # the real station (robot/real); addresses l
     host: null                      # the robot's FCI address
     realtime: false                 # true on the real station (PREEMPT_RT kernel)
     dynamics_factor: 0.2
-    cartesian_speed_limit: 1.7      # m/s, the Panda's translation limit (speeds map to fractions of it)
     max_speed: 0.5                  # m/s, commanded speeds above are refused
     collision_force: 40.0           # N, the robot's reflex, above both guards
     collision_torque: 30.0          # N m

@@ -559,9 +559,9 @@ class PandaConfig(_Model):
     realtime: bool = False
     #: franky's global relative dynamics factor (velocity, acceleration and jerk), 0-1
     dynamics_factor: Annotated[float, Field(gt=0, le=1)] = 0.2
-    #: the Panda's Cartesian translation velocity limit, m/s (speeds map to fractions of it)
-    cartesian_speed_limit: Positive = 1.7
-    #: commanded speeds above this are refused, m/s
+    #: commanded speeds above this are refused, m/s; each is a fraction of the robot's own
+    #: translation limit (franky's: 1.7 m/s, or 3.0 built for libfranka < 0.10), and the arm moves
+    #: at most dynamics_factor x that limit
     max_speed: Positive = 0.5
     #: the robot's own collision reflex, set above both guards (descent 3 N, carry 8 N)
     collision_force: Positive = 40.0

@@ -175,21 +175,26 @@ class FrankyArm(Device):
         franky = _franky()
         self._check(T_base_tcp, speed)
         T_ee = T_base_tcp @ np.linalg.inv(self._T_ee_tcp())
-        factor = min(speed / self.config.cartesian_speed_limit / self.config.dynamics_factor, 1.0)
+        # franky scales the robot's own translation limit, which depends on the libfranka it was
+        # built for (3.0 m/s below 0.10, a Panda's; 1.7 m/s after): a fixed 1.7 ran a Panda 1.76x
+        # as fast as commanded. A speed above dynamics_factor x that limit runs at it.
+        with franky_errors(self.name):
+            limit = float(self.robot.translation_velocity_limit.get())
+        factor = min(speed / limit / self.config.dynamics_factor, 1.0)
         motion = franky.CartesianMotion(
             franky.Affine(T_ee), franky.ReferenceType.Absolute, relative_dynamics_factor=factor
         )
-        limit = getattr(guard, "force_limit", None)
-        if limit is not None:
+        force_limit = getattr(guard, "force_limit", None)
+        if force_limit is not None:
             # the fast guard: the robot's own external-force estimate switches to a stop motion in
             # its 1 kHz loop; the polled wrist reading is the slower, more precise one
-            axes, threshold = limit
+            axes, threshold = force_limit
             with franky_errors(self.name):
                 start = np.asarray(self.robot.state.O_F_ext_hat_K, dtype=float)
             for axis in axes:
                 condition = force_reaction(axis, float(start[axis]), threshold * self.config.reaction_margin)
                 motion.add_reaction(franky.Reaction(condition, franky.CartesianStopMotion()))
-        return self._run(motion, guard, T_base_tcp, reactive=limit is not None)
+        return self._run(motion, guard, T_base_tcp, reactive=force_limit is not None)
 
     @requires_connection
     def move_to(

@@ -190,3 +190,13 @@ def test_ctrl_c_during_a_motion_stops_the_arm_before_it_goes_up(sim_config):
         arm.move_linear(goal, 0.02, interrupted)
     assert robot.motions == ["CartesianMotion", "CartesianStopMotion"]
 
+
+@pytest.mark.parametrize("speed_limit", [3.0, 1.7])  # franky built for libfranka < 0.10 (a Panda's), >= 0.10
+def test_a_commanded_speed_is_a_fraction_of_the_robots_own_translation_limit(sim_config, speed_limit):
+    # a fixed 1.7 m/s ran a Panda, whose franky has 3.0, 1.76 times as fast as commanded
+    robot = ScriptedRobot(np.eye(4), ends_after=1, speed_limit=speed_limit)
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+    arm.move_linear(goal, 0.02)
+    velocity = robot.sent[0].relative_dynamics_factor.velocity * arm.config.dynamics_factor * speed_limit
+    assert velocity == pytest.approx(0.02, rel=1e-6)
