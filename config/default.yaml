@@ -213,6 +213,7 @@ hardware:                           # the real station (robot/real); addresses l
   panda:
     host: null                      # the robot's FCI address
     realtime: false                 # true on the real station (PREEMPT_RT kernel)
+    connect_timeout: 10.0           # s the robot and the hand each have to answer a connection
     dynamics_factor: 0.2
     max_speed: 0.5                  # m/s, commanded speeds above are refused
     collision_force: 40.0           # N, the robot's reflex, above both guards

@@ -557,6 +557,8 @@ class PandaConfig(_Model):
     host: str | None = None
     #: libfranka's real-time scheduling: true needs a PREEMPT_RT kernel (as on the real station)
     realtime: bool = False
+    #: seconds the robot and the hand each have to answer a connection (libfranka's handshake)
+    connect_timeout: Positive = 10.0
     #: franky's global relative dynamics factor (velocity, acceleration and jerk), 0-1
     dynamics_factor: Annotated[float, Field(gt=0, le=1)] = 0.2
     #: commanded speeds above this are refused, m/s; each is a fraction of the robot's own

@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -38,6 +38,35 @@ def _franky() -> Any:  # imported on use: the simulator does not need libfranka
     except ImportError:
         raise DeviceError("franky-control is not installed: pip install 'densepack[hardware]'") from None
     return franky
+
+
+def connect_within(seconds: float, name: str, make: Callable[[], Any]) -> Any:
+    """`make()`, a libfranka connection, or DeviceError after `seconds`: libfranka's handshake
+    blocks in C++, past Ctrl-C, while a host accepts the connection and never answers (three
+    minutes and more). The thread left waiting is a daemon; it ends with the process."""
+    franky, outcome = _franky(), []
+    done = threading.Event()
+
+    def attempt() -> None:
+        try:
+            outcome.append((True, make()))
+        except BaseException as err:  # handed to the caller
+            outcome.append((False, err))
+        done.set()
+
+    threading.Thread(target=attempt, name=f"densepack-connect {name}", daemon=True).start()
+    if not done.wait(seconds):
+        raise DeviceError(
+            f"{name} did not answer within {seconds:g} s (hardware.panda.connect_timeout): check "
+            "hardware.panda.host, that the robot is on with FCI active in Desk, and that no other "
+            "program is connected to it"
+        )
+    ok, value = outcome[0]
+    if ok:
+        return value
+    if isinstance(value, franky.Exception):
+        raise DeviceError(f"{name} is unreachable: {value}") from None
+    raise value
 
 
 @contextlib.contextmanager
@@ -87,8 +116,9 @@ class FrankyArm(Device):
                 "mounting face through the F/T sensor and its adapter plates (m); every pose would be that far off"
             )
         realtime = franky.RealtimeConfig.Enforce if c.realtime else franky.RealtimeConfig.Ignore
+        host = c.host
+        self.robot = connect_within(c.connect_timeout, self.name, lambda: franky.Robot(host, realtime_config=realtime))
         try:
-            self.robot = franky.Robot(c.host, realtime_config=realtime)
             self.robot.recover_from_errors()
             self.robot.relative_dynamics_factor = c.dynamics_factor
             self.robot.set_collision_behavior([c.collision_torque] * 7, [c.collision_force] * 6)
@@ -243,10 +273,8 @@ class FrankyGripper(Device):
         franky = _franky()
         if self.config.host is None:
             raise DeviceError("Franka Hand: hardware.panda.host is not set in the config")
-        try:
-            self.hand = franky.Gripper(self.config.host)
-        except franky.Exception as err:
-            raise DeviceError(f"{self.name} is unreachable: {err}") from None
+        host = self.config.host
+        self.hand = connect_within(self.config.connect_timeout, self.name, lambda: franky.Gripper(host))
         super().connect()
 
     def disconnect(self) -> None:

@@ -4,6 +4,8 @@ The motions, reactions and exceptions are franky's own."""
 
 from __future__ import annotations
 
+import threading
+import time
 from types import SimpleNamespace
 
 import franky
@@ -200,3 +202,47 @@ def test_a_commanded_speed_is_a_fraction_of_the_robots_own_translation_limit(sim
     arm.move_linear(goal, 0.02)
     velocity = robot.sent[0].relative_dynamics_factor.velocity * arm.config.dynamics_factor * speed_limit
     assert velocity == pytest.approx(0.02, rel=1e-6)
+
+
+def test_a_robot_that_accepts_and_never_answers_is_unreachable_after_the_connect_timeout(sim_config, monkeypatch):
+    # libfranka's handshake blocked in C++ for minutes, past Ctrl-C: check-hardware printed nothing
+    answer = threading.Event()
+
+    class SilentFranky:
+        Exception = franky.Exception
+        RealtimeConfig = franky.RealtimeConfig
+
+        @staticmethod
+        def Robot(host, realtime_config):
+            answer.wait(30)
+
+        @staticmethod
+        def Gripper(host):
+            answer.wait(30)
+
+    monkeypatch.setattr(panda, "_franky", lambda: SilentFranky)
+    config = PandaConfig(host="127.0.0.1", connect_timeout=0.2)
+    for device in (FrankyArm(config, sim_config.gripper, 0.0), FrankyGripper(config, sim_config.gripper)):
+        t0 = time.monotonic()
+        with pytest.raises(
+            DeviceError, match=r"at 127\.0\.0\.1 did not answer within 0\.2 s \(hardware\.panda\.connect_timeout\)"
+        ):
+            device.connect()
+        assert time.monotonic() - t0 < 2.0
+        assert not device.is_connected
+    answer.set()
+
+
+def test_a_refused_connection_is_unreachable_with_libfrankas_reason(sim_config, monkeypatch):
+    class RefusingFranky:
+        Exception = franky.Exception
+        RealtimeConfig = franky.RealtimeConfig
+
+        @staticmethod
+        def Robot(host, realtime_config):
+            raise franky.NetworkException("libfranka: Connection to FCI refused")
+
+    monkeypatch.setattr(panda, "_franky", lambda: RefusingFranky)
+    refused = r"^Panda at 127\.0\.0\.1 is unreachable: libfranka: Connection to FCI refused$"
+    with pytest.raises(DeviceError, match=refused):
+        FrankyArm(PandaConfig(host="127.0.0.1"), sim_config.gripper, 0.0).connect()
