@@ -297,19 +297,40 @@ class Station:
                 seed += 7919  # a new seed: another CMA-ES run, another plan
                 continue
             break
-        if failure is None:
-            for phase in PHASES:
-                self._checkpoint()
-                self.phase = phase
-                self._go(State.EXECUTING)
-                failure = self.loop.execute(k, phase)
-                self.on_event({"type": "phase", "k": k, "phase": phase, "failure": failure})
-                if failure is not None:
-                    break
-        self._checkpoint()
+        released = False  # the object is down in the container: its record is owed from here on
+        try:
+            if failure is None:
+                for phase in PHASES:
+                    self._checkpoint()
+                    self.phase = phase
+                    self._go(State.EXECUTING)
+                    failure = self.loop.execute(k, phase)
+                    self.on_event({"type": "phase", "k": k, "phase": phase, "failure": failure})
+                    released = released or (phase == "release" and failure is None)
+                    if failure is not None:
+                        break
+            self._checkpoint()
+        except Exception as err:
+            if released and self._abort_requested:
+                self._record_stopped_after_release(k, err)
+            raise
         self.phase = None
         self._go(State.VERIFYING)
         record = self.loop.verify(k, failure)
+        self.placements.append(record)
+        self.on_event({"type": "placement", "k": k, "placement": record})
+
+    def _record_stopped_after_release(self, k: int, err: Exception) -> None:
+        """An abort or a shutdown between the release and verify: the part lies in the container,
+        so it is recorded (and a resumed order goes on after it) rather than picked again."""
+        why = "the console shut down" if self._interrupted else "the order was aborted"
+        try:
+            record = err.record if isinstance(err, StationFault) and err.record else self.loop.verify(k, None)
+        except Exception as failed:  # the abort stands; say what is not on record
+            self.on_event({"type": "warning", "k": k, "detail": f"{why} after the release; no record: {failed}"})
+            return
+        note = f"{why} after the release: the object stays in the container"
+        record = {**record, "detail": "; ".join(d for d in (record.get("detail"), note) if d)}
         self.placements.append(record)
         self.on_event({"type": "placement", "k": k, "placement": record})
 

@@ -291,3 +291,44 @@ def test_an_interrupt_stops_the_robot_and_leaves_the_order_unended():
     station.loop.gate.set()
     worker.join(5)
     assert ended == [State.ABORTED]
+
+
+@pytest.mark.parametrize("how", ["abort", "interrupt"])
+def test_an_object_let_go_before_an_abort_or_a_shutdown_is_recorded_not_picked_again(how):
+    # the abort (or the console's shutdown) came between the release and verify: the part lay in
+    # the container with no record, and the resumed order picked and placed it a second time
+    events = []
+    loop = ScriptedLoop()
+    station = Station(loop, 3, Mode.STEP, on_event=events.append)
+    ended = []
+    worker = threading.Thread(target=lambda: ended.append(station.run()), daemon=True)
+    worker.start()
+    while not (station.snapshot().held and ("release", 0) in loop.calls):
+        if station.snapshot().held:
+            station.act("step")
+        time.sleep(0.002)
+    assert station.snapshot().phase == "release"  # held before the push
+    station.act("abort") if how == "abort" else station.interrupt()
+    worker.join(5)
+    assert ended == ([State.ABORTED] if how == "abort" else [None])
+    assert ("push", 0) not in loop.calls and ("verify", 0) in loop.calls
+    (placement,) = [e["placement"] for e in events if e["type"] == "placement"]
+    why = "the order was aborted" if how == "abort" else "the console shut down"
+    detail = f"{why} after the release: the object stays in the container"
+    assert placement == {"k": 0, "failure": None, "detail": detail}
+    assert station.placements == [placement]
+
+
+def test_an_abort_before_the_release_records_nothing():
+    events = []
+    loop = ScriptedLoop()
+    station = Station(loop, 3, Mode.STEP, on_event=events.append)
+    worker = _start(station)
+    while not (station.snapshot().held and ("descend", 0) in loop.calls):
+        if station.snapshot().held:
+            station.act("step")
+        time.sleep(0.002)
+    station.act("abort")
+    worker.join(5)
+    assert station.state is State.ABORTED and ("verify", 0) not in loop.calls
+    assert not [e for e in events if e["type"] == "placement"]
