@@ -260,9 +260,10 @@ def create_app(
 
     @api.get("/orders/{order_id}/events", response_model=list[dict[str, Any]], responses=missing)
     def read_events(order_id: OrderId) -> list[dict[str, Any]]:
-        """The order's timeline: state changes, plans, phases, placements (oldest first)."""
+        """The order's timeline: state changes, plans, phases, placements (oldest first), each
+        with `at`, when it was recorded (UTC)."""
         get_order(order_id)
-        return store.events(order_id)
+        return store.events(order_id, timed=True)
 
     @api.get("/sequences", response_model=dict[str, list[str]])
     def list_sequences() -> dict[str, list[str]]:

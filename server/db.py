@@ -208,6 +208,15 @@ class ConsoleLock:
             self._fd = None
 
 
+def _where(state: dict[str, Any], items: int) -> str:
+    """Where an order stood at its last state event: "while executing (push) at object 2 of 5"."""
+    if not state:
+        return "before it started"
+    phase = f" ({state['phase']})" if state.get("phase") else ""
+    at = f" at object {state['k'] + 1} of {items}" if state.get("k") is not None else ""
+    return f"while {state.get('to')}{phase}{at}"
+
+
 def _last_state_event(s: Session, order_id: int) -> dict[str, Any] | None:
     rows = select(EventRow).where(EventRow.order_id == order_id, EventRow.type == "state")
     row = s.scalars(rows.order_by(EventRow.id.desc()).limit(1)).first()
@@ -288,11 +297,13 @@ class Store:
                 if last.get("to") in ENDING_STATES:
                     order.status = last["to"]
                     continue
-                order.status, order.detail = QUEUED, "interrupted; resumes by re-perceiving"
+                order.status, order.detail = QUEUED, f"interrupted {_where(last, len(order.items))}"
                 if last.get("to") == "faulted":  # it comes back held: the operator must know what to check
-                    order.detail = (
-                        f"interrupted while faulted ({last.get('fault') or 'no message'}); held until resumed"
-                    )
+                    order.detail += f" ({last.get('fault') or 'no message'}); held until resumed"
+                elif last.get("to") == "paused":
+                    order.detail += "; held until resumed"
+                else:
+                    order.detail += "; resumes by re-perceiving"
                 s.add(
                     EventRow(
                         order_id=order.id, type="interrupted", payload={"type": "interrupted", "detail": order.detail}
@@ -358,9 +369,13 @@ class Store:
             rows = s.scalars(select(PlacementRow).where(PlacementRow.order_id == order_id).order_by(PlacementRow.k))
             return [r.record for r in rows]
 
-    def events(self, order_id: int, limit: int = 1000) -> list[dict[str, Any]]:
+    def events(self, order_id: int, limit: int = 1000, *, timed: bool = False) -> list[dict[str, Any]]:
         """The order's newest `limit` events, oldest first (the oldest went when it had more: the
-        newest, where the order now stands, did before)."""
+        newest, where the order now stands, did before); `timed`: each with `at`, when it was
+        recorded (UTC, ISO 8601), so an outage and its length can be read off the timeline."""
         with self.session() as s:
             newest = select(EventRow).where(EventRow.order_id == order_id).order_by(EventRow.id.desc()).limit(limit)
-            return [r.payload for r in reversed(list(s.scalars(newest)))]
+            rows = reversed(list(s.scalars(newest)))
+            if not timed:
+                return [r.payload for r in rows]
+            return [{**r.payload, "at": r.created_at.replace(tzinfo=UTC).isoformat()} for r in rows]

@@ -168,6 +168,8 @@ class Runner:
                 return
             status = {State.DONE: "done", State.FAILED: "failed", State.ABORTED: "aborted"}[end]
             summary, detail = loop.summary(), ""
+            if order.detail.startswith("interrupted"):  # its row keeps saying so, not only its timeline
+                detail = f"{status}; resumed after it was {order.detail.split(';')[0]}"
             if station.fault:  # aborted while faulted: the order says why, not only its timeline
                 summary["station_fault"] = station.fault
                 detail = f"{status} at a station fault: {station.fault}"

@@ -62,7 +62,12 @@ def test_an_order_runs_to_done_with_its_placements_and_summary(served):
     kinds = {e["type"] for e in store.events(order["id"])}
     # per-generation progress is streamed only; the plan row keeps its history
     assert {"state", "plan", "phase", "placement"} <= kinds and "progress" not in kinds
-    assert client.get(f"/api/orders/{order['id']}/events").json() == store.events(order["id"])
+    timeline = client.get(f"/api/orders/{order['id']}/events").json()
+    # each event says when it was recorded (UTC): an outage and its length read off the timeline
+    times = [datetime.fromisoformat(e.pop("at")) for e in timeline]
+    assert timeline == store.events(order["id"])
+    assert times == sorted(times) and all(t.utcoffset() == timedelta(0) for t in times)
+    assert timedelta(0) <= datetime.now(UTC) - times[-1] < timedelta(minutes=1)
     assert [p["utilization"] for p in run] == [0.25, 0.5, 0.75]  # each placement's, as it was then
 
 
@@ -430,8 +435,11 @@ def test_a_shutdown_stops_the_arm_and_leaves_the_running_order_to_resume(tmp_pat
     finally:
         runner.stop()
     assert [c for c in loops[0].calls if c[0] == "perceive"] == [("perceive", 0), ("perceive", 1)]
+    where = "interrupted while planning at object 1 of 2"
     interrupted = [e for e in store.events(order.id) if e["type"] == "interrupted"]
-    assert interrupted == [{"type": "interrupted", "detail": "interrupted; resumes by re-perceiving"}]
+    assert interrupted == [{"type": "interrupted", "detail": f"{where}; resumes by re-perceiving"}]
+    # done, and its row still says it was interrupted, as its timeline does
+    assert store.order(order.id).detail == f"done; resumed after it was {where}"
 
 
 @pytest.mark.parametrize("waiting", ["paused", "faulted"])

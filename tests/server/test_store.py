@@ -166,6 +166,12 @@ def test_an_order_faulted_at_the_restart_comes_back_held_saying_why(tmp_path):
     store.record_event(order.id, {"type": "state", "from": "perceiving", "to": "faulted", "fault": fault})
     assert store.requeue_interrupted() == [order.id]
     assert store.order(order.id).detail == f"interrupted while faulted ({fault}); held until resumed"
+    # one paused says it is held too, and where it stood
+    paused = store.add_order(["l_1", "duck_1", "vase_1"], "given", "auto")
+    assert store.claim(paused.id)
+    store.record_event(paused.id, {"type": "state", "from": "executing", "to": "paused", "k": 1, "phase": "push"})
+    assert store.requeue_interrupted() == [paused.id]
+    assert store.order(paused.id).detail == "interrupted while paused (push) at object 2 of 3; held until resumed"
 
 
 def test_the_timeline_keeps_the_newest_events_when_it_is_cut(tmp_path):
