@@ -142,8 +142,9 @@ class RealStation:
                 recover = getattr(self.arm, "recover", None)
                 if recover is not None:
                     recover()
-                self.gripper.open(self.config.gripper.max_opening)
-                self.arm.home(self.config.execution.joint_speed)
+                # as after a failed placement: straight up out of the container, then home; a
+                # joint move from where the fault stopped the arm swung it through the packed parts
+                self._back_off()
                 self._needs_recovery = False
             if not self._calibrated:
                 self.perception.calibrate()

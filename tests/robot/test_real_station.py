@@ -156,6 +156,44 @@ def test_a_reflex_faults_the_station_and_resume_recovers_the_arm(cell, printed, 
     assert "could not re-locate the released object (camera 'd455' gave no frame" in record["detail"]
 
 
+@pytest.mark.slow
+def test_resume_after_a_reflex_in_the_descent_goes_straight_up_before_it_goes_home(cell, printed, monkeypatch):
+    # the recovery opened the hand and went home by a joint move from where the reflex stopped
+    # the arm, down in the packed container
+    world, station = cell
+    _support_planned(world, station, printed)
+    assert station.execute(0, "pick") is None, station._detail
+    arm, descend = station.arm, station.arm.move_linear
+
+    def stopped_part_way(T, speed, guard=None):
+        part_way = T.copy()
+        part_way[2, 3] = (T[2, 3] + arm.tcp_pose()[2, 3]) / 2
+        descend(part_way, speed)
+        raise DeviceError("Panda at 127.0.0.1: cartesian_reflex (call recover() before the next motion)")
+
+    monkeypatch.setattr(arm, "move_linear", stopped_part_way)
+    with pytest.raises(StationFault, match="cartesian_reflex"):
+        station.execute(0, "descend")
+    monkeypatch.undo()
+    stopped = arm.tcp_pose()
+    motions: list[tuple[str, np.ndarray]] = []
+    for name in ("move_linear", "move_to", "home"):
+        original = getattr(arm, name)
+
+        def spy(*args, _name=name, _original=original, **kwargs):
+            motions.append((_name, arm.tcp_pose()))
+            return _original(*args, **kwargs)
+
+        monkeypatch.setattr(arm, name, spy)
+    station.perceive(0)  # the operator resumes
+    names = [n for n, _ in motions]
+    assert "home" in names and names.index("home") >= 2
+    # straight up from where it stopped, then home
+    (first, at_first), (_, at_second) = motions[:2]
+    assert first == "move_linear" and np.allclose(at_first[:3, 3], stopped[:3, 3], atol=1e-3)
+    assert np.allclose(at_second[:2, 3], stopped[:2, 3], atol=2e-3) and at_second[2, 3] > stopped[2, 3] + 0.03
+
+
 def _reflex(*args, **kwargs):
     raise DeviceError("Panda at 127.0.0.1: cartesian_reflex (call recover() before the next motion)")
 
