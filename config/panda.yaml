@@ -36,6 +36,6 @@ hardware:
                                   # the hand's weight out of the zeroing (else tilts read part of it as force)
   cameras:
     - name: d415
-      serial: "000000000000"      # printed on the camera; `rs-enumerate-devices` lists them
+      serial: null                # set it (quoted): printed on the camera; `rs-enumerate-devices` lists them
     - name: d455
-      serial: "000000000000"
+      serial: null

@@ -563,8 +563,8 @@ class PandaConfig(_Model):
     dynamics_factor: Annotated[float, Field(gt=0, le=1)] = 0.2
     #: commanded speeds above this are refused, m/s; each is a fraction of the robot's own
     #: translation limit (franky's: 1.7 m/s, or 3.0 built for libfranka < 0.10), and the arm moves
-    #: at most dynamics_factor x that limit
-    max_speed: Positive = 0.5
+    #: at most dynamics_factor x that limit. The Panda's Cartesian limit is 1.7 m/s
+    max_speed: Annotated[float, Field(gt=0, le=1.7)] = 0.5
     #: the robot's own collision reflex, set above both guards (descent 3 N, carry 8 N)
     collision_force: Positive = 40.0
     collision_torque: Positive = 30.0
@@ -578,8 +578,18 @@ class PandaConfig(_Model):
     #: the robot's own force reaction fires at this multiple of a guard's threshold: its estimate
     #: of the external force is coarser than the wrist sensor, so it is the backstop
     reaction_margin: Annotated[float, Field(ge=1)] = 2.0
-    #: gripper finger speed, m/s
-    gripper_speed: Positive = 0.05
+    #: gripper finger speed, m/s (the Franka Hand's, franky's Gripper, goes to 0.1)
+    gripper_speed: Annotated[float, Field(gt=0, le=0.1)] = 0.05
+
+    @model_validator(mode="after")
+    def _a_workspace_box(self) -> PandaConfig:
+        for axis, lo, hi in zip("xyz", self.workspace_lo, self.workspace_hi, strict=True):
+            if lo >= hi:  # every target would be refused as outside it
+                raise ValueError(
+                    f"workspace_lo {list(self.workspace_lo)} is not below workspace_hi "
+                    f"{list(self.workspace_hi)} in {axis}: the workspace box is empty"
+                )
+        return self
 
 
 class HardwareConfig(_Model):
@@ -588,6 +598,17 @@ class HardwareConfig(_Model):
     panda: PandaConfig = PandaConfig()
     ft: NetFTConfig = NetFTConfig()
     cameras: tuple[RealSenseConfig, ...] = ()
+
+    @model_validator(mode="after")
+    def _cameras_apart(self) -> HardwareConfig:
+        # the second of two same-named cameras shadowed the first in calibration and faults; one
+        # serial twice opened the same device twice
+        for what in ("name", "serial"):
+            values = [getattr(c, what) for c in self.cameras if getattr(c, what) is not None]
+            twice = sorted({v for v in values if values.count(v) > 1})
+            if twice:
+                raise ValueError(f"cameras: two cameras have the {what} {', '.join(map(repr, twice))}")
+        return self
 
 
 class ServerConfig(_Model):
@@ -661,6 +682,21 @@ class DensepackConfig(_Model):
                     )
         return self
 
+    @model_validator(mode="after")
+    def _the_reflex_above_the_guards(self) -> DensepackConfig:
+        # the robot's collision reflex below a guard's backstop (its own force reaction at
+        # reaction_margin x the threshold) faulted the station at every contact the guard is for
+        panda, ex = self.hardware.panda, self.execution
+        for key in ("descent_force_threshold", "collision_force_threshold", "push_force_threshold"):
+            backstop = getattr(ex, key) * panda.reaction_margin
+            if panda.collision_force <= backstop:
+                raise ValueError(
+                    f"hardware.panda.collision_force {panda.collision_force:g} N is not above execution.{key} "
+                    f"{getattr(ex, key):g} N x hardware.panda.reaction_margin {panda.reaction_margin:g}: the "
+                    "robot's reflex would fault the station at a contact the guard stops"
+                )
+        return self
+
 
 class ConfigError(ValueError):
     """A configuration file that cannot be used; the message names the key."""
@@ -672,7 +708,9 @@ def _format_errors(source: str | Callable[[tuple[Any, ...]], str], err: Validati
     for e in err.errors():
         key = ".".join(str(p) for p in e["loc"]) or "<root>"
         where = source(tuple(e["loc"])) if callable(source) else source
-        lines.append(f"{where}: config key '{key}': {e['msg']} (got {e.get('input')!r})")
+        # a section's own rule names its keys: the whole section as input only buries the message
+        got = "" if isinstance(e.get("input"), dict) else f" (got {e.get('input')!r})"
+        lines.append(f"{where}: config key '{key}': {e['msg']}{got}")
     return "\n".join(lines)
 
 

@@ -61,6 +61,39 @@ def test_a_length_in_millimetres_is_refused_by_its_key(section, message):
         config_from_dict(section)
 
 
+@pytest.mark.parametrize(
+    ("hardware", "message"),
+    [
+        # every target refused as outside the box
+        (
+            {"panda": {"workspace_lo": [0.85, 0.6, 0.75], "workspace_hi": [0.15, -0.5, 0.0]}},
+            r"'hardware\.panda': Value error, workspace_lo \[0\.85, 0\.6, 0\.75\] is not below workspace_hi "
+            r"\[0\.15, -0\.5, 0\.0\] in x: the workspace box is empty$",
+        ),
+        # the reflex faulted the station at every contact the descent's guard stops
+        (
+            {"panda": {"collision_force": 5.0}},
+            r"hardware\.panda\.collision_force 5 N is not above execution\.descent_force_threshold 3 N x "
+            r"hardware\.panda\.reaction_margin 2",
+        ),
+        ({"panda": {"gripper_speed": 0.5}}, r"'hardware\.panda\.gripper_speed': .*less than or equal to 0\.1"),
+        ({"panda": {"max_speed": 5.0}}, r"'hardware\.panda\.max_speed': .*less than or equal to 1\.7"),
+        # the second shadowed the first in calibration and in faults
+        (
+            {"cameras": [{"name": "d415", "serial": "1"}, {"name": "d415", "serial": "2"}]},
+            r"'hardware': Value error, cameras: two cameras have the name 'd415'$",
+        ),
+        (
+            {"cameras": [{"name": "d415", "serial": "1"}, {"name": "d455", "serial": "1"}]},
+            r"two cameras have the serial '1'$",
+        ),
+    ],
+)
+def test_hardware_settings_that_cannot_work_are_refused_naming_the_keys(hardware, message):
+    with pytest.raises(ConfigError, match=message):
+        config_from_dict({"hardware": hardware})
+
+
 def test_a_marker_opencv_does_not_know_is_refused_by_its_key():
     # each was a traceback (KeyError, cv2.error) at the first calibration
     with pytest.raises(ConfigError, match=r"perception\.marker\.dictionary': .*unknown ArUco dictionary 'DICT_4x4_50'"):
