@@ -158,9 +158,16 @@ class NetFTSensor(Device):
             first = sock.recv(RECORD.size * 4)
         except (TimeoutError, OSError) as err:
             sock.close()
-            if isinstance(err, TimeoutError):
-                raise DeviceError(f"{self.name} did not answer within {self.config.timeout:.1f} s") from None
-            raise DeviceError(f"{self.name} is unreachable ({err.strerror or err})") from None
+            web = "" if self.settings is not None or not self.config.http_port else "; nor did its web server"
+            what = (
+                f"did not answer within {self.config.timeout:.1f} s{web}"
+                if isinstance(err, TimeoutError)
+                else f"is unreachable ({err.strerror or err})"
+            )
+            raise DeviceError(
+                f"{self.name} {what}: check hardware.ft.host and port, that the box is powered and its RDT "
+                "output on (netftapi2 setup), and that it sits on this machine's network"
+            ) from None
         self._socket = sock
         self._running = True
         self._ingest(first, time.monotonic())

@@ -120,6 +120,13 @@ def test_a_box_that_does_not_answer_fails_to_connect_within_the_timeout():
         assert time.monotonic() - t0 < 1.0
     finally:
         quiet.close()
+    # and says what to check (a closed port: refused)
+    with pytest.raises(
+        DeviceError,
+        match=rf"at 127\.0\.0\.1:{port} is unreachable \(Connection refused\): check hardware\.ft\.host and port, that "
+        "the box is powered",
+    ):
+        NetFTSensor(_config(port, timeout=0.3)).connect()
     with pytest.raises(DeviceError, match=r"hardware\.ft\.host is not set"):
         NetFTSensor(NetFTConfig()).connect()
 
