@@ -5,9 +5,18 @@ server:
   station: real                   # densepack serve --config config/panda.yaml drives these devices
 
 layout:                           # where the container and the staging area stand, base frame (m)
-  ws_origin: [0.40, -0.1524, 0.005]   # the container's inner floor corner: measure it on your cell
+  ws_origin: [0.40, -0.1524, 0.005]   # the container's inner floor corner at its smallest x, y: measure
+                                      # it on your cell; the walls run along base x (152.4 mm) and y
   staging_center: [0.45, 0.38]        # where the operator puts the next object
   staging_half_size: [0.03, 0.03]
+
+perception:
+  marker:                         # the ArUco marker both cameras calibrate on, fixed on the table
+    dictionary: DICT_4X4_50
+    id: 7
+    length: 0.16                  # m, the black square's side as printed
+    position: [0.72, 0.13, 0.0005]  # m, base: its centre (z: the sheet's surface); measure it
+    yaw: 0.0                      # rad about base z
 
 hardware:
   panda:
