@@ -316,6 +316,10 @@ class PhysicsEpisode:
                 a.detail = f"released in the container, then: {fault}"
                 fault.record = self.verify(k, "unreachable pose")
             raise
+        except MotionStopped as stopped:  # an abort or a shutdown: a part let go keeps its record too
+            if a.key in self.placed:
+                stopped.record = self.verify(k, None)  # type: ignore[attr-defined]
+            raise
 
     def _phase(self, a: _Attempt, phase: str) -> str | None:
         try:

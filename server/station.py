@@ -311,8 +311,10 @@ class Station:
                         break
             self._checkpoint()
         except Exception as err:
-            if released and self._abort_requested:
-                self._record_stopped_after_release(k, err)
+            # the loop attaches the record of a part it let go before the stop (mid-release too)
+            record = getattr(err, "record", None)
+            if self._abort_requested and (record is not None or released):
+                self._record_stopped_after_release(k, record, failure)
             raise
         self.phase = None
         self._go(State.VERIFYING)
@@ -320,12 +322,13 @@ class Station:
         self.placements.append(record)
         self.on_event({"type": "placement", "k": k, "placement": record})
 
-    def _record_stopped_after_release(self, k: int, err: Exception) -> None:
-        """An abort or a shutdown between the release and verify: the part lies in the container,
-        so it is recorded (and a resumed order goes on after it) rather than picked again."""
+    def _record_stopped_after_release(self, k: int, record: dict[str, Any] | None, failure: str | None) -> None:
+        """An abort or a shutdown once the part is let go: it lies in the container, so it is
+        recorded (the loop's `record`, else verify with the phases' `failure`) and a resumed
+        order goes on after it rather than picking it again."""
         why = "the console shut down" if self._interrupted else "the order was aborted"
         try:
-            record = err.record if isinstance(err, StationFault) and err.record else self.loop.verify(k, None)
+            record = record if record is not None else self.loop.verify(k, failure)
         except Exception as failed:  # the abort stands; say what is not on record
             self.on_event({"type": "warning", "k": k, "detail": f"{why} after the release; no record: {failed}"})
             return

@@ -46,6 +46,7 @@ from robot.skills import (
     Station,
     consolidation_push,
     guarded_descent,
+    hand_in_container,
     move_above,
     pick,
     release,
@@ -159,8 +160,12 @@ class RealStation:
             return step()
         except UnreachablePoseError as err:
             self._detail = f"released in the container, then: {err}" if self._released else str(err)
-        except MotionStopped:
-            raise  # the operator's abort: the state machine ends the order
+        except MotionStopped as err:
+            # the operator's abort (or a shutdown): the state machine ends the order; a part let
+            # go (the hand opened, the retract cut short) lies in the container and keeps its record
+            if self._released:
+                err.record = self.verify(k, None)  # type: ignore[attr-defined]
+            raise
         except DeviceError as err:
             raise self._fault(k, err) from None
         try:
@@ -181,10 +186,16 @@ class RealStation:
         return StationFault(message, record=self.verify(k, None))
 
     def _back_off(self) -> None:
-        """After a failed placement: let go, go up and home. A DeviceError on the way goes up
-        (the caller makes it a fault): the arm is not recovered and moved again unseen."""
+        """After a failed placement (and on resume after a fault): let go, go up and home. A
+        DeviceError on the way goes up (the caller makes it a fault): the arm is not recovered
+        and moved again unseen. A straight line up that the arm cannot take matters only inside
+        the container, as in the simulator: from elsewhere a joint move home sweeps through nothing."""
         self.gripper.open(self.config.gripper.max_opening)
-        retract(self.station)
+        try:
+            retract(self.station)
+        except UnreachablePoseError:
+            if hand_in_container(self.station):
+                raise
         self.arm.home(self.config.execution.joint_speed)
 
     # --- the placement loop -----------------------------------------------------------------------

@@ -239,6 +239,30 @@ def test_a_part_let_go_stays_in_the_cell_when_the_retract_fails_and_a_resumed_or
     assert summary["objects_packed"] == 0  # failed placements are still not packed
 
 
+def test_a_part_let_go_before_an_abort_stopped_the_retract_comes_back_with_its_record(
+    printed, oracle_config, monkeypatch
+):
+    # the abort cut the release's retract short: the part lay in the container with no record,
+    # and a resumed order picked and placed it again
+    import robot.episode
+    from robot.base import MotionStopped
+
+    def stopped(station, *args, **kwargs):
+        raise MotionStopped("sim arm: stopped by an abort")
+
+    with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
+        episode.begin(["support", "duck_1"])
+        assert episode.perceive(0) is None and episode.plan(0, 0, lambda e: None).feasible
+        assert episode.execute(0, "pick") is None and episode.execute(0, "descend") is None
+        monkeypatch.setattr(robot.episode, "retract", stopped)
+        with pytest.raises(MotionStopped) as abort:
+            episode.execute(0, "release")
+        record = abort.value.record
+        assert record["released"] and record["failure"] is None and record["object_id"] == "support"
+        assert "0:support" in episode.world.objects
+        assert np.allclose(record["T_ws_obj"], episode.world.object_pose_ws("0:support"), atol=1e-6)
+
+
 def test_a_part_that_falls_over_after_release_is_recorded_apart_from_failures(printed, oracle_config, monkeypatch):
     """The paper run's tipped L's (on a duck's back, onto its side) disturbed nothing and stayed
     inside. Here the retract turns the plate upside down, resting where it lay: nothing else

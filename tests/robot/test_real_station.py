@@ -194,6 +194,33 @@ def test_resume_after_a_reflex_in_the_descent_goes_straight_up_before_it_goes_ho
     assert np.allclose(at_second[:2, 3], stopped[:2, 3], atol=2e-3) and at_second[2, 3] > stopped[2, 3] + 0.03
 
 
+def test_backing_off_homes_where_a_straight_line_up_is_refused_only_outside_the_container(cell, monkeypatch):
+    # the recovery faulted on every resume where the line up left the workspace box, though a
+    # joint move home from outside the container sweeps through nothing (the simulator's rule)
+    import robot.real.station as real
+    from robot.base import UnreachablePoseError
+
+    _, station = cell
+    station.begin(["support"])
+    for device in station.devices:
+        device.connect()
+
+    def refused(*args, **kwargs):
+        raise UnreachablePoseError("Panda at 127.0.0.1: tcp position [0.9, 0.0, 0.8] is outside the workspace")
+
+    homed = []
+    home = station.arm.home
+    monkeypatch.setattr(real, "retract", refused)
+    monkeypatch.setattr(station.arm, "home", lambda speed: homed.append(speed) or home(speed))
+    monkeypatch.setattr(real, "hand_in_container", lambda s: False)
+    station._back_off()
+    assert len(homed) == 1
+    monkeypatch.setattr(real, "hand_in_container", lambda s: True)
+    with pytest.raises(UnreachablePoseError, match="outside the workspace"):
+        station._back_off()
+    assert len(homed) == 1  # not homed from inside the container
+
+
 def _reflex(*args, **kwargs):
     raise DeviceError("Panda at 127.0.0.1: cartesian_reflex (call recover() before the next motion)")
 

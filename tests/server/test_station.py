@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from robot.base import MotionStopped
 from server.station import PHASES, TRANSITIONS, Action, ActionRefused, Mode, State, Station
 from tests.server.scripted import ScriptedLoop
 
@@ -332,3 +333,56 @@ def test_an_abort_before_the_release_records_nothing():
     worker.join(5)
     assert station.state is State.ABORTED and ("verify", 0) not in loop.calls
     assert not [e for e in events if e["type"] == "placement"]
+
+
+class _StoppedMidRelease(ScriptedLoop):
+    """The hand opened, then the abort stopped the retract: the loop hands back the part's record."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stop_event = threading.Event()
+
+    def execute(self, k, phase):
+        if phase != "release":
+            return super().execute(k, phase)
+        self.calls.append((phase, k))
+        self.stop_event.wait(5)
+        stopped = MotionStopped("Panda at 127.0.0.1: stopped by an abort")
+        stopped.record = {"k": k, "failure": None, "released": True}
+        raise stopped
+
+    def stop(self):
+        super().stop()
+        self.stop_event.set()
+
+
+@pytest.mark.parametrize("how", ["abort", "interrupt"])
+def test_a_part_let_go_mid_release_keeps_the_record_the_loop_made(how):
+    # the stop cut the retract short: the release phase never returned, and the part had no record
+    events = []
+    loop = _StoppedMidRelease()
+    station = Station(loop, 2, on_event=events.append)
+    worker = _start(station)
+    while ("release", 0) not in loop.calls:
+        time.sleep(0.002)
+    station.act("abort") if how == "abort" else station.interrupt()
+    worker.join(5)
+    (placement,) = [e["placement"] for e in events if e["type"] == "placement"]
+    assert placement["released"] and ("verify", 0) not in loop.calls  # the loop's record, made once
+    assert placement["detail"].endswith("after the release: the object stays in the container")
+
+
+def test_a_failure_before_an_abort_after_the_release_stays_the_placements_failure():
+    # held at the step before verify, a push that failed was recorded as a success
+    events = []
+    loop = ScriptedLoop(failures={("push", 0): "unreachable pose"})
+    station = Station(loop, 2, Mode.STEP, on_event=events.append)
+    worker = _start(station)
+    while not (station.snapshot().held and ("push", 0) in loop.calls):
+        if station.snapshot().held:
+            station.act("step")
+        time.sleep(0.002)
+    station.act("abort")
+    worker.join(5)
+    (placement,) = [e["placement"] for e in events if e["type"] == "placement"]
+    assert placement["failure"] == "unreachable pose"
