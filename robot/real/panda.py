@@ -180,8 +180,10 @@ class FrankyArm(Device):
             raise DeviceError(f"{self.name}: {err} (call recover() before the next motion)") from None
         except BaseException:
             # a guard that cannot read (a silent sensor), Ctrl-C: the motion runs on asynchronously
-            # on the robot unless it is stopped here; nothing polls the stop once this loop is left
-            halt()
+            # on the robot unless it is stopped here; nothing polls the stop once this loop is left.
+            # A robot already in a reflex refuses the stop: the error that got here is the one to tell
+            with contextlib.suppress(franky.Exception):
+                halt()
             raise
         if aborted:
             raise MotionStopped(f"{self.name}: stopped by an abort")

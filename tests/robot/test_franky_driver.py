@@ -178,6 +178,27 @@ def test_a_hand_that_does_not_open_or_refuses_is_a_device_error(sim_config):
     _hand(ScriptedHand(True), sim_config).open(0.07)  # opened: no error
 
 
+def test_a_stop_the_robot_refuses_does_not_hide_the_error_that_needed_it(sim_config):
+    # a robot already in a reflex refuses the stop motion: its franky error replaced the guard's
+    # DeviceError, and the order failed as a "station error" instead of faulting
+    class InReflex(ScriptedRobot):
+        def move(self, motion, asynchronous=False):
+            super().move(motion, asynchronous)
+            if type(motion).__name__ == "CartesianStopMotion":
+                raise franky.ControlException("libfranka: cartesian_reflex")
+
+    robot = InReflex(np.eye(4))
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+
+    def blind():
+        raise DeviceError("ATI Net F/T at 127.0.0.1:49152 stopped streaming")
+
+    with pytest.raises(DeviceError, match="stopped streaming"):
+        arm.move_linear(goal, 0.02, blind)
+    assert robot.motions == ["CartesianMotion", "CartesianStopMotion"]
+
+
 def test_ctrl_c_during_a_motion_stops_the_arm_before_it_goes_up(sim_config):
     # KeyboardInterrupt left the polling loop with the asynchronous motion still running on the
     # robot: a descent went on to its goal guarded only by the robot's own reflexes
@@ -246,3 +267,25 @@ def test_a_refused_connection_is_unreachable_with_libfrankas_reason(sim_config, 
     refused = r"^Panda at 127\.0\.0\.1 is unreachable: libfranka: Connection to FCI refused$"
     with pytest.raises(DeviceError, match=refused):
         FrankyArm(PandaConfig(host="127.0.0.1"), sim_config.gripper, 0.0).connect()
+
+
+def test_real_franky_against_a_host_that_accepts_and_never_answers_gives_up_at_the_timeout(sim_config):
+    # libfranka's own handshake, not a stand-in: it must leave the interpreter free to time out
+    import socket
+
+    silent = socket.socket()
+    silent.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        silent.bind(("127.0.0.1", 1337))  # libfranka's command port
+    except OSError:
+        silent.close()
+        pytest.skip("127.0.0.1:1337 is in use")
+    silent.listen(1)
+    try:
+        arm = FrankyArm(PandaConfig(host="127.0.0.1", connect_timeout=0.5), sim_config.gripper, 0.0)
+        t0 = time.monotonic()
+        with pytest.raises(DeviceError, match=r"did not answer within 0\.5 s"):
+            arm.connect()
+        assert time.monotonic() - t0 < 3.0
+    finally:
+        silent.close()  # the handshake left waiting gets EOF and ends
