@@ -78,7 +78,7 @@ class EventRow(Base):
     created_at: Mapped[datetime] = mapped_column(default=_now)
 
 
-def make_engine(url: str) -> Engine:
+def make_engine(url: str, *, migrate_it: bool = True) -> Engine:
     db = sqlite_file(url)
     if db is not None:
         db.parent.mkdir(parents=True, exist_ok=True)
@@ -92,7 +92,7 @@ def make_engine(url: str) -> Engine:
             conn.execute("PRAGMA foreign_keys=ON")
 
     try:
-        migrate(engine)
+        (migrate if migrate_it else require_head)(engine)
     except BaseException:
         engine.dispose()
         raise
@@ -132,6 +132,24 @@ def migrate(engine: Engine) -> None:
                 f"{', '.join(sorted(known))}): use that version, or point server.db_url at a new file"
             )
         command.upgrade(config, "head")
+
+
+def require_head(engine: Engine) -> None:
+    """StoreError unless the database is at this densepack's newest schema revision: for a tool
+    that works beside a running console (`densepack db prune`), which must not migrate the file
+    under it."""
+    from alembic.runtime.migration import MigrationContext
+    from alembic.script import ScriptDirectory
+
+    with engine.connect() as connection:
+        head = ScriptDirectory.from_config(_alembic_config(connection)).get_current_head()
+        current = MigrationContext.configure(connection).get_current_revision()
+    if current != head:
+        raise StoreError(
+            f"its schema is at revision {current or 'none (from before migrations)'} and this densepack's "
+            f"at {head}: use the densepack version that wrote it, or let this one's `densepack serve` "
+            "migrate it first"
+        )
 
 
 def _alembic_config(connection: Any) -> Any:
@@ -226,8 +244,9 @@ def _last_state_event(s: Session, order_id: int) -> dict[str, Any] | None:
 class Store:
     """The station's records; every method is one committed transaction."""
 
-    def __init__(self, url: str) -> None:
-        self.engine = make_engine(url)
+    def __init__(self, url: str, *, migrate_it: bool = True) -> None:
+        """`migrate_it` False: refuse a database not at the newest revision instead (require_head)."""
+        self.engine = make_engine(url, migrate_it=migrate_it)
         self._session = sessionmaker(self.engine, expire_on_commit=False)
 
     def session(self) -> Session:
@@ -299,7 +318,7 @@ class Store:
                     continue
                 order.status, order.detail = QUEUED, f"interrupted {_where(last, len(order.items))}"
                 if last.get("to") == "faulted":  # it comes back held: the operator must know what to check
-                    order.detail += f" ({last.get('fault') or 'no message'}); held until resumed"
+                    order.detail += f"; held until resumed: {last.get('fault') or 'no message'}"
                 elif last.get("to") == "paused":
                     order.detail += "; held until resumed"
                 else:

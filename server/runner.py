@@ -169,7 +169,7 @@ class Runner:
             status = {State.DONE: "done", State.FAILED: "failed", State.ABORTED: "aborted"}[end]
             summary, detail = loop.summary(), ""
             if order.detail.startswith("interrupted"):  # its row keeps saying so, not only its timeline
-                detail = f"{status}; resumed after it was {order.detail.split(';')[0]}"
+                detail = f"{status}; resumed after it was {order.detail.split(';', 1)[0]}"  # where it stood
             if station.fault:  # aborted while faulted: the order says why, not only its timeline
                 summary["station_fault"] = station.fault
                 detail = f"{status} at a station fault: {station.fault}"

@@ -49,10 +49,10 @@ def database_url(config: DensepackConfig) -> str:
     return database_source(config)[0]
 
 
-def _store_at(url: str, source: str) -> Store:
+def _store_at(url: str, source: str, *, migrate_it: bool = True) -> Store:
     """The order store at `url`; ServeError naming where the URL came from when it cannot be opened."""
     try:
-        return Store(url)
+        return Store(url, migrate_it=migrate_it)
     except (SQLAlchemyError, OSError, ImportError, StoreError) as err:
         raise ServeError(f"cannot open the database {url!r} ({source}): {err}") from None
 
@@ -83,7 +83,8 @@ def prune_store(config: DensepackConfig, older_than_days: float, *, whole_orders
     db = sqlite_file(url)
     if db is not None and not db.is_file():
         raise ServeError(f"there is no database at {db} ({source})")
-    store = _store_at(url, source)
+    # a running console may hold the file (its lock is not taken): its schema is left as it is
+    store = _store_at(url, source, migrate_it=False)
     before = datetime.now(UTC) - timedelta(days=older_than_days)
     try:
         removed = store.prune(before, whole_orders=whole_orders)

@@ -276,6 +276,16 @@ def test_db_prune_says_what_it_removed_and_refuses_a_database_that_is_not_there(
     with pytest.raises(SystemExit):
         main(["db", "prune", "--older-than", "nan"])
     assert "nan days is not between 0 and a million" in capsys.readouterr().err
+    # a file an older console holds (a revision behind) is refused, not migrated under it
+    import sqlite3
+
+    with sqlite3.connect(db) as c:
+        c.execute("UPDATE alembic_version SET version_num = '0001'")
+    config.write_text(f"server:\n  db_url: sqlite:///{db}\n")
+    assert main(["--config", str(config), "db", "prune", "--older-than", "0"]) == 2
+    assert "its schema is at revision 0001 and this densepack's at 0002" in capsys.readouterr().err
+    with sqlite3.connect(db) as c:
+        assert c.execute("SELECT version_num FROM alembic_version").fetchall() == [("0001",)]
 
 
 def test_serve_names_the_setting_of_a_catalog_it_cannot_find(tmp_path, capsys, monkeypatch):

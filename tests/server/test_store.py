@@ -165,7 +165,7 @@ def test_an_order_faulted_at_the_restart_comes_back_held_saying_why(tmp_path):
     fault = "camera 'd415' returned no frame within 2.0 s; check the device, clear the cell"
     store.record_event(order.id, {"type": "state", "from": "perceiving", "to": "faulted", "fault": fault})
     assert store.requeue_interrupted() == [order.id]
-    assert store.order(order.id).detail == f"interrupted while faulted ({fault}); held until resumed"
+    assert store.order(order.id).detail == f"interrupted while faulted; held until resumed: {fault}"
     # one paused says it is held too, and where it stood
     paused = store.add_order(["l_1", "duck_1", "vase_1"], "given", "auto")
     assert store.claim(paused.id)
