@@ -689,7 +689,7 @@ class DensepackConfig(_Model):
         panda, ex = self.hardware.panda, self.execution
         for key in ("descent_force_threshold", "collision_force_threshold", "push_force_threshold"):
             backstop = getattr(ex, key) * panda.reaction_margin
-            if panda.collision_force <= backstop:
+            if self.server.station == "real" and panda.collision_force <= backstop:
                 raise ValueError(
                     f"hardware.panda.collision_force {panda.collision_force:g} N is not above execution.{key} "
                     f"{getattr(ex, key):g} N x hardware.panda.reaction_margin {panda.reaction_margin:g}: the "

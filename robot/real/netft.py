@@ -158,7 +158,11 @@ class NetFTSensor(Device):
             first = sock.recv(RECORD.size * 4)
         except (TimeoutError, OSError) as err:
             sock.close()
-            web = "" if self.settings is not None or not self.config.http_port else "; nor did its web server"
+            web = (
+                ""
+                if self.settings is not None or not self.config.http_port
+                else "; its web server gave no settings either"
+            )
             what = (
                 f"did not answer within {self.config.timeout:.1f} s{web}"
                 if isinstance(err, TimeoutError)

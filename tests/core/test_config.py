@@ -70,7 +70,8 @@ def test_a_length_in_millimetres_is_refused_by_its_key(section, message):
             r"'hardware\.panda': Value error, workspace_lo \[0\.85, 0\.6, 0\.75\] is not below workspace_hi "
             r"\[0\.15, -0\.5, 0\.0\] in x: the workspace box is empty$",
         ),
-        # the reflex faulted the station at every contact the descent's guard stops
+        # the reflex faulted the station at every contact the descent's guard stops (the
+        # simulator has none: a sim config may raise a guard past it)
         (
             {"panda": {"collision_force": 5.0}},
             r"hardware\.panda\.collision_force 5 N is not above execution\.descent_force_threshold 3 N x "
@@ -91,7 +92,7 @@ def test_a_length_in_millimetres_is_refused_by_its_key(section, message):
 )
 def test_hardware_settings_that_cannot_work_are_refused_naming_the_keys(hardware, message):
     with pytest.raises(ConfigError, match=message):
-        config_from_dict({"hardware": hardware})
+        config_from_dict({"hardware": hardware, "server": {"station": "real"}})
 
 
 def test_a_marker_opencv_does_not_know_is_refused_by_its_key():
