@@ -90,16 +90,38 @@ def test_check_hardware_says_an_arm_that_answers_still_needs_its_stack_height(si
     assert panda_probe(arm, 0.035) == "tcp at [0.0, 0.0, 0.152]"  # plain numbers, not np.float64(...)
 
 
-def test_a_guard_that_cannot_read_stops_the_motion_before_the_error_goes_up(sim_config):
-    robot = ScriptedRobot(np.eye(4))
+class _InReflex(ScriptedRobot):
+    """A robot already in a reflex: it refuses the stop motion."""
+
+    def move(self, motion, asynchronous=False):
+        super().move(motion, asynchronous)
+        if type(motion).__name__ == "CartesianStopMotion":
+            raise franky.ControlException("libfranka: cartesian_reflex")
+
+
+@pytest.mark.parametrize("robot_kind", [ScriptedRobot, _InReflex])
+@pytest.mark.parametrize(
+    "ends_the_loop",
+    [
+        lambda: DeviceError("ATI Net F/T at 127.0.0.1:49152 stopped streaming: the newest sample is 0.31 s old"),
+        KeyboardInterrupt,  # Ctrl-C
+    ],
+)
+def test_whatever_ends_the_polling_loop_stops_the_motion_then_goes_up_itself(sim_config, robot_kind, ends_the_loop):
+    # a guard that cannot read (a silent sensor) or Ctrl-C left the polling loop with franky's
+    # asynchronous motion still running on the robot; and the franky error of a robot that
+    # refused the stop replaced the one that needed it (a "station error", not a fault)
+    robot = robot_kind(np.eye(4))
     arm = _arm(robot, sim_config)
     robot.at, goal = _start_and_goal(arm)
+    raised = ends_the_loop()
 
-    def blind():
-        raise DeviceError("ATI Net F/T at 127.0.0.1:49152 stopped streaming: the newest sample is 0.31 s old")
+    def guard():
+        raise raised
 
-    with pytest.raises(DeviceError, match="stopped streaming"):
-        arm.move_linear(goal, 0.02, blind)
+    with pytest.raises(type(raised)) as caught:
+        arm.move_linear(goal, 0.02, guard)
+    assert caught.value is raised
     assert robot.motions == ["CartesianMotion", "CartesianStopMotion"]
 
 
@@ -176,42 +198,6 @@ def test_a_hand_that_does_not_open_or_refuses_is_a_device_error(sim_config):
     with pytest.raises(DeviceError, match="command failed"):
         refused.grasp(0.03, 20.0)
     _hand(ScriptedHand(True), sim_config).open(0.07)  # opened: no error
-
-
-def test_a_stop_the_robot_refuses_does_not_hide_the_error_that_needed_it(sim_config):
-    # a robot already in a reflex refuses the stop motion: its franky error replaced the guard's
-    # DeviceError, and the order failed as a "station error" instead of faulting
-    class InReflex(ScriptedRobot):
-        def move(self, motion, asynchronous=False):
-            super().move(motion, asynchronous)
-            if type(motion).__name__ == "CartesianStopMotion":
-                raise franky.ControlException("libfranka: cartesian_reflex")
-
-    robot = InReflex(np.eye(4))
-    arm = _arm(robot, sim_config)
-    robot.at, goal = _start_and_goal(arm)
-
-    def blind():
-        raise DeviceError("ATI Net F/T at 127.0.0.1:49152 stopped streaming")
-
-    with pytest.raises(DeviceError, match="stopped streaming"):
-        arm.move_linear(goal, 0.02, blind)
-    assert robot.motions == ["CartesianMotion", "CartesianStopMotion"]
-
-
-def test_ctrl_c_during_a_motion_stops_the_arm_before_it_goes_up(sim_config):
-    # KeyboardInterrupt left the polling loop with the asynchronous motion still running on the
-    # robot: a descent went on to its goal guarded only by the robot's own reflexes
-    robot = ScriptedRobot(np.eye(4))
-    arm = _arm(robot, sim_config)
-    robot.at, goal = _start_and_goal(arm)
-
-    def interrupted():
-        raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        arm.move_linear(goal, 0.02, interrupted)
-    assert robot.motions == ["CartesianMotion", "CartesianStopMotion"]
 
 
 @pytest.mark.parametrize("speed_limit", [3.0, 1.7])  # franky built for libfranka < 0.10 (a Panda's), >= 0.10
