@@ -683,6 +683,29 @@ class DensepackConfig(_Model):
         return self
 
     @model_validator(mode="after")
+    def _the_cell_inside_the_arms_workspace(self) -> DensepackConfig:
+        # the driver refuses every tcp target outside the box: a container or staging area
+        # measured off it failed each placement as an "unreachable pose", order after order
+        if self.server.station != "real":
+            return self
+        panda, lay = self.hardware.panda, self.layout
+        lo, hi = panda.workspace_lo[:2], panda.workspace_hi[:2]
+        x, y = lay.ws_origin[:2]
+        (cx, cy), (hx, hy) = lay.staging_center, lay.staging_half_size
+        areas = {
+            "layout.ws_origin (the container)": (x, x + self.container.inner[0], y, y + self.container.inner[1]),
+            "layout.staging_center and staging_half_size": (cx - hx, cx + hx, cy - hy, cy + hy),
+        }
+        for key, (x0, x1, y0, y1) in areas.items():
+            if x0 < lo[0] or x1 > hi[0] or y0 < lo[1] or y1 > hi[1]:
+                raise ValueError(
+                    f"{key}: x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f} m is not inside hardware.panda."
+                    f"workspace_lo/hi (x {lo[0]:.3f}..{hi[0]:.3f}, y {lo[1]:.3f}..{hi[1]:.3f} m): the driver "
+                    "would refuse every move there"
+                )
+        return self
+
+    @model_validator(mode="after")
     def _the_reflex_above_the_guards(self) -> DensepackConfig:
         # the robot's collision reflex below a guard's backstop (its own force reaction at
         # reaction_margin x the threshold) faulted the station at every contact the guard is for

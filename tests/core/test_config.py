@@ -61,6 +61,22 @@ def test_a_length_in_millimetres_is_refused_by_its_key(section, message):
         config_from_dict(section)
 
 
+def test_a_real_cell_outside_the_arms_workspace_box_is_refused_naming_the_keys():
+    # the driver refused every target there: each placement failed as an "unreachable pose"
+    real = {"server": {"station": "real"}}
+    with pytest.raises(
+        ConfigError,
+        match=r"layout\.ws_origin \(the container\): x 1\.400\.\.1\.552, y -0\.152\.\.0\.152 m is not inside "
+        r"hardware\.panda\.workspace_lo/hi \(x 0\.150\.\.0\.850, y -0\.500\.\.0\.600 m\)",
+    ):
+        config_from_dict({**real, "layout": {"ws_origin": [1.40, -0.1524, 0.005]}})
+    with pytest.raises(
+        ConfigError, match=r"layout\.staging_center and staging_half_size: x 0\.420\.\.0\.480, y 0\.620"
+    ):
+        config_from_dict({**real, "layout": {"staging_center": [0.45, 0.65]}})
+    assert config_from_dict({"layout": {"ws_origin": [1.40, -0.1524, 0.005]}}).server.station == "sim"
+
+
 @pytest.mark.parametrize(
     ("hardware", "message"),
     [
