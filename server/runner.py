@@ -165,6 +165,10 @@ class Runner:
             end = station.run()
             if end is None:  # interrupted by a shutdown: left running, to resume on the next start
                 log.warning("order %s interrupted by the shutdown; it resumes when the console starts again", order.id)
+                # on the timeline, an orderly stop reads apart from a crash (which leaves none)
+                snap = station.snapshot()
+                detail = "the console shut down; the order resumes when it starts again"
+                self._emit(order.id, loop, {"type": "shutdown", "k": snap.k, "phase": snap.phase, "detail": detail})
                 return
             status = {State.DONE: "done", State.FAILED: "failed", State.ABORTED: "aborted"}[end]
             summary, detail = loop.summary(), ""

@@ -333,6 +333,10 @@ function onEvent(e) {
       addTimeline(`object ${e.k + 1} (${e.placement.object_id}): ${outcome(e.placement)}`, Boolean(e.placement.failure));
       refreshOrders().catch(showError);
       break;
+    case "shutdown":  // the console is going down: the order resumes when it is back
+    case "warning":
+      addTimeline(`order ${e.order_id} object ${e.k + 1}: ${e.detail}`, true);
+      break;
   }
 }
 

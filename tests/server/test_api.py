@@ -436,8 +436,16 @@ def test_a_shutdown_stops_the_arm_and_leaves_the_running_order_to_resume(tmp_pat
         runner.stop()
     assert [c for c in loops[0].calls if c[0] == "perceive"] == [("perceive", 0), ("perceive", 1)]
     where = "interrupted while planning at object 1 of 2"
-    interrupted = [e for e in store.events(order.id) if e["type"] == "interrupted"]
-    assert interrupted == [{"type": "interrupted", "detail": f"{where}; resumes by re-perceiving"}]
+    interrupted = [e for e in store.events(order.id) if e["type"] in ("shutdown", "interrupted")]
+    assert interrupted == [  # an orderly stop says so on the timeline; a crash leaves only the second
+        {
+            "type": "shutdown",
+            "k": 0,
+            "phase": None,
+            "detail": "the console shut down; the order resumes when it starts again",
+        },
+        {"type": "interrupted", "detail": f"{where}; resumes by re-perceiving"},
+    ]
     # done, and its row still says it was interrupted, as its timeline does
     assert store.order(order.id).detail == f"done; resumed after it was {where}"
 
