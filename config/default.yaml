@@ -22,7 +22,7 @@ heightmap:
   grounding: paper                  # paper: Eq. zground; per_cell: lowest drop that clears every cell (as HM drops)
 
 geometry:
-  cloud_spacing: 0.004              # mean spacing of sampled surface clouds (the palm at twice this)
+  cloud_spacing: 0.004              # mean spacing of sampled surface clouds (the planning gripper at 1.5x this)
   leaf_size: 10                     # paper: sphere-tree leaves hold at most 10 points
   contact_skin: 0.003               # object leaf spheres shrink by this, so touching surfaces do not count as collision
   gripper_clearance: 0.002          # gripper leaves grow by this: the gripper must not touch placed objects (a touching finger drags a neighbour up as it leaves)

@@ -293,7 +293,7 @@ def _measured_object(
 def _check_fits(mesh: trimesh.Trimesh, container: ContainerConfig, wall_room: float, where: str) -> None:
     """The object's oriented box must fit the room the planner leaves it: the container less
     `wall_room` from each wall, below the height limit (a 300 mm rail fits the 304.8 mm container
-    but no pose 5 mm from both ends)."""
+    but no pose `wall_room` from both ends)."""
     W, D, _ = container.inner
     box = (W - 2 * wall_room, D - 2 * wall_room, container.height_limit)
     extents = np.sort(np.asarray(mesh.bounding_box_oriented.primitive.extents))
