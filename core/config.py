@@ -709,10 +709,12 @@ class DensepackConfig(_Model):
     def _the_reflex_above_the_guards(self) -> DensepackConfig:
         # the robot's collision reflex below a guard's backstop (its own force reaction at
         # reaction_margin x the threshold) faulted the station at every contact the guard is for
+        if self.server.station != "real":
+            return self
         panda, ex = self.hardware.panda, self.execution
         for key in ("descent_force_threshold", "collision_force_threshold", "push_force_threshold"):
             backstop = getattr(ex, key) * panda.reaction_margin
-            if self.server.station == "real" and panda.collision_force <= backstop:
+            if panda.collision_force <= backstop:
                 raise ValueError(
                     f"hardware.panda.collision_force {panda.collision_force:g} N is not above execution.{key} "
                     f"{getattr(ex, key):g} N x hardware.panda.reaction_margin {panda.reaction_margin:g}: the "

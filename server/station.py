@@ -318,7 +318,10 @@ class Station:
             raise
         self.phase = None
         self._go(State.VERIFYING)
-        record = self.loop.verify(k, failure)
+        self._keep(k, self.loop.verify(k, failure))
+
+    def _keep(self, k: int, record: dict[str, Any]) -> None:
+        """Placement k's record: kept for the summary and sent (the store writes it)."""
         self.placements.append(record)
         self.on_event({"type": "placement", "k": k, "placement": record})
 
@@ -333,9 +336,7 @@ class Station:
             self.on_event({"type": "warning", "k": k, "detail": f"{why} after the release; no record: {failed}"})
             return
         note = f"{why} after the release: the object stays in the container"
-        record = {**record, "detail": "; ".join(d for d in (record.get("detail"), note) if d)}
-        self.placements.append(record)
-        self.on_event({"type": "placement", "k": k, "placement": record})
+        self._keep(k, {**record, "detail": "; ".join(d for d in (record.get("detail"), note) if d)})
 
     def run(self) -> State | None:
         """Pack the order; returns the terminal state (done, failed or aborted), or None when
@@ -354,8 +355,7 @@ class Station:
                     if not isinstance(err, StationFault):
                         raise
                     if err.record is not None:  # the object was already down: keep it, go on after it
-                        self.placements.append(err.record)
-                        self.on_event({"type": "placement", "k": k, "placement": err.record})
+                        self._keep(k, err.record)
                         k += 1
                     self.fault = str(err)
                     self._go(State.FAULTED, fault=self.fault)

@@ -14,6 +14,8 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any
 
 import numpy as np
@@ -44,29 +46,25 @@ def connect_within(seconds: float, name: str, make: Callable[[], Any]) -> Any:
     """`make()`, a libfranka connection, or DeviceError after `seconds`: libfranka's handshake
     blocks in C++, past Ctrl-C, while a host accepts the connection and never answers (three
     minutes and more). The thread left waiting is a daemon; it ends with the process."""
-    franky, outcome = _franky(), []
-    done = threading.Event()
+    franky, result = _franky(), Future[Any]()
 
     def attempt() -> None:
         try:
-            outcome.append((True, make()))
+            result.set_result(make())
         except BaseException as err:  # handed to the caller
-            outcome.append((False, err))
-        done.set()
+            result.set_exception(err)
 
     threading.Thread(target=attempt, name=f"densepack-connect {name}", daemon=True).start()
-    if not done.wait(seconds):
+    try:
+        return result.result(timeout=seconds)
+    except FutureTimeout:
         raise DeviceError(
             f"{name} did not answer within {seconds:g} s (hardware.panda.connect_timeout): check "
             "hardware.panda.host, that the robot is on with FCI active in Desk, and that no other "
             "program is connected to it"
-        )
-    ok, value = outcome[0]
-    if ok:
-        return value
-    if isinstance(value, franky.Exception):
-        raise DeviceError(f"{name} is unreachable: {value}") from None
-    raise value
+        ) from None
+    except franky.Exception as err:
+        raise DeviceError(f"{name} is unreachable: {err}") from None
 
 
 @contextlib.contextmanager

@@ -28,6 +28,16 @@ def _until(station: Station, state: State, held: bool | None = None, timeout: fl
     raise AssertionError(f"station never reached {state} (held={held}); it is {station.snapshot()}")
 
 
+def _step_until_held_after(station: Station, loop: ScriptedLoop, call: tuple, timeout: float = 5.0) -> None:
+    """Step a STEP-mode station until it holds with `call` among the loop's calls."""
+    deadline = time.monotonic() + timeout
+    while not (station.snapshot().held and call in loop.calls):
+        if station.snapshot().held:
+            station.act("step")
+        assert time.monotonic() < deadline, f"never held after {call}; calls {loop.calls}"
+        time.sleep(0.002)
+
+
 def test_auto_mode_runs_every_phase_in_order_and_ends_done():
     events = []
     loop = ScriptedLoop()
@@ -304,10 +314,7 @@ def test_an_object_let_go_before_an_abort_or_a_shutdown_is_recorded_not_picked_a
     ended = []
     worker = threading.Thread(target=lambda: ended.append(station.run()), daemon=True)
     worker.start()
-    while not (station.snapshot().held and ("release", 0) in loop.calls):
-        if station.snapshot().held:
-            station.act("step")
-        time.sleep(0.002)
+    _step_until_held_after(station, loop, ("release", 0))
     assert station.snapshot().phase == "release"  # held before the push
     station.act("abort") if how == "abort" else station.interrupt()
     worker.join(5)
@@ -325,10 +332,7 @@ def test_an_abort_before_the_release_records_nothing():
     loop = ScriptedLoop()
     station = Station(loop, 3, Mode.STEP, on_event=events.append)
     worker = _start(station)
-    while not (station.snapshot().held and ("descend", 0) in loop.calls):
-        if station.snapshot().held:
-            station.act("step")
-        time.sleep(0.002)
+    _step_until_held_after(station, loop, ("descend", 0))
     station.act("abort")
     worker.join(5)
     assert station.state is State.ABORTED and ("verify", 0) not in loop.calls
@@ -378,10 +382,7 @@ def test_a_failure_before_an_abort_after_the_release_stays_the_placements_failur
     loop = ScriptedLoop(failures={("push", 0): "unreachable pose"})
     station = Station(loop, 2, Mode.STEP, on_event=events.append)
     worker = _start(station)
-    while not (station.snapshot().held and ("push", 0) in loop.calls):
-        if station.snapshot().held:
-            station.act("step")
-        time.sleep(0.002)
+    _step_until_held_after(station, loop, ("push", 0))
     station.act("abort")
     worker.join(5)
     (placement,) = [e["placement"] for e in events if e["type"] == "placement"]
