@@ -5,8 +5,8 @@ they would stall every request behind them. The state machine stays in the serve
 makes (perceive, plan, execute, verify, scene, summary) goes over a pipe to a child process that
 owns the loop, and the planner's per-generation progress comes back over the same pipe while
 `plan` runs. `stop()` (abort) does not wait for the call in flight: it sets an event that a
-thread in the child turns into `loop.stop()` at once. A child whose parent dies finds the pipe
-closed after its current call and exits.
+thread in the child turns into `loop.stop()` at once. A child whose server dies stops the loop
+the same way, within 50 ms, then finds the pipe closed, closes the loop and exits.
 """
 
 from __future__ import annotations
@@ -50,12 +50,19 @@ def _child(conn: Connection, stop: Any, make: Callable[[], Any]) -> None:
         return
     conn.send(("ready", None))
     closing = threading.Event()
+    server = mp.parent_process()
 
     def watch_stop() -> None:
         while not closing.is_set():
             if stop.wait(0.05):
                 stop.clear()
                 loop.stop()
+            elif server is not None and not server.is_alive():
+                # the server was killed (SIGKILL, out of memory): nothing supervises the arm any
+                # more, so it stops now, not at the end of the motion in flight; the call then
+                # finds the pipe closed and the loop is closed (the robot let go of)
+                loop.stop()
+                return
 
     threading.Thread(target=watch_stop, name="densepack-stop", daemon=True).start()
     try:

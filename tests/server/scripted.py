@@ -59,10 +59,17 @@ class ScriptedLoop:
 
 class SlowLoop:
     """A loop for the station process: `execute` blocks until stop() (or 10 s); perceive(7)
-    kills its process, perceive(9) faults; plan reports three generations."""
+    kills its process, perceive(9) faults; plan reports three generations. With `log`,
+    execute(), stop() and close() append a line to that file (what a test outside the processes can read)."""
 
-    def __init__(self) -> None:
+    def __init__(self, log: str | None = None) -> None:
         self.stopped = threading.Event()
+        self.log = log
+
+    def _note(self, what: str) -> None:
+        if self.log is not None:
+            with open(self.log, "a") as f:
+                f.write(f"{what} {time.monotonic():.3f}\n")
 
     def perceive(self, k):
         if k == 7:
@@ -77,6 +84,7 @@ class SlowLoop:
         return PlanOutcome(True, {"k": k, "seed": seed})
 
     def execute(self, k, phase):
+        self._note("execute")
         return "stopped" if self.stopped.wait(10) else None
 
     def verify(self, k, failure):
@@ -84,6 +92,7 @@ class SlowLoop:
 
     def stop(self):
         self.stopped.set()
+        self._note("stop")
 
     def scene(self):
         return SceneView(container=(0.1524, 0.3048, 0.1016), cell=0.005)
@@ -92,7 +101,7 @@ class SlowLoop:
         return {"objects_packed": 0}
 
     def close(self):
-        pass
+        self._note("close")
 
 
 def stored_status(store, order_id: int, wanted: set[str], timeout: float = 10.0) -> str:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -67,3 +69,48 @@ def test_ctrl_c_in_the_terminal_leaves_the_call_in_flight_to_the_servers_shutdow
 def test_a_station_process_that_dies_is_a_station_fault(loop):
     with pytest.raises(StationFault, match=r"the station process died \(exit code 3\)"):
         loop.perceive(7)
+
+
+SERVER = """
+import functools, sys, threading
+from server.loop_process import LoopProcess
+from tests.server.scripted import SlowLoop
+loop = LoopProcess(functools.partial(SlowLoop, sys.argv[1]))
+threading.Thread(target=loop.execute, args=(0, "descend"), daemon=True).start()
+print(loop._process.pid, flush=True)
+threading.Event().wait()
+"""
+
+
+def _exited(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")  # a zombie has exited
+    except FileNotFoundError:
+        return True
+
+
+def test_a_killed_server_stops_the_motion_in_flight_at_once_and_the_station_process_exits(tmp_path):
+    # before, the child ran the call in flight to its end (a real motion to its goal, here 10 s)
+    # with nothing left to supervise it, and only then found the server gone
+    log = tmp_path / "loop.log"
+    with subprocess.Popen([sys.executable, "-c", SERVER, str(log)], stdout=subprocess.PIPE, text=True) as server:
+        child = int(server.stdout.readline())
+        try:
+            deadline = time.monotonic() + 30
+            while not (log.exists() and "execute" in log.read_text()) and time.monotonic() < deadline:
+                time.sleep(0.02)  # until the call is in flight in the child
+            killed = time.monotonic()
+            server.kill()
+            deadline = killed + 5
+            while not (log.exists() and "close" in log.read_text()) and time.monotonic() < deadline:
+                time.sleep(0.02)
+            lines = [line.split() for line in log.read_text().splitlines()] if log.exists() else []
+            assert [what for what, _ in lines] == ["execute", "stop", "close"], lines
+            assert float(lines[1][1]) - killed < 1.0  # stopped within a second, not at the motion's end
+            while not _exited(child) and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert _exited(child)
+        finally:
+            if not _exited(child):
+                os.kill(child, signal.SIGKILL)
