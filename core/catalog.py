@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, ValidationError, field_validator
 from scipy.spatial import QhullError
 from scipy.spatial.transform import Rotation
 
@@ -48,6 +48,13 @@ STAND_TOLERANCE = 0.002
 #: fingers' sphere tree clears the surface the object is set down on
 TIP_CLEARANCE = 0.008
 
+#: (m) how far below the object's lowest point a given grasp's fingertips may reach (about the
+#: planner's feasibility tolerance) before loading stops
+TIP_TOLERANCE = 0.001
+
+#: m/s^2, for an object's weight
+GRAVITY = 9.81
+
 
 class CatalogError(ValueError):
     """A catalog that cannot be used; the message names the file and the entry."""
@@ -63,12 +70,14 @@ ID_PATTERN = r"^[A-Za-z0-9_.\-]+$"
 
 class GraspEntry(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    xyz: tuple[float, float, float]
-    rpy: tuple[float, float, float]
-    width: float = Field(gt=0)
+    # strict, as the object's numbers: a quoted '0.06' or a `true` is a slip, not a number
+    xyz: tuple[StrictFloat, StrictFloat, StrictFloat]
+    rpy: tuple[StrictFloat, StrictFloat, StrictFloat]
+    width: StrictFloat = Field(gt=0)
 
 
-#: kg the Panda carries at its flange, hand included: a heavier object is a unit slip (grams)
+#: kg the Panda carries at its flange; the hand and the F/T sensor count against it too, which the
+#: catalog does not know, so an object alone above it is surely a unit slip (grams)
 ARM_PAYLOAD = 3.0
 
 
@@ -79,7 +88,8 @@ class ObjectEntry(BaseModel):
     # strict: YAML's `true` is no number (pydantic would read it as 1.0)
     scale: float = Field(default=1.0, gt=0, strict=True)
     mass: float = Field(gt=0, strict=True)
-    friction: float = Field(ge=0, strict=True)
+    # a friction grip holds nothing without friction
+    friction: float = Field(gt=0, strict=True)
     grasp: GraspEntry | None = None
 
     @field_validator("id")
@@ -177,7 +187,12 @@ def load_catalog(path: str | Path, config: DensepackConfig | None = None) -> Cat
     # the planner keeps every pose wall_clearance from the walls, give or take its tolerance
     room = max(o.wall_clearance - o.feasible_tolerance, 0.0)
     rules = _Rules(
-        config.container, FinRayGripper(config.gripper), config.geometry.cloud_spacing, o.cone_half_angle, room
+        config.container,
+        FinRayGripper(config.gripper),
+        config.geometry.cloud_spacing,
+        o.cone_half_angle,
+        room,
+        config.sim.finger_friction,
     )
     try:
         raw = read_yaml(path, "catalog")
@@ -216,6 +231,7 @@ class _Rules:
     spacing: float  # of their surface clouds
     cone: float  # the approach cone their grasps are set down within
     wall_room: float  # metres a planned pose keeps from each wall
+    pad_friction: float  # the pads' friction coefficient, which the object's multiplies (sim.finger_friction)
 
 
 def _load_object(entry: ObjectEntry, root: Path, where: str, rules: _Rules) -> CatalogObject:
@@ -237,6 +253,18 @@ def _load_object(entry: ObjectEntry, root: Path, where: str, rules: _Rules) -> C
         raise CatalogError(f"{where}: mesh {mesh_path} has no triangles")
     mesh = mesh.copy()
     mesh.apply_scale(entry.scale)
+    if not mesh.is_winding_consistent:
+        # some faces turned inward (a bad export or a hand-edited mesh): its volume, centre of
+        # mass and the simulator's collision shape would all be wrong, silently
+        mesh.fix_normals(multibody=True)
+        warnings.warn(
+            f"{where}: mesh's faces are wound inconsistently (some face inward); turned to face outward"
+            + (f", volume {abs(mesh.volume) * 1e6:.1f} cm^3 after" if mesh.is_watertight else ""),
+            CatalogWarning,
+            stacklevel=2,
+        )
+    elif mesh.is_watertight and mesh.volume < 0:  # inside out as a whole: the same mesh turned
+        mesh.invert()
     extents = np.asarray(mesh.extents)
     if mesh.area <= 0 or extents.min() < MIN_EXTENT:
         raise CatalogError(
@@ -286,7 +314,9 @@ def _measured_object(
             )
         grasp = Grasp(xyz_rpy_to_matrix(entry.grasp.xyz, entry.grasp.rpy), entry.grasp.width, generated=False)
     _check_grasp(cloud, grasp, hand, where)
+    _check_tips(cloud, grasp, hand, where)
     _check_stands(mesh, grasp, rules.container, rules.cone, where)
+    _check_hold(entry, hand, rules.pad_friction, where)
     return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud)
 
 
@@ -303,9 +333,11 @@ def _check_fits(mesh: trimesh.Trimesh, container: ContainerConfig, wall_room: fl
             if wall_room > 0
             else ""
         )
+        # ten times the container: a mesh in millimetres (or inches) read as metres
+        units = " (is the mesh in millimetres? add `scale: 0.001`)" if extents.max() > 10 * max(box) else ""
         raise CatalogError(
             f"{where}: object ({' x '.join(f'{e * 1000:.0f}' for e in extents)} mm) is larger than "
-            f"the container{room}: {' x '.join(f'{b * 1000:.0f}' for b in box)} mm"
+            f"the container{room}: {' x '.join(f'{b * 1000:.0f}' for b in box)} mm{units}"
         )
 
 
@@ -340,6 +372,42 @@ def _check_grasp(cloud: np.ndarray, grasp: Grasp, hand: FinRayGripper, where: st
         raise CatalogError(
             f"{where}: the grasp's fingers would be inside the object: at width {grasp.width * 1000:.1f} mm its "
             f"surface crosses a finger {float(depth[inside].max()) * 1000:.1f} mm beyond the pad"
+        )
+
+
+def _check_tips(cloud: np.ndarray, grasp: Grasp, hand: FinRayGripper, where: str) -> None:
+    """The fingertips must end above the object's lowest point: below it they would be in the
+    surface it is set down on, and every plan for it would be infeasible, with nothing to say why."""
+    c = hand.config
+    half = grasp.width / 2
+    x, y = np.meshgrid(
+        [-c.finger_width / 2, c.finger_width / 2],
+        [-half - c.finger_tip_thickness, -half, half, half + c.finger_tip_thickness],
+    )
+    tips = np.stack([x.ravel(), y.ravel(), np.full(x.size, hand.tip_z)], axis=1)
+    T = grasp.T_obj_tcp
+    below = float(cloud[:, 2].min() - (tips @ T[:3, :3].T + T[:3, 3])[:, 2].min())
+    if below > TIP_TOLERANCE:
+        raise CatalogError(
+            f"{where}: the grasp's fingertips reach {below * 1000:.1f} mm below the object's lowest point, into the "
+            f"surface it is set down on: raise the tcp (grasp xyz, z up) by at least {below * 1000:.1f} mm; the tips "
+            f"are {c.pad_offset * 1000:.0f} mm beyond the tcp (gripper.pad_offset)"
+        )
+
+
+def _check_hold(entry: ObjectEntry, hand: FinRayGripper, pad_friction: float, where: str) -> None:
+    """Warn when the grasp's friction cannot carry the object's weight: the jaws squeeze it with
+    `gripper.grasp_force` each, and friction holds at most that times both coefficients per pad."""
+    force = hand.config.grasp_force
+    hold = 2 * force * pad_friction * entry.friction
+    weight = entry.mass * GRAVITY
+    if weight > hold:
+        warnings.warn(
+            f"{where}: it weighs {weight:.1f} N, more than the {hold:.1f} N its grasp holds (2 pads x "
+            f"gripper.grasp_force {force:g} N x pad friction {pad_friction:g} (sim.finger_friction) x its friction "
+            f"{entry.friction:g}): it slips out of the jaws in the simulator; a real hand needs more grip",
+            CatalogWarning,
+            stacklevel=4,
         )
 
 

@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 import trimesh
@@ -237,6 +239,11 @@ class TestCatalogErrors:
             # grams: the sim's 120 kg box failed as a "grasp failure" that named nothing
             ("mass", "120", r"'mass': Value error, 120 kg is more than the arm's 3 kg payload \(mass is in kg"),
             ("mass", "true", r"'mass': Input should be a valid number"),  # not 1 kg
+            # a friction grip holds nothing without friction (it was "placed" in kinematic mode)
+            ("friction", "0", r"'friction': Input should be greater than 0"),
+            # quoted numbers are slips, as the object's own numbers are
+            ("grasp", "{xyz: [0, 0, '0.02'], rpy: [3.14159265, 0, 0], width: 0.05}", r"'grasp\.xyz\.2'.*valid number"),
+            ("grasp", "{xyz: [0, 0, 0.02], rpy: [3.14159265, 0, 0], width: '0.05'}", r"'grasp\.width'.*valid number"),
         ],
     )
     def test_values_that_can_never_work_are_refused_by_key(self, tmp_path, field, value, message):
@@ -344,6 +351,72 @@ class TestWhatAUserGetsWrong:
     def test_a_grasp_that_would_not_hold_the_object_is_refused(self, tmp_path, grasp, message):
         with pytest.raises(CatalogError, match=rf"object 'cube' \(entry 1\): .*{message}"):
             load_catalog(self.cube_with_grasp(tmp_path, grasp))
+
+    def test_a_grasp_whose_fingertips_reach_below_the_object_is_refused_saying_how_far_to_raise_it(self, tmp_path):
+        # a 20 mm cube held at its middle: the tips, 18 mm beyond the tcp, end 8 mm into the floor.
+        # It loaded, and every plan for it was optimizer-infeasible with an empty detail
+        entry = {
+            "id": "small",
+            "mesh": "meshes/s.stl",
+            "mass": 0.05,
+            "friction": 0.5,
+            "grasp": "{xyz: [0, 0, 0.01], rpy: [3.14159265, 0, 0], width: 0.02}",
+        }
+        path = write_catalog(tmp_path, [entry], {"s.stl": box(0.02, 0.02, 0.02)})
+        with pytest.raises(
+            CatalogError,
+            match=r"object 'small'.*fingertips reach 8\.0 mm below the object's lowest point.*by at least 8\.0 mm",
+        ):
+            load_catalog(path)
+        entry["grasp"] = "{xyz: [0, 0, 0.018], rpy: [3.14159265, 0, 0], width: 0.02}"  # tips level with its bottom
+        assert load_catalog(write_catalog(tmp_path, [entry], {})).objects["small"].grasp.width == 0.02
+
+    def test_a_mesh_in_millimetres_is_refused_with_a_hint_at_the_scale(self, tmp_path):
+        path = write_catalog(
+            tmp_path,
+            [{"id": "mm", "mesh": "meshes/mm.stl", "mass": 0.1, "friction": 0.5}],
+            {"mm.stl": box(50, 40, 30)},
+        )
+        with pytest.raises(
+            CatalogError, match=r"larger than the container.*\(is the mesh in millimetres\? add `scale: 0\.001`\)"
+        ):
+            load_catalog(path)
+        path.write_text(path.read_text() + "    scale: 0.001\n")
+        assert load_catalog(path)["mm"].extents == pytest.approx([0.05, 0.04, 0.03])
+
+    def test_faces_wound_inward_are_turned_out_with_a_warning_and_the_true_volume(self, tmp_path):
+        # a fifth of a closed sphere's faces reversed: it read 67 of its 112 cm^3, silently, and
+        # the simulator took it for concave and decomposed it (a 60 mm ball fell 122 m)
+        ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+        faces = ball.faces.copy()
+        flip = np.random.default_rng(0).choice(len(faces), len(faces) // 5, replace=False)
+        faces[flip] = faces[flip][:, ::-1]
+        ball = trimesh.Trimesh(ball.vertices + [0, 0, 0.03], faces, process=False)
+        assert not ball.is_winding_consistent
+        path = write_catalog(
+            tmp_path, [{"id": "ball", "mesh": "meshes/b.stl", "mass": 0.1, "friction": 0.5}], {"b.stl": ball}
+        )
+        with pytest.warns(CatalogWarning, match=r"object 'ball'.*wound inconsistently.*turned to face outward, volume"):
+            ball_loaded = load_catalog(path)["ball"]
+        true_volume = trimesh.creation.icosphere(subdivisions=3, radius=0.03).volume
+        assert ball_loaded.volume == pytest.approx(true_volume, rel=1e-6)
+        assert ball_loaded.mesh.is_winding_consistent and ball_loaded.mesh.volume > 0
+        assert ball_loaded.mesh.center_mass == pytest.approx([0, 0, 0.03], abs=1e-4)
+
+    def test_an_object_its_grasp_cannot_carry_loads_with_a_warning_that_gives_the_forces(self, tmp_path):
+        # 2.5 kg weighs 24.5 N; two pads at 40 N with friction 1.5 x 0.15 hold 18 N: it slipped
+        # out in the simulator as a grasp failure, and kinematic mode called it placed
+        entry = {"id": "slick", "mesh": "meshes/c.stl", "mass": 2.5, "friction": 0.15}
+        path = write_catalog(tmp_path, [entry], {"c.stl": box(0.05, 0.05, 0.05)})
+        with pytest.warns(
+            CatalogWarning, match=r"object 'slick'.*weighs 24\.5 N, more than the 18\.0 N its grasp holds"
+        ):
+            load_catalog(path)
+        entry["friction"] = 0.5  # 60 N: it holds
+        path = write_catalog(tmp_path, [entry], {})
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", CatalogWarning)
+            load_catalog(path)
 
     def test_a_grasp_on_the_faces_within_a_cloud_spacing_loads(self, tmp_path):
         for width in (0.048, 0.05, 0.052):
