@@ -366,7 +366,16 @@ class PhysicsEpisode:
         carried = move_above(self.station, a.goal, a.reach.hang)
         self.world.watch = None
         if carried.stopped_by_guard or watch.max_force > APPROACH_CONTACT_FORCE:
-            a.notes.append(f"{watch.part} hit {watch.other} ({watch.max_force:.1f} N at {watch.point}) while carrying")
+            if watch.other is None:  # a guard trip without contact: the wrist read the part's own inertia
+                threshold = self.config.execution.collision_force_threshold
+                a.notes.append(
+                    f"nothing was hit while carrying: the wrist read the held part's own inertia ({a.obj.mass:g} kg) "
+                    f"as a force change over execution.collision_force_threshold ({threshold:g} N)"
+                )
+            else:
+                a.notes.append(
+                    f"{watch.part} hit {watch.other} ({watch.max_force:.1f} N at {watch.point}) while carrying"
+                )
             if carried.stopped_by_guard:
                 self._recover()
                 a.notes[-1] += "; the force guard stopped the arm"

@@ -191,6 +191,8 @@ def test_a_part_dropped_outside_the_container_by_a_stopped_carry_is_taken_away_b
     first, second = result.placements
     assert first.failure == "approach collision" and not first.released
     assert "the force guard stopped the arm" in first.detail and "0:l_1 ended outside the container" in first.detail
+    # nothing touched it (it read "None hit None (0.0 N at None)"): what the guard read is named
+    assert first.detail.startswith("nothing was hit while carrying: the wrist read the held part's own inertia")
     assert first.detail.endswith(": taken away")
     assert second.failure is None and second.placed and "0:l_1" not in second.detail
     assert result.summary["station_fault"] is None and result.summary["objects_packed"] == 1
