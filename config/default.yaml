@@ -202,6 +202,8 @@ perception:                         # the camera pipeline (core/perception, robo
   dbscan_eps: 0.008                 # m, DBSCAN neighbourhood
   dbscan_min_points: 10
   min_cluster_points: 150           # smaller clusters are noise
+  crowded_fraction: 0.25            # a second cluster with a quarter of the largest's points is a second object ...
+  crowded_gap: 0.03                 # m: ... as is one further than this from it (nearer and smaller: a piece of it)
   icp_yaws: 12                      # initial yaws per catalog shape
   icp_max_distance: 0.015           # m, coarse ICP correspondence distance (the fine stage uses a third)
   icp_iterations: 40

@@ -477,6 +477,12 @@ class PerceptionConfig(_Model):
     dbscan_min_points: Annotated[int, Field(ge=1)] = 10
     #: clusters with fewer points are noise, not objects
     min_cluster_points: Annotated[int, Field(ge=1)] = 150
+    #: a second object-sized cluster in the staging area is a second object ("staging crowded",
+    #: not the largest identified and the other ignored) when it has at least this fraction of the
+    #: largest's points, or lies further than crowded_gap (m) from it; nearer and smaller, it is a
+    #: piece the depth holes cut off the one object (a mug's handle: 18 % of its body, 9 mm off)
+    crowded_fraction: Annotated[float, Field(gt=0, le=1)] = 0.25
+    crowded_gap: Positive = 0.03
     #: identification: initial yaws per catalog object, ICP correspondence distance and iterations
     icp_yaws: Annotated[int, Field(ge=1)] = 12
     icp_max_distance: Positive = 0.015

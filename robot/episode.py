@@ -20,7 +20,14 @@ from core.config import DensepackConfig
 from core.episode import BodyCache, EpisodeResult, Placement, check_choices, make_placement, plan_one, summarise
 from core.geometry import transform_points, z_axis_angle
 from core.metrics import inside_container
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, PerceptionError, UnrecognisedObject
+from core.perception.errors import (
+    CalibrationError,
+    CameraMoved,
+    NoObjectFound,
+    PerceptionError,
+    StagingCrowded,
+    UnrecognisedObject,
+)
 from core.planner import PlanResult
 from core.push import PushOutcome, pushed
 from core.scene import ContainerState, PlanningBody, build_container_state
@@ -47,6 +54,12 @@ from robot.skills import (
 SETTLED_SPEED = 2e-3
 #: a contact this strong (N) between the carried tool and anything else is an approach collision
 APPROACH_CONTACT_FORCE = 2.0
+#: the recorded failure of each perception error that spoils only its placement
+PERCEPTION_FAILURES: dict[type[PerceptionError], str] = {
+    NoObjectFound: "no object found",
+    StagingCrowded: "staging crowded",
+    UnrecognisedObject: "unrecognised object",
+}
 
 
 def stage_object(world: SimWorld, key: str, obj: CatalogObject, rng: np.random.Generator) -> None:
@@ -257,11 +270,11 @@ class PhysicsEpisode:
             self._discard(a.key)
             self._recalibrate = self._recalibrate or isinstance(err, CameraMoved)
             raise StationFault(str(err)) from None
-        except (NoObjectFound, UnrecognisedObject) as err:
+        except (NoObjectFound, StagingCrowded, UnrecognisedObject) as err:
             self._discard(a.key)
             a.perception_seconds = time.perf_counter() - t0
             a.detail = str(err)
-            return "unrecognised object" if isinstance(err, UnrecognisedObject) else "no object found"
+            return PERCEPTION_FAILURES[type(err)]
         seen = a.percept.target
         a.perceived_id, a.perception_seconds = seen.object_id, a.percept.seconds
         if obj.id not in seen.same_shape:

@@ -3,7 +3,8 @@
 `CameraPerception` runs the core/perception pipeline on any `robot.base.Camera` (simulated or
 RealSense): calibrate each camera on the table marker once, then per step average depth over
 captures, merge both views in `base`, remove the table (RANSAC), crop the container (C_k, in ws)
-and the staging area, cluster it (DBSCAN) and identify the largest cluster (ICP + Chamfer).
+and the staging area, cluster it (DBSCAN) and identify the largest cluster (ICP + Chamfer); a
+second object beside it is refused (StagingCrowded), not ignored.
 
 Both cameras look over the same container wall, so a low object just behind it can be hidden from
 both. C_k takes the models of the objects placed so far (`remember`) in the columns that no camera
@@ -42,10 +43,11 @@ from core.perception.clouds import (
     fit_plane,
     limit_threads,
     merge_views,
+    other_objects,
     rounded,
     voxel_down,
 )
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound
+from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, StagingCrowded
 from core.perception.identify import Identification, ModelCloud, identify, model_library
 from core.perception.tracking import View, second_look, track, track_placed
 from robot.base import Camera, CameraFault
@@ -76,7 +78,8 @@ class Perception(Protocol):
     name: str
 
     def perceive(self) -> Percept:
-        """C_k and the staged object; raises NoObjectFound / UnrecognisedObject / CameraFault."""
+        """C_k and the staged object; raises NoObjectFound / StagingCrowded / UnrecognisedObject /
+        CameraFault."""
         ...
 
     def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
@@ -312,6 +315,12 @@ class CameraPerception:
         found = [c for c in clusters(staged, p.dbscan_eps, p.dbscan_min_points) if len(c) >= p.min_cluster_points]
         if not found:
             raise NoObjectFound(f"no object found in the staging area ({len(staged)} points above the table there)")
+        others = other_objects(found, p.crowded_fraction, p.crowded_gap)
+        if others:  # the largest is not necessarily the one meant; a pick would take it regardless
+            crowd = [found[0], *others]
+            raise StagingCrowded(
+                [len(c) for c in crowd], [(float(c[:, 0].mean()), float(c[:, 1].mean())) for c in crowd]
+            )
         cluster = found[0]
         if len(cluster) > MAX_MATCH_POINTS:
             cluster = cluster[np.random.default_rng(self.seed).choice(len(cluster), MAX_MATCH_POINTS, replace=False)]

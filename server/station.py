@@ -354,7 +354,8 @@ class Station:
                         raise Aborted from None
                     if not isinstance(err, StationFault):
                         raise
-                    if err.record is not None:  # the object was already down: keep it, go on after it
+                    # recorded already (a part let go, or one perception failed on): keep it, go on after it
+                    if err.record is not None:
                         self._keep(k, err.record)
                         k += 1
                     self.fault = str(err)

@@ -128,6 +128,20 @@ def clusters(points: np.ndarray, eps: float, min_points: int) -> list[np.ndarray
     return sorted(groups, key=len, reverse=True)
 
 
+def other_objects(found: list[np.ndarray], fraction: float, gap: float) -> list[np.ndarray]:
+    """The clusters after the first (the largest) that are objects of their own, not pieces of it.
+
+    found: object-sized clusters, largest first, each (N_i, 3) in one frame, metres. A piece the
+    depth holes or an occlusion cut off one object lies just past the DBSCAN neighbourhood from
+    it and is small beside it (a mug's handle seen by one camera: 18 % of the body, 9 mm off);
+    another object is at least `fraction` of the largest's points, or further than `gap` (m) from
+    it. Two touching objects of which the smaller has under `fraction` of the points are one."""
+    if len(found) < 2:
+        return []
+    largest = cKDTree(found[0])
+    return [c for c in found[1:] if len(c) >= fraction * len(found[0]) or largest.query(c)[0].min() > gap]
+
+
 def merge_views(views: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """One cloud in `base` from (T_base_cam, camera-frame points) pairs."""
     parts = [transform_points(T, p) for T, p in views]

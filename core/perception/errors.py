@@ -28,6 +28,23 @@ class NoObjectFound(PerceptionError):
     """Nothing object-sized in the staging area."""
 
 
+class StagingCrowded(PerceptionError):
+    """More than one object in the staging area (two parts put down, or one left after a failed
+    pick): which is meant cannot be told, and the largest is not necessarily it.
+
+    sizes: points of each object's cluster, largest first; centres: each one's (x, y) in base,
+    metres."""
+
+    def __init__(self, sizes: list[int], centres: list[tuple[float, float]]) -> None:
+        where = "; ".join(
+            f"{n} points at base x {x * 1000:.0f}, y {y * 1000:.0f} mm"
+            for n, (x, y) in zip(sizes, centres, strict=True)
+        )
+        super().__init__(f"{len(sizes)} objects in the staging area ({where}): leave one object in the staging area")
+        self.sizes = sizes
+        self.centres = centres
+
+
 class UnrecognisedObject(PerceptionError):
     """The staged object matches no catalog object well enough."""
 

@@ -6,8 +6,10 @@ and the container; the planner plans against C_k; the skills pick, carry, descen
 force guard, release and push; verify re-perceives the released object for its achieved pose.
 What needs a person becomes a StationFault (the console holds the order in `faulted`, names the
 problem and how to recover, and resume re-perceives): a device that does not connect or answer,
-a robot reflex or lost connection, a camera that cannot calibrate, an empty staging area. What
-only spoils one placement is recorded as its failure category, as in simulation.
+a robot reflex or lost connection, a camera that cannot calibrate, an empty staging area or one
+holding more than one object. What only spoils one placement is recorded as its failure
+category, as in simulation; an object perception failed on (unrecognised, or not the order's) is
+recorded and the order then holds too, as it still stands in the staging area.
 """
 
 from __future__ import annotations
@@ -23,7 +25,14 @@ from core.catalog import Catalog, load_catalog
 from core.choices import Ablation, Planner
 from core.config import DensepackConfig
 from core.episode import BodyCache, Placement, check_choices, make_placement, plan_one, summarise
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, PerceptionError, UnrecognisedObject
+from core.perception.errors import (
+    CalibrationError,
+    CameraMoved,
+    NoObjectFound,
+    PerceptionError,
+    StagingCrowded,
+    UnrecognisedObject,
+)
 from core.planner import PlanResult
 from core.push import PushOutcome, pushed
 from core.scene import ContainerState, build_container_state
@@ -251,16 +260,27 @@ class RealStation:
             raise StationFault(f"{err} (on resume, the marker must be in view); {RECOVERY}") from None
         except NoObjectFound:
             raise StationFault(f"nothing in the staging area: put {obj.id!r} there, then resume") from None
+        except StagingCrowded as err:
+            raise StationFault(f"{err} ({obj.id!r}), then resume") from None
         except UnrecognisedObject as err:
-            self._detail = str(err)
-            return "unrecognised object"
+            self._detail, self._perceive_s = str(err), time.perf_counter() - t0
+            raise self._left_in_staging(k, "unrecognised object", str(err), "the object") from None
         self._perceive_s = time.perf_counter() - t0
         seen = self._percept.target
         if obj.id not in seen.same_shape:
             self._detail = f"the order wants {obj.id!r}, the staging area holds {seen.object_id!r}"
-            return "misidentified"
+            raise self._left_in_staging(k, "misidentified", f"misidentified: {self._detail}", repr(seen.object_id))
         self._state = build_container_state(self._percept.container_cloud, self.config, device=self.config.cma.device)
         return None
+
+    def _left_in_staging(self, k: int, failure: str, why: str, what: str) -> StationFault:
+        """Placement k failed on what perception saw, and `what` it saw still stands in the staging
+        area: the failure is recorded and the order holds until the operator takes it away. Going
+        on, the next perceive saw it again, alone or beside the next object, and failed that one too."""
+        record = self.verify(k, failure)
+        last = k + 1 == len(self.objects)
+        then = "then resume (the order ends)" if last else f"put {self.objects[k + 1].id!r} there, then resume"
+        return StationFault(f"{why}; take {what} out of the staging area, {then}", record=record)
 
     def plan(self, k: int, seed: int, progress: Callable[[dict[str, Any]], None]) -> PlanOutcome:
         assert self._state is not None and self._percept is not None, "perceive() first"

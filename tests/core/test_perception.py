@@ -24,6 +24,7 @@ from core.perception.clouds import (
     depth_to_points,
     fit_plane,
     limit_threads,
+    other_objects,
     register_depth,
 )
 from core.perception.errors import CalibrationError, UnrecognisedObject
@@ -276,6 +277,34 @@ def test_dbscan_separates_two_objects_largest_first():
     b = rng.uniform([0.2, 0, 0], [0.23, 0.03, 0.03], (300, 3))
     found = clusters(np.vstack([b, a]), 0.01, 10)
     assert [len(c) for c in found] == [900, 300]
+
+
+def _surface_patch(lo, hi, n, rng) -> np.ndarray:
+    """(n, 3) points on the face y = lo[1] of the box lo..hi (metres, 1 mm thick): a cluster of
+    surface as a camera on the -y side sees it."""
+    return rng.uniform(lo, [hi[0], lo[1] + 0.001, hi[2]], (n, 3))
+
+
+def test_a_second_object_in_the_staging_area_is_told_from_a_piece_of_the_first():
+    rng = np.random.default_rng(4)
+    body = _surface_patch([0.0, 0.0, 0.0], [0.08, 0.08, 0.09], 2400, rng)
+    # a second object 30 mm beside it, with 70 % of its points (a duck beside a vase: 2045 of 2291)
+    beside = _surface_patch([0.11, 0.0, 0.0], [0.17, 0.06, 0.05], 1700, rng)
+    found = clusters(np.vstack([body, beside]), 0.008, 10)
+    assert [len(c) for c in found] == [2400, 1700]
+    others = other_objects(found, fraction=0.25, gap=0.03)
+    assert len(others) == 1 and len(others[0]) == 1700
+    # a mug's handle the depth holes cut off its body (one camera: 382 points beside 2436, 8 mm
+    # off): DBSCAN keeps it apart, and it is object-sized (over min_cluster_points 150), yet a
+    # piece of the one object, not a second one
+    handle = _surface_patch([0.089, 0.0, 0.02], [0.10, 0.02, 0.07], 380, rng)
+    found = clusters(np.vstack([body, handle]), 0.008, 10)
+    assert [len(c) for c in found] == [2400, 380]
+    assert other_objects(found, fraction=0.25, gap=0.03) == []
+    # as small, but 40 mm away: no piece of it, another (small) object
+    apart = _surface_patch([0.12, 0.0, 0.0], [0.131, 0.02, 0.05], 380, rng)
+    assert len(other_objects(clusters(np.vstack([body, apart]), 0.008, 10), fraction=0.25, gap=0.03)) == 1
+    assert other_objects([body], fraction=0.25, gap=0.03) == []
 
 
 def _box(extents, centre=(0, 0, 0)) -> trimesh.Trimesh:

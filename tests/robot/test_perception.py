@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator
 
 import numpy as np
@@ -12,14 +13,14 @@ from core.catalog import Catalog
 from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.perception import tracking
-from core.perception.clouds import chamfer
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound
+from core.perception.clouds import chamfer, clusters, crop_box, merge_views, other_objects, voxel_down
+from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, StagingCrowded
 from robot import perception as robot_perception
 from robot.base import Camera, CameraFault
 from robot.episode import PhysicsEpisode, stage_object
 from robot.loop import StationFault
 from robot.perception import CameraPerception
-from robot.sim.rig import sim_cameras
+from robot.sim.rig import sim_cameras, sim_perception
 from robot.sim.world import SimWorld, rotation_angle
 from server.headless import run_order, run_physics_episode
 
@@ -95,6 +96,83 @@ def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, print
     finally:
         world.remove_object("c:duck")
         world.remove_object("s:l_1")
+
+
+def _put(world: SimWorld, key: str, obj, xy) -> None:
+    """`obj` upright with its footprint centre at base (x, y), settled."""
+    T = np.eye(4)
+    T[:2, 3] = np.asarray(xy) - obj.mesh.bounds.mean(axis=0)[:2]
+    T[2, 3] = -float(obj.mesh.vertices[:, 2].min()) + 0.002
+    world.add_object(key, obj, T)
+    world.step(600)
+
+
+def test_two_objects_in_the_staging_area_are_refused_with_their_count_sizes_and_places(rig, printed):
+    # the largest was identified and the other ignored: a part left after a failed pick beside
+    # the next one failed the rest of the order on the real station
+    world, _, perception = rig
+    c = np.asarray(world.config.layout.staging_center)
+    _put(world, "s:vase", printed["vase_1"], c + [-0.06, -0.06])
+    _put(world, "s:duck", printed["duck_1"], c + [0.07, 0.07])
+    try:
+        with pytest.raises(StagingCrowded) as crowded:
+            perception.perceive()
+        assert re.fullmatch(
+            r"2 objects in the staging area \(\d+ points at base x 40\d, y 31\d mm; \d+ points at base x 52\d, "
+            r"y 44\d mm\): leave one object in the staging area",
+            str(crowded.value),
+        ), str(crowded.value)
+        assert len(crowded.value.sizes) == 2 and min(crowded.value.sizes) > 1500
+        world.remove_object("s:duck")  # the operator takes one away
+        assert perception.perceive().target.object_id == "vase_1"
+    finally:
+        for key in ("s:vase", "s:duck"):
+            if key in world.objects:
+                world.remove_object(key)
+
+
+def test_a_mug_whose_handle_one_camera_sees_apart_is_one_object(ycb, sim_config):
+    # one camera (the d415): its view of this mug's handle is cut off the body by the body's own
+    # shadow, 382 points 8 mm off 2436, a second object-sized cluster; it is the mug's, not another object
+    config = _with(sim_config, sim=sim_config.sim.model_copy(update={"cameras": sim_config.sim.cameras[:1]}))
+    world = SimWorld(config, seed=0)
+    try:
+        perception = CameraPerception(sim_cameras(world, config, 0), ycb, config, world.T_base_ws, seed=0)
+        perception.calibrate()
+        stage_object(world, "s:mug", ycb["mug"], np.random.default_rng(7))
+        p = config.perception
+        above = perception._table(merge_views(perception._views()))[2]
+        lo, hi = robot_perception.staging_box(config)
+        staged = voxel_down(crop_box(above, np.r_[lo, -np.inf], np.r_[hi, np.inf]), p.voxel)
+        found = [c for c in clusters(staged, p.dbscan_eps, p.dbscan_min_points) if len(c) >= p.min_cluster_points]
+        assert len(found) == 2 and 0.1 < len(found[1]) / len(found[0]) < 0.2
+        assert other_objects(found, p.crowded_fraction, p.crowded_gap) == []
+        assert perception.perceive().target.object_id == "mug"
+    finally:
+        world.close()
+
+
+def test_staging_crowded_is_a_recorded_failure_in_the_simulated_episode(printed, sim_config):
+    with PhysicsEpisode(printed, sim_config, seed=4) as episode:
+        episode.begin(["l_1"])
+        c = np.asarray(sim_config.layout.staging_center)
+        _put(episode.world, "left:duck", printed["duck_1"], c + [0.09, 0.09])  # left behind
+        assert episode.perceive(0) == "staging crowded"
+        assert episode._attempt.detail.startswith("2 objects in the staging area (")
+        assert "0:l_1" not in episode.world.objects
+
+
+def test_no_simulated_cameras_is_refused_naming_sim_cameras(printed, sim_config):
+    # it was "cameras  see no table around the container ...: is a camera knocked off its mount"
+    config = _with(sim_config, sim=sim_config.sim.model_copy(update={"cameras": ()}))
+    world = SimWorld(config)
+    try:
+        with pytest.raises(StationFault, match=r"^no cameras configured \(sim\.cameras\)"):
+            sim_perception(world, printed, config)
+    finally:
+        world.close()
+    result = run_physics_episode(printed, ["l_1"], config)
+    assert result.summary["station_fault"].startswith("no cameras configured (sim.cameras)")
 
 
 def test_a_camera_without_depth_is_a_named_camera_fault(rig, printed):

@@ -63,14 +63,58 @@ def test_the_real_loop_packs_what_the_operator_stages(cell, printed):
     view = station.scene()
     assert [i for i, _ in view.placed] == ["support"] and view.heightmap is not None
 
-    # the wrong object in the staging area: recorded, nothing moves
+    # the wrong object in the staging area: recorded, nothing moves, and the order holds for the
+    # operator to take it away (the last object: resume ends the order)
     stage_object(world, "l_1", printed["l_1"], np.random.default_rng(1))
     tcp = station.arm.tcp_pose()
-    assert station.perceive(1) == "misidentified"
+    with pytest.raises(
+        StationFault, match=r"take 'l_1' out of the staging area, then resume \(the order ends\)"
+    ) as held:
+        station.perceive(1)
+    assert held.value.record is not None and held.value.record["failure"] == "misidentified"
     assert "the order wants 'duck_1', the staging area holds 'l_1'" in station._detail
     assert np.allclose(station.arm.tcp_pose(), tcp, atol=1e-4)
     summary = station.summary()
     assert summary["mode"] == "real" and summary["objects_packed"] == 1 and not summary["end_to_end_success"]
+
+
+def test_two_objects_in_the_staging_area_hold_the_order_until_one_is_taken_away(cell, printed):
+    # the largest was picked and the other ignored; one left after a failed placement failed the next
+    world, station = cell
+    station.begin(["support", "duck_1"])
+    c = np.asarray(station.config.layout.staging_center)
+    for key, xy in (("support", c + [-0.05, -0.05]), ("left", c + [0.07, 0.07])):
+        obj = printed["support" if key == "support" else "duck_1"]
+        T = np.eye(4)
+        T[:2, 3] = xy - obj.mesh.bounds.mean(axis=0)[:2]
+        T[2, 3] = -float(obj.mesh.vertices[:, 2].min()) + 0.002
+        world.add_object(key, obj, T)
+    world.step(600)
+    with pytest.raises(
+        StationFault,
+        match=r"^2 objects in the staging area \(\d+ points at base x \d+, y \d+ mm; \d+ points .*\): "
+        r"leave one object in the staging area \('support'\), then resume$",
+    ) as held:
+        station.perceive(0)
+    assert held.value.record is None and station.placements == []  # nothing recorded: 'support' is asked again
+    world.remove_object("left")  # the operator clears the staging area and resumes
+    assert station.perceive(0) is None and station._percept is not None
+    assert station._percept.target.object_id == "support"
+
+
+def test_an_object_perception_failed_on_is_recorded_and_the_order_holds_to_take_it_away(cell, printed):
+    # it stayed in the staging area: the next perceive saw it again and failed the next object too
+    world, station = cell
+    station.begin(["duck_1", "support"])
+    stage_object(world, "l_1", printed["l_1"], np.random.default_rng(1))
+    with pytest.raises(
+        StationFault,
+        match=r"^misidentified: the order wants 'duck_1', the staging area holds 'l_1'; "
+        r"take 'l_1' out of the staging area, put 'support' there, then resume$",
+    ) as held:
+        station.perceive(0)
+    assert held.value.record is not None and held.value.record["failure"] == "misidentified"
+    assert held.value.record["perceived_id"] == "l_1" and len(station.placements) == 1
 
 
 def _support_planned(world, station, printed, order=("support",)) -> None:
