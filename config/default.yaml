@@ -103,6 +103,7 @@ execution:                          # the skills (robot/skills.py), shared by th
   lift_height: 0.12                 # m lifted after the grasp
   baseline_samples: 10              # wrench samples averaged before a guarded motion
   collision_force_threshold: 8.0    # N: a force change this large while carrying is an unexpected contact
+  carry_acceleration: 5.0           # m/s^2: plus the held part's mass x this (its own inertia; the sim peaks at 4.5)
   descent_force_threshold: 3.0      # N: the descent stops when Fz changes by more
   descent_overshoot: 0.015          # m: the descent runs at most this far below the planned height
   insertion_abort_margin: 0.015     # m: stopping more than this above the plan is an insertion abort

@@ -387,6 +387,11 @@ class ExecutionConfig(_Model):
     descent_force_threshold: Positive = 3.0
     #: a force change beyond this while carrying the object is an unexpected contact, newtons
     collision_force_threshold: Positive = 8.0
+    #: m/s^2: the carry guard allows for the held part's own inertia, its mass times this, over
+    #: collision_force_threshold. The simulator's carries peak at 4.4-4.5 m/s^2 (a 2 kg cube read
+    #: 9.0 N with nothing touching, and a 2.9 kg one tripped the 8 N guard); a real arm's depend
+    #: on hardware.panda.dynamics_factor: measure them carrying your heaviest part
+    carry_acceleration: NonNegative = 5.0
     #: the descent continues at most this far below the planned height, metres
     descent_overshoot: Positive = 0.015
     #: a descent that stops more than this above the planned height is an insertion abort, metres

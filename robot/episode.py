@@ -41,6 +41,7 @@ from robot.skills import (
     DescentResult,
     PlacementCheck,
     Station,
+    carry_threshold,
     consolidation_push,
     guarded_descent,
     hand_in_container,
@@ -376,14 +377,16 @@ class PhysicsEpisode:
     def _descend(self, a: _Attempt) -> str | None:
         assert a.goal is not None and a.reach is not None
         self.world.watch = watch = ContactWatch()
-        carried = move_above(self.station, a.goal, a.reach.hang)
+        carried = move_above(self.station, a.goal, a.reach.hang, a.obj.mass)
         self.world.watch = None
         if carried.stopped_by_guard or watch.max_force > APPROACH_CONTACT_FORCE:
             if watch.other is None:  # a guard trip without contact: the wrist read the part's own inertia
-                threshold = self.config.execution.collision_force_threshold
+                ex = self.config.execution
                 a.notes.append(
                     f"nothing was hit while carrying: the wrist read the held part's own inertia ({a.obj.mass:g} kg) "
-                    f"as a force change over execution.collision_force_threshold ({threshold:g} N)"
+                    f"as a force change over the {carry_threshold(self.station, a.obj.mass):.1f} N carry guard "
+                    f"(execution.collision_force_threshold {ex.collision_force_threshold:g} N + mass x "
+                    f"execution.carry_acceleration {ex.carry_acceleration:g} m/s^2)"
                 )
             else:
                 a.notes.append(

@@ -300,16 +300,24 @@ def pick(station: Station, T_base_tcp: np.ndarray, width: float) -> PickResult:
     return PickResult(station.gripper.is_holding(), T_base_tcp)
 
 
-def move_above(station: Station, T_base_tcp_goal: np.ndarray, hang: float) -> MotionResult:
+def carry_threshold(station: Station, payload: float) -> float:
+    """N: the force change that stops a carry of `payload` kg, the collision threshold plus what
+    the part's own inertia reads at the carry's peak acceleration."""
+    ex = station.config.execution
+    return ex.collision_force_threshold + payload * ex.carry_acceleration
+
+
+def move_above(station: Station, T_base_tcp_goal: np.ndarray, hang: float, payload: float = 0.0) -> MotionResult:
     """Carry the held object to the pre-descent pose above the goal, at the goal's rotation.
 
     hang: how far (m) the held object may reach from the tcp, so travel clears everything.
-    A force change beyond the collision threshold stops the motion (unexpected contact)."""
+    payload: its mass (kg). A force change beyond `carry_threshold` stops the motion (unexpected
+    contact)."""
     ex = station.config.execution
     arm = station.arm
     travel = station.transport_z + hang
     reference = baseline(station.ft, ex.baseline_samples)
-    guard = force_guard(station.ft, reference, ex.collision_force_threshold, (0, 1, 2))
+    guard = force_guard(station.ft, reference, carry_threshold(station, payload), (0, 1, 2))
     here = arm.tcp_pose()
     # the approach, then the guarded descent: move_to arrives in a posture that reaches both
     above, *down = descent_line(station, T_base_tcp_goal, hang)

@@ -53,6 +53,7 @@ from robot.skills import (
     DescentResult,
     PlacementCheck,
     Station,
+    carry_threshold,
     consolidation_push,
     guarded_descent,
     hand_in_container,
@@ -336,9 +337,10 @@ class RealStation:
 
     def _descend(self, k: int) -> str | None:
         assert self._goal is not None and self._reach is not None
-        carried = move_above(self.station, self._goal, self._reach.hang)
+        mass = self.objects[k].mass
+        carried = move_above(self.station, self._goal, self._reach.hang, mass)
         if carried.stopped_by_guard:
-            self._detail = "the wrist force guard stopped the carry"
+            self._detail = f"the wrist force guard stopped the carry (over {carry_threshold(self.station, mass):.1f} N)"
             self._back_off()
             return "approach collision"
         self._descent = guarded_descent(self.station, self._goal)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from core.config import NetFTConfig
-from robot.base import CameraFault, DeviceError
+from robot.base import CameraFault, DeviceError, MotionResult
 from robot.episode import stage_object
 from robot.loop import PHASES, StationFault
 from robot.real.netft import CMD_START_STREAMING, CMD_STOP, NetFTSensor, request
@@ -334,3 +334,23 @@ def test_a_resumed_order_keeps_a_part_whose_placement_failed_after_its_release(c
     station.restore([aborted, missed])
     assert [i for i, _ in station.final] == ["support"] and len(station.placements) == 2
     assert len(station.perception.placed) == 1  # C_k holds it where no camera sees
+
+
+def test_the_carry_guard_of_the_real_station_allows_for_the_held_parts_mass(cell, printed, monkeypatch):
+    # the carry guard was the plain 8 N for any part: a 2.9 kg one tripped it by its own inertia
+    import robot.real.station as real
+
+    world, station = cell
+    _support_planned(world, station, printed)
+    assert station.execute(0, "pick") is None, station._detail
+    payloads: list[float] = []
+
+    def stopped_at_once(st, goal, hang, payload=0.0):
+        payloads.append(payload)
+        return MotionResult(False, True, st.arm.tcp_pose(), 0.0)
+
+    monkeypatch.setattr(real, "move_above", stopped_at_once)
+    assert station.execute(0, "descend") == "approach collision"
+    assert payloads == [printed["support"].mass]
+    threshold = 8.0 + printed["support"].mass * 5.0
+    assert station._detail == f"the wrist force guard stopped the carry (over {threshold:.1f} N)"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -18,6 +19,7 @@ from robot.skills import (
     PlacementCheck,
     at_height,
     baseline,
+    carry_threshold,
     choose_flip,
     choose_grasp,
     consolidation_push,
@@ -338,6 +340,21 @@ class TestGuardedDescent:
         result = guarded_descent(station.station, goal)
         assert result.contact
         assert abs(result.contact_z - true_contact) < 0.003
+
+    @pytest.mark.parametrize(("payload", "stopped"), [(0.0, True), (2.9, False)])
+    def test_the_carry_guard_allows_for_a_heavy_parts_own_inertia(self, station, printed, payload, stopped):
+        # a 2.9 kg part (the catalog takes up to 3 kg) read its own 4.5 m/s^2 carry as 13 N over the
+        # 8 N guard with nothing touching: every carry of it was an "approach collision"
+        heavy = dataclasses.replace(printed["vase_1"], id="heavy", mass=2.9)
+        G, rose = _pick(station, {"heavy": heavy}, "heavy")
+        assert rose > 0.9 * station.config.execution.lift_height
+        goal_ws = np.eye(4)
+        goal_ws[:3, 3] = [0.07, 0.15, 0.03]
+        carried = move_above(station.station, station.world.T_base_ws @ goal_ws @ G, 0.12, payload)
+        assert carried.stopped_by_guard is stopped
+        if not stopped:
+            assert carried.reached and station.gripper.is_holding()
+        assert carry_threshold(station.station, payload) == pytest.approx(8.0 + payload * 5.0)
 
 
 class TestPush:
