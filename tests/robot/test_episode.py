@@ -178,11 +178,11 @@ def test_a_part_dropped_outside_the_container_by_a_stopped_carry_is_taken_away_b
     carry = robot.episode.move_above
     calls = []
 
-    def first_carry_stopped_at_once(station, goal, hang):  # over the staging area, as it sets off
+    def first_carry_stopped_at_once(station, goal, hang, payload):  # over the staging area, as it sets off
         calls.append(goal)
         if len(calls) == 1:
             return MotionResult(False, True, station.arm.tcp_pose(), 0.0)
-        return carry(station, goal, hang)
+        return carry(station, goal, hang, payload)
 
     monkeypatch.setattr(robot.episode, "move_above", first_carry_stopped_at_once)
     with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
