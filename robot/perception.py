@@ -63,6 +63,10 @@ MOVED_BAND = 0.015
 LEVEL_BAND = 0.02
 #: at most this many cluster points go into identification
 MAX_MATCH_POINTS = 1500
+#: (m) a table whose depth points scatter more than this about its plane (median distance) is
+#: seen through noisy depth: the simulated D415 and D455 read 0.2 mm, and at ten times their depth
+#: noise 3-4 mm, where the plane's fit alone tilts 0.4 degrees with the camera still
+NOISY_TABLE = 0.001
 
 
 @dataclass
@@ -122,6 +126,7 @@ class CameraPerception:
         )
         self.extrinsics: dict[str, np.ndarray] = {}
         self.tables: dict[str, np.ndarray] = {}  # base: the table plane each camera saw when calibrated
+        self.table_scatter: dict[str, float] = {}  # m: how far its points lay from that plane (median)
         self.T_base_marker = marker_frame(config.perception.marker.position, config.perception.marker.yaw)
         self.placed: list[tuple[ModelCloud, np.ndarray]] = []  # in the container: shape, T_ws_obj as last located
 
@@ -155,21 +160,26 @@ class CameraPerception:
             self.extrinsics[cam.name] = T
             self.tables.pop(cam.name, None)
             with contextlib.suppress(LevellingError):  # no table beside the container: nothing to tell a move by
-                self.tables[cam.name] = self._table_seen(T, points)
+                self.tables[cam.name], self.table_scatter[cam.name] = self._table_seen(T, points)
         return dict(self.extrinsics)
 
-    def _table_seen(self, T_base_cam: np.ndarray, points_cam: np.ndarray) -> np.ndarray:
-        """(4,) base: the table plane a camera's points show beside the container."""
+    def _table_seen(self, T_base_cam: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, float]:
+        """((4,) base, m): the table plane a camera's points show beside the container, and the
+        median distance of the points it was fitted on from it (the depth's noise on the table)."""
         p = self.config.perception
-        return table_plane(
+        points = voxel_down(self._off_the_container(T_base_cam, points_cam), PLANE_VOXEL / 2)
+        plane = table_plane(
             T_base_cam,
-            voxel_down(self._off_the_container(T_base_cam, points_cam), PLANE_VOXEL / 2),
+            points,
             p.marker.position[2],
             band=MOVED_BAND,
             distance=p.plane_distance,
             iterations=p.plane_iterations,
             seed=self.seed,
         )
+        base = transform_points(T_base_cam, points)
+        near = base[np.abs(base[:, 2] - p.marker.position[2]) < MOVED_BAND]
+        return plane, float(np.median(np.abs(near @ plane[:3] + plane[3])))
 
     def _check_still(self, name: str, points_cam: np.ndarray) -> None:
         """CameraMoved when the table this camera sees has tilted or shifted since calibration:
@@ -178,16 +188,25 @@ class CameraPerception:
         if before is None or (p.moved_tilt == 0 and p.moved_shift == 0):
             return
         try:
-            after = self._table_seen(self.extrinsics[name], points_cam)
+            after, scatter = self._table_seen(self.extrinsics[name], points_cam)
         except LevellingError:
             raise CameraMoved(name, "its depth shows no table where calibration saw it; calibrate it again") from None
         tilt, shift = plane_change(before, after, self.T_base_marker[:3, 3])
         if (p.moved_tilt and np.degrees(tilt) > p.moved_tilt) or (p.moved_shift and shift > p.moved_shift):
+            # noisy depth tilts a still camera's table too, and calibrating again does not cure it
+            noisy = (
+                f"; but its depth is noisy: the table's points lie {scatter * 1000:.1f} mm from its plane (median; "
+                f"{self.table_scatter.get(name, scatter) * 1000:.1f} mm at calibration, 0.2 mm for a clean camera), "
+                "which tilts the plane fitted on them with the camera still: check the camera's depth (lighting, "
+                "the IR projector, its preset) before calibrating"
+                if scatter > NOISY_TABLE
+                else ""
+            )
             raise CameraMoved(
                 name,
                 f"the table its depth shows is tilted {np.degrees(tilt):.2f} degrees and shifted {shift * 1000:.1f} mm "
                 f"from where calibration saw it (perception.moved_tilt {p.moved_tilt}, moved_shift {p.moved_shift} m); "
-                "calibrate it again",
+                f"calibrate it again{noisy}",
             )
 
     def _off_the_container(self, T_base_cam: np.ndarray, points_cam: np.ndarray) -> np.ndarray:

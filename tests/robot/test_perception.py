@@ -211,14 +211,34 @@ def test_a_camera_knocked_after_calibration_is_named_until_it_is_calibrated_agai
         ):
             perception.perceive()
         d415.move(_knocked(T_true, drop=0.004))
-        with pytest.raises(CameraMoved, match=r"'d415' .* shifted [34]\.\d mm .* calibrate it again"):
-            perception.perceive()
+        with pytest.raises(CameraMoved, match=r"'d415' .* shifted [34]\.\d mm .* calibrate it again$"):
+            perception.perceive()  # clean depth: nothing said of noise
         perception.calibrate()  # on the marker, where the camera now is
         with pytest.raises(NoObjectFound):
             perception.perceive()
     finally:
         d415.move(T_true)
         perception.calibrate()
+
+
+def test_a_still_camera_with_noisy_depth_that_reads_as_moved_says_its_depth_is_noisy(printed, sim_config):
+    # ten times the depth noise tilts the fitted table 0.4 degrees with the camera still: the
+    # fault said only "has moved ... calibrate it again", which cannot cure it
+    noisy = [c.model_copy(update={"subpixel": c.subpixel * 10}) for c in sim_config.sim.cameras]
+    config = sim_config.model_copy(update={"sim": sim_config.sim.model_copy(update={"cameras": noisy})})
+    world = SimWorld(config, seed=0)
+    try:
+        perception = CameraPerception(sim_cameras(world, config, seed=0), printed, config, world.T_base_ws)
+        perception.calibrate()
+        assert perception.table_scatter["d415"] > 0.002  # 0.2 mm at the default noise
+        with pytest.raises(
+            CameraMoved,
+            match=r"camera 'd415' has moved .* calibrate it again; but its depth is noisy: the table's points lie "
+            r"[3-5]\.\d mm from its plane \(median; [3-5]\.\d mm at calibration, 0\.2 mm for a clean camera\)",
+        ):
+            perception.perceive()
+    finally:
+        world.close()
 
 
 def test_in_the_simulated_episode_a_knocked_camera_is_a_fault_and_resume_calibrates_again(printed, sim_config):
