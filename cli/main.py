@@ -197,10 +197,12 @@ def cmd_pack(args: argparse.Namespace) -> int:
         f"planner s/object median {s['planner_seconds_median']:.2f} max {s['planner_seconds_max']:.2f}"
     )
     if args.mode == "sim":
+        # a station fault ends the episode: "failures none" read as if every object had been placed
+        failures = s["failures"] or ("none before the station fault" if s.get("station_fault") else "none")
         print(
             f"end-to-end success {s['end_to_end_success']}   execution s/object median "
             f"{s['execution_seconds_median']:.1f}   simulated {s['sim_seconds_total']:.0f} s at "
-            f"{s['real_time_factor']:.1f}x real time   failures {s['failures'] or 'none'}\n"
+            f"{s['real_time_factor']:.1f}x real time   failures {failures}\n"
             f"perception {s['perception']}: perceive s/object median {s['perception_seconds_median']:.2f}"
         )
     if args.json:

@@ -85,6 +85,7 @@ def test_a_station_fault_still_writes_the_record_and_the_picture(tmp_path, capsy
     assert [p["object_id"] for p in doc["placements"]] == ["l_1"] and doc["placements"][0]["placed"]
     captured = capsys.readouterr()
     assert "station fault: camera d415" in captured.err
+    assert "failures none before the station fault" in captured.out  # it read "failures none"
     # matplotlib added the suffix; the path printed is the file it wrote
     assert (tmp_path / "picture.png").read_bytes()[:4] == b"\x89PNG" and f"picture: {out_png}.png" in captured.out
 
