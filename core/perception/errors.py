@@ -51,7 +51,7 @@ class UnrecognisedObject(PerceptionError):
     def __init__(self, best_id: str, chamfer: float, threshold: float) -> None:
         super().__init__(
             f"unrecognised object: best match {best_id!r} at Chamfer {chamfer * 1000:.1f} mm "
-            f"(threshold {threshold * 1000:.1f} mm)"
+            f"(threshold {threshold * 1000:.1f} mm, perception.unrecognised_chamfer)"
         )
         self.best_id = best_id
         self.chamfer = chamfer

@@ -412,7 +412,8 @@ def test_a_shape_unlike_every_model_is_unrecognised_with_its_score(library):
     sphere = model_library([("ball", trimesh.creation.icosphere(4, 0.05).apply_translation([0, 0, 0.05]))], 0.002)[0]
     cluster = _observe(sphere, pose([0, 0, 0], [0.45, 0.38, 0.0]), VIEWPOINTS, rng)
     with pytest.raises(
-        UnrecognisedObject, match=r"best match '\w+' at Chamfer \d+\.\d mm \(threshold 4\.0 mm\)"
+        UnrecognisedObject,
+        match=r"best match '\w+' at Chamfer \d+\.\d mm \(threshold 4\.0 mm, perception\.unrecognised_chamfer\)",
     ) as err:
         _identify(cluster, library)
     assert err.value.chamfer > 0.004
