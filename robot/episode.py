@@ -24,6 +24,7 @@ from core.perception.errors import (
     CalibrationError,
     CameraMoved,
     NoObjectFound,
+    ObjectOutOfView,
     PerceptionError,
     StagingCrowded,
     UnrecognisedObject,
@@ -58,6 +59,7 @@ APPROACH_CONTACT_FORCE = 2.0
 #: the recorded failure of each perception error that spoils only its placement
 PERCEPTION_FAILURES: dict[type[PerceptionError], str] = {
     NoObjectFound: "no object found",
+    ObjectOutOfView: "object out of view",
     StagingCrowded: "staging crowded",
     UnrecognisedObject: "unrecognised object",
 }
@@ -271,7 +273,7 @@ class PhysicsEpisode:
             self._discard(a.key)
             self._recalibrate = self._recalibrate or isinstance(err, CameraMoved)
             raise StationFault(str(err)) from None
-        except (NoObjectFound, StagingCrowded, UnrecognisedObject) as err:
+        except (NoObjectFound, ObjectOutOfView, StagingCrowded, UnrecognisedObject) as err:
             self._discard(a.key)
             a.perception_seconds = time.perf_counter() - t0
             a.detail = str(err)

@@ -39,6 +39,7 @@ from core.perception.clouds import (
     clusters,
     crop_box,
     depth_to_points,
+    edge_distance,
     extrude_to_floor,
     fit_plane,
     limit_threads,
@@ -47,7 +48,7 @@ from core.perception.clouds import (
     rounded,
     voxel_down,
 )
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, StagingCrowded
+from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, ObjectOutOfView, StagingCrowded
 from core.perception.identify import Identification, ModelCloud, identify, model_library
 from core.perception.tracking import View, second_look, track, track_placed
 from robot.base import Camera, CameraFault
@@ -63,6 +64,10 @@ MOVED_BAND = 0.015
 LEVEL_BAND = 0.02
 #: at most this many cluster points go into identification
 MAX_MATCH_POINTS = 1500
+#: pixels: a staged object this close to the edge of a camera's image is cut off there (what the
+#: image's edge cuts reads 0-1 px; with the default cameras every staged object lies 91 px or more
+#: inside both images, in 45 stagings of both sets)
+EDGE_PIXELS = 2.0
 #: (m) a table whose depth points scatter more than this about its plane (median distance) is
 #: seen through noisy depth: the simulated D415 and D455 read 0.2 mm, and at ten times their depth
 #: noise 3-4 mm, where the plane's fit alone tilts 0.4 degrees with the camera still
@@ -127,6 +132,7 @@ class CameraPerception:
         self.extrinsics: dict[str, np.ndarray] = {}
         self.tables: dict[str, np.ndarray] = {}  # base: the table plane each camera saw when calibrated
         self.table_scatter: dict[str, float] = {}  # m: how far its points lay from that plane (median)
+        self.images: dict[str, tuple[np.ndarray, tuple[int, int]]] = {}  # K and (height, width) of its depth
         self.T_base_marker = marker_frame(config.perception.marker.position, config.perception.marker.yaw)
         self.placed: list[tuple[ModelCloud, np.ndarray]] = []  # in the container: shape, T_ws_obj as last located
 
@@ -226,6 +232,7 @@ class CameraPerception:
         coverage = float(np.mean(depth > 0))
         if coverage < p.min_depth_coverage:
             raise CameraFault(f"camera {cam.name!r} returned no depth ({coverage:.0%} of its pixels)")
+        self.images[cam.name] = (frames[0].K, (int(depth.shape[0]), int(depth.shape[1])))
         return depth, frames[0].K
 
     def _depth_points(self, cam: Camera) -> np.ndarray:
@@ -341,6 +348,13 @@ class CameraPerception:
                 [len(c) for c in crowd], [(float(c[:, 0].mean()), float(c[:, 1].mean())) for c in crowd]
             )
         cluster = found[0]
+        cut = [
+            c.name
+            for c in self.cameras
+            if edge_distance(cluster, self.extrinsics[c.name], *self.images[c.name]) <= EDGE_PIXELS
+        ]
+        if cut and len(cut) == len(self.cameras):  # a camera that sees all of it makes up for the others
+            raise ObjectOutOfView(cut)
         if len(cluster) > MAX_MATCH_POINTS:
             cluster = cluster[np.random.default_rng(self.seed).choice(len(cluster), MAX_MATCH_POINTS, replace=False)]
         t3 = time.perf_counter()

@@ -142,6 +142,19 @@ def other_objects(found: list[np.ndarray], fraction: float, gap: float) -> list[
     return [c for c in found[1:] if len(c) >= fraction * len(found[0]) or largest.query(c)[0].min() > gap]
 
 
+def edge_distance(points: np.ndarray, T_base_cam: np.ndarray, K: np.ndarray, shape: tuple[int, int]) -> float:
+    """Pixels from the image's edge to the nearest of `points` (base) as the camera (T_base_cam,
+    intrinsics K, image (height, width)) sees them; negative for a point outside its image or
+    behind it. A cluster at 0 reaches the edge: the camera sees it cut off there."""
+    p = transform_points(np.linalg.inv(T_base_cam), points)
+    if np.any(p[:, 2] <= 0):
+        return -1.0
+    u = K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]
+    v = K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]
+    h, w = shape
+    return float(np.min(np.minimum.reduce([u, v, w - 1 - u, h - 1 - v])))
+
+
 def merge_views(views: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """One cloud in `base` from (T_base_cam, camera-frame points) pairs."""
     parts = [transform_points(T, p) for T, p in views]

@@ -45,6 +45,20 @@ class StagingCrowded(PerceptionError):
         self.centres = centres
 
 
+class ObjectOutOfView(PerceptionError):
+    """The staged object reaches the edge of every camera's image: part of it is not seen, and
+    what is seen may match another shape better than its own (a vase cut off at the top of the
+    only camera's image matched a duck at 2.9 mm, under the 4 mm threshold)."""
+
+    def __init__(self, cameras: list[str]) -> None:
+        names = ", ".join(repr(c) for c in cameras)
+        super().__init__(
+            f"the staged object reaches the edge of the image of camera {names}: part of it is out of view; "
+            "set it down nearer the middle of the staging area, or aim a camera to see all of the staging area"
+        )
+        self.cameras = cameras
+
+
 class UnrecognisedObject(PerceptionError):
     """The staged object matches no catalog object well enough."""
 

@@ -29,6 +29,7 @@ from core.perception.errors import (
     CalibrationError,
     CameraMoved,
     NoObjectFound,
+    ObjectOutOfView,
     PerceptionError,
     StagingCrowded,
     UnrecognisedObject,
@@ -263,6 +264,8 @@ class RealStation:
             raise StationFault(f"nothing in the staging area: put {obj.id!r} there, then resume") from None
         except StagingCrowded as err:
             raise StationFault(f"{err} ({obj.id!r}), then resume") from None
+        except ObjectOutOfView as err:  # identified on what is seen, it could pass as another shape
+            raise StationFault(f"{err}; then resume") from None
         except UnrecognisedObject as err:
             self._detail, self._perceive_s = str(err), time.perf_counter() - t0
             raise self._left_in_staging(k, "unrecognised object", str(err), "the object") from None

@@ -22,6 +22,7 @@ from core.perception.clouds import (
     average_depth,
     clusters,
     depth_to_points,
+    edge_distance,
     fit_plane,
     limit_threads,
     other_objects,
@@ -589,3 +590,13 @@ def test_an_object_planned_leaning_that_fell_flat_is_found_lower_than_it_was_bel
     assert found is not None
     error, angle, _ = pose_error(found, truth, box.points, symmetries(box.points, 0.0003))
     assert error < 0.003 and np.degrees(angle) < 2.0
+
+
+def test_edge_distance_is_the_pixels_from_the_images_edge_to_the_nearest_point():
+    T_base_cam = np.eye(4)  # the camera at the origin looking along +z; K's centre (320, 240), f 600
+    at = lambda u, v, z=1.0: [(u - 320.0) * z / 600.0, (v - 240.0) * z / 600.0, z]  # noqa: E731
+    inside = np.array([at(100, 200), at(500, 100, 2.0)])
+    assert edge_distance(inside, T_base_cam, K, (480, 640)) == pytest.approx(100.0)  # v = 100 from the top
+    assert edge_distance(np.array([at(0, 200), *inside]), T_base_cam, K, (480, 640)) == pytest.approx(0.0)
+    assert edge_distance(np.array([at(700, 200), *inside]), T_base_cam, K, (480, 640)) < 0  # off the image
+    assert edge_distance(np.array([[0.0, 0.0, -0.5]]), T_base_cam, K, (480, 640)) < 0  # behind the camera

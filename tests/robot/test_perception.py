@@ -152,6 +152,22 @@ def test_a_mug_whose_handle_one_camera_sees_apart_is_one_object(ycb, sim_config)
         world.close()
 
 
+def test_an_object_cut_off_by_the_only_cameras_image_edge_is_out_of_view_not_another_shape(printed, sim_config):
+    # one camera aimed so the staging area lies at the top of its image: vase_2, cut off there,
+    # matched duck_1 at 2.9 mm (under the 4 mm threshold) and was recorded as misidentified,
+    # which on the real station told the operator to take the "duck" away
+    d415 = sim_config.sim.cameras[0].model_copy(update={"target": (0.60, -0.18, 0.0)})
+    config = _with(sim_config, sim=sim_config.sim.model_copy(update={"cameras": (d415,)}))
+    with PhysicsEpisode(printed, config, seed=0) as episode:
+        episode.begin(["vase_2", "l_2"])
+        assert episode.perceive(0) == "object out of view"
+        assert episode._attempt.detail.startswith(
+            "the staged object reaches the edge of the image of camera 'd415': part of it is out of view"
+        )
+        assert episode.perceive(1) is None  # l_2 lies 17 px inside the image: seen whole, identified
+        assert "l_2" in episode._attempt.percept.target.same_shape
+
+
 def test_staging_crowded_is_a_recorded_failure_in_the_simulated_episode(printed, sim_config):
     with PhysicsEpisode(printed, sim_config, seed=4) as episode:
         episode.begin(["l_1"])
