@@ -65,6 +65,7 @@ def _child(conn: Connection, stop: Any, make: Callable[[], Any]) -> None:
                 return
 
     threading.Thread(target=watch_stop, name="densepack-stop", daemon=True).start()
+    closed = False
     try:
         while True:
             try:
@@ -77,16 +78,22 @@ def _child(conn: Connection, stop: Any, make: Callable[[], Any]) -> None:
                     result = loop.plan(k, seed, lambda p: conn.send(("progress", p)))
                 else:
                     result = getattr(loop, name)(*args)
-                conn.send(("ok", result))
+                reply: tuple[str, Any] = ("ok", result)
             except (BrokenPipeError, EOFError, OSError):
                 break
-            except BaseException as err:
-                conn.send(("raise", _portable(err)))
-            if name == "close":
+            except BaseException as err:  # a motion the dead server's stop cut short raises too
+                reply = ("raise", _portable(err))
+            closed = name == "close"
+            try:
+                conn.send(reply)
+            except (BrokenPipeError, EOFError, OSError):
+                break
+            if closed:
                 return
     finally:
         closing.set()
-    loop.close()
+        if not closed:  # the server is gone or the loop failed: the devices are let go of all the same
+            loop.close()
 
 
 class LoopProcess:

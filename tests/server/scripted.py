@@ -6,6 +6,7 @@ import os
 import threading
 import time
 
+from robot.base import MotionStopped
 from robot.loop import PlanOutcome, SceneView, StationFault
 
 
@@ -60,11 +61,13 @@ class ScriptedLoop:
 class SlowLoop:
     """A loop for the station process: `execute` blocks until stop() (or 10 s); perceive(7)
     kills its process, perceive(9) faults; plan reports three generations. With `log`,
-    execute(), stop() and close() append a line to that file (what a test outside the processes can read)."""
+    execute(), stop() and close() append a line to that file (what a test outside the processes can read);
+    with `raise_on_stop`, a stopped execute raises MotionStopped, as a real loop's motion does."""
 
-    def __init__(self, log: str | None = None) -> None:
+    def __init__(self, log: str | None = None, raise_on_stop: bool = False) -> None:
         self.stopped = threading.Event()
         self.log = log
+        self.raise_on_stop = raise_on_stop
 
     def _note(self, what: str) -> None:
         if self.log is not None:
@@ -85,14 +88,17 @@ class SlowLoop:
 
     def execute(self, k, phase):
         self._note("execute")
-        return "stopped" if self.stopped.wait(10) else None
+        stopped = self.stopped.wait(10)
+        if stopped and self.raise_on_stop:
+            raise MotionStopped("the arm was stopped")
+        return "stopped" if stopped else None
 
     def verify(self, k, failure):
         return {"k": k, "failure": failure, "pid": os.getpid()}
 
     def stop(self):
+        self._note("stop")  # before the call it ends can go on to close
         self.stopped.set()
-        self._note("stop")
 
     def scene(self):
         return SceneView(container=(0.1524, 0.3048, 0.1016), cell=0.005)

@@ -75,7 +75,7 @@ SERVER = """
 import functools, sys, threading
 from server.loop_process import LoopProcess
 from tests.server.scripted import SlowLoop
-loop = LoopProcess(functools.partial(SlowLoop, sys.argv[1]))
+loop = LoopProcess(functools.partial(SlowLoop, sys.argv[1], sys.argv[2] == "raise"))
 threading.Thread(target=loop.execute, args=(0, "descend"), daemon=True).start()
 print(loop._process.pid, flush=True)
 threading.Event().wait()
@@ -90,11 +90,15 @@ def _exited(pid: int) -> bool:
         return True
 
 
-def test_a_killed_server_stops_the_motion_in_flight_at_once_and_the_station_process_exits(tmp_path):
+@pytest.mark.parametrize("stopped_motion", ["returns", "raise"])
+def test_a_killed_server_stops_the_motion_in_flight_at_once_and_the_station_process_exits(tmp_path, stopped_motion):
     # before, the child ran the call in flight to its end (a real motion to its goal, here 10 s)
-    # with nothing left to supervise it, and only then found the server gone
+    # with nothing left to supervise it, and only then found the server gone. A stopped real
+    # motion raises MotionStopped: sending that to the dead server broke the pipe out of the
+    # handler, and the loop (the robot's connection) was never closed
     log = tmp_path / "loop.log"
-    with subprocess.Popen([sys.executable, "-c", SERVER, str(log)], stdout=subprocess.PIPE, text=True) as server:
+    argv = [sys.executable, "-c", SERVER, str(log), stopped_motion]
+    with subprocess.Popen(argv, stdout=subprocess.PIPE, text=True) as server:
         child = int(server.stdout.readline())
         try:
             deadline = time.monotonic() + 30
