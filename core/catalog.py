@@ -48,9 +48,9 @@ STAND_TOLERANCE = 0.002
 #: fingers' sphere tree clears the surface the object is set down on
 TIP_CLEARANCE = 0.008
 
-#: (m) how far below the object's lowest point a given grasp's fingertips may reach (about the
-#: planner's feasibility tolerance) before loading stops
-TIP_TOLERANCE = 0.001
+#: (m) how far past the object's far side along the approach a given grasp's fingertips may reach
+#: (the cloud's spacing: its farthest sample lies up to that short of the true surface)
+TIP_TOLERANCE = 0.003
 
 #: m/s^2, for an object's weight
 GRAVITY = 9.81
@@ -314,7 +314,7 @@ def _measured_object(
             )
         grasp = Grasp(xyz_rpy_to_matrix(entry.grasp.xyz, entry.grasp.rpy), entry.grasp.width, generated=False)
     _check_grasp(cloud, grasp, hand, where)
-    _check_tips(cloud, grasp, hand, where)
+    _check_tips(cloud, grasp, hand, rules.cone, where)
     _check_stands(mesh, grasp, rules.container, rules.cone, where)
     _check_hold(entry, hand, rules.pad_friction, where)
     return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud)
@@ -375,23 +375,33 @@ def _check_grasp(cloud: np.ndarray, grasp: Grasp, hand: FinRayGripper, where: st
         )
 
 
-def _check_tips(cloud: np.ndarray, grasp: Grasp, hand: FinRayGripper, where: str) -> None:
-    """The fingertips must end above the object's lowest point: below it they would be in the
-    surface it is set down on, and every plan for it would be infeasible, with nothing to say why."""
+def _check_tips(cloud: np.ndarray, grasp: Grasp, hand: FinRayGripper, cone: float, where: str) -> None:
+    """The fingertips must end short of the object's far side along the set-down direction in some
+    pose its grasp can set it down in (the approach within `cone` of straight down): past it, they
+    would be in the surface it rests on, and every plan for it would be infeasible, with nothing
+    to say why (a 5 mm cube held at its middle: 423 generations, optimizer-infeasible)."""
     c = hand.config
+    T = grasp.T_obj_tcp
+    p = (cloud - T[:3, 3]) @ T[:3, :3]  # the cloud in the tcp frame, z the approach
     half = grasp.width / 2
     x, y = np.meshgrid(
-        [-c.finger_width / 2, c.finger_width / 2],
-        [-half - c.finger_tip_thickness, -half, half, half + c.finger_tip_thickness],
+        [-c.finger_width / 2, c.finger_width / 2], [-half - c.finger_tip_thickness, half + c.finger_tip_thickness]
     )
     tips = np.stack([x.ravel(), y.ravel(), np.full(x.size, hand.tip_z)], axis=1)
-    T = grasp.T_obj_tcp
-    below = float(cloud[:, 2].min() - (tips @ T[:3, :3].T + T[:3, 3])[:, 2].min())
-    if below > TIP_TOLERANCE:
+    # down in the tcp frame: straight along the approach first, then tilted within the cone
+    tilt, turn = (
+        a.ravel()
+        for a in np.meshgrid(np.linspace(0.0, cone, 4), np.linspace(0.0, 2 * np.pi, 12, endpoint=False), indexing="ij")
+    )
+    down = np.stack([np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn), np.cos(tilt)], axis=1)
+    past = (tips @ down.T).max(axis=0) - (p @ down.T).max(axis=0)  # tips beyond the object, per direction
+    if past.min() > TIP_TOLERANCE:
         raise CatalogError(
-            f"{where}: the grasp's fingertips reach {below * 1000:.1f} mm below the object's lowest point, into the "
-            f"surface it is set down on: raise the tcp (grasp xyz, z up) by at least {below * 1000:.1f} mm; the tips "
-            f"are {c.pad_offset * 1000:.0f} mm beyond the tcp (gripper.pad_offset)"
+            f"{where}: the grasp's fingertips reach {past[0] * 1000:.1f} mm past the object's far side along the "
+            f"approach, into the surface it is set down on (and past it in every tilt within "
+            f"{np.degrees(cone):.0f} degrees): move the tcp back along the approach (up, for a grasp from the top) "
+            f"by at least {past[0] * 1000:.1f} mm; the tips are {c.pad_offset * 1000:.0f} mm beyond the tcp "
+            "(gripper.pad_offset)"
         )
 
 

@@ -365,11 +365,37 @@ class TestWhatAUserGetsWrong:
         path = write_catalog(tmp_path, [entry], {"s.stl": box(0.02, 0.02, 0.02)})
         with pytest.raises(
             CatalogError,
-            match=r"object 'small'.*fingertips reach 8\.0 mm below the object's lowest point.*by at least 8\.0 mm",
+            match=r"object 'small'.*fingertips reach 8\.0 mm past the object's far side along the approach.*"
+            r"\(up, for a grasp from the top\) by at least 8\.0 mm",
         ):
             load_catalog(path)
         entry["grasp"] = "{xyz: [0, 0, 0.018], rpy: [3.14159265, 0, 0], width: 0.02}"  # tips level with its bottom
         assert load_catalog(write_catalog(tmp_path, [entry], {})).objects["small"].grasp.width == 0.02
+
+    def test_a_side_grasps_fingertips_are_measured_along_its_approach(self, tmp_path):
+        # a grasp from the side (approach +x) near the bottom of a 60 x 40 x 100 mm box: its tips
+        # end 22 mm inside the far side. Measured in the object's own z (the fingers reach 3 mm below
+        # its bottom), it was refused, though set down on its side they touch nothing
+        tall = {
+            "id": "tall",
+            "mesh": "meshes/t.stl",
+            "mass": 0.1,
+            "friction": 0.5,
+            "grasp": "{xyz: [-0.010, 0, 0.008], rpy: [0, 1.5707963, 0], width: 0.04}",
+        }
+        assert (
+            load_catalog(write_catalog(tmp_path, [tall], {"t.stl": box(0.06, 0.04, 0.1)}))["tall"].grasp.width == 0.04
+        )
+        # a 20 mm cube held from the side at its middle: its tips end 8 mm past the far side, in every tilt
+        cube = {
+            "id": "cube",
+            "mesh": "meshes/c.stl",
+            "mass": 0.05,
+            "friction": 0.5,
+            "grasp": "{xyz: [0, 0, 0.01], rpy: [0, 1.5707963, 0], width: 0.02}",
+        }
+        with pytest.raises(CatalogError, match=r"object 'cube'.*fingertips reach 8\.0 mm past the object's far side"):
+            load_catalog(write_catalog(tmp_path, [cube], {"c.stl": box(0.02, 0.02, 0.02)}))
 
     def test_a_mesh_in_millimetres_is_refused_with_a_hint_at_the_scale(self, tmp_path):
         path = write_catalog(
