@@ -78,6 +78,10 @@ def franky_errors(name: str) -> Iterator[None]:
         raise DeviceError(f"{name}: {err}") from None
 
 
+#: the robot's own force reaction fires at most at this share of its collision reflex's force
+REFLEX_SHARE = 0.9
+
+
 def force_reaction(axis: int, start: float, change: float) -> Any:
     """franky's condition for the external-force estimate along `axis` moving more than `change`
     from its value at the motion's start. Relative, as the wrist guard is: the estimate carries
@@ -221,8 +225,12 @@ class FrankyArm(Device):
             axes, threshold = force_limit
             with franky_errors(self.name):
                 start = np.asarray(self.robot.state.O_F_ext_hat_K, dtype=float)
+            # below the robot's own collision reflex: a heavy part's carry guard (the threshold plus
+            # its inertia) times the margin could reach it, and the reflex faults the station
+            # where the reaction would only have stopped the motion
+            change = min(threshold * self.config.reaction_margin, REFLEX_SHARE * self.config.collision_force)
             for axis in axes:
-                condition = force_reaction(axis, float(start[axis]), threshold * self.config.reaction_margin)
+                condition = force_reaction(axis, float(start[axis]), change)
                 motion.add_reaction(franky.Reaction(condition, franky.CartesianStopMotion()))
         return self._run(motion, guard, T_base_tcp, reactive=force_limit is not None)
 

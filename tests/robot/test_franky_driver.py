@@ -275,3 +275,22 @@ def test_real_franky_against_a_host_that_accepts_and_never_answers_gives_up_at_t
         assert time.monotonic() - t0 < 3.0
     finally:
         silent.close()  # the handshake left waiting gets EOF and ends
+
+
+def test_the_robots_force_reaction_stays_below_its_collision_reflex(sim_config, monkeypatch):
+    # a 2.9 kg part's carry guard is 8 + 2.9 x 5 = 22.5 N; at the 2 x margin its reaction (45 N)
+    # came above the 40 N reflex, which faults the station where the reaction only stops the motion
+    built = []
+    monkeypatch.setattr(panda, "force_reaction", lambda *a: built.append(a) or force_reaction(*a))
+    robot = ScriptedRobot(np.eye(4))
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+    robot.ends_after = 1
+
+    def guard():
+        return False
+
+    guard.force_limit = ((0, 1, 2), 22.5)
+    arm.move_linear(goal, 0.02, guard)
+    reflex = sim_config.hardware.panda.collision_force
+    assert [change for _, _, change in built] == [pytest.approx(0.9 * reflex)] * 3 and 0.9 * reflex < 45.0
