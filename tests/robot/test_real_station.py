@@ -117,6 +117,21 @@ def test_an_object_perception_failed_on_is_recorded_and_the_order_holds_to_take_
     assert held.value.record["perceived_id"] == "l_1" and len(station.placements) == 1
 
 
+def test_a_part_of_the_order_staged_out_of_turn_is_swapped_not_recorded(cell, printed):
+    # "take 'support' out of the staging area, put 'support' there": and duck_1, still on the
+    # bench, was recorded as failed
+    world, station = cell
+    station.begin(["duck_1", "support"])
+    stage_object(world, "support", printed["support"], np.random.default_rng(0))
+    with pytest.raises(
+        StationFault,
+        match=r"^misidentified: the order wants 'duck_1', the staging area holds 'support', which comes later in "
+        r"this order; put 'duck_1' there instead, then resume$",
+    ) as held:
+        station.perceive(0)
+    assert held.value.record is None and station.placements == []
+
+
 def _support_planned(world, station, printed, order=("support",)) -> None:
     """Begin `order`, stage the support as the operator would, perceive and plan it."""
     station.begin(list(order))
