@@ -354,12 +354,20 @@ class Station:
                         raise Aborted from None
                     if not isinstance(err, StationFault):
                         raise
-                    # recorded already (a part let go, or one perception failed on): keep it, go on after it
-                    if err.record is not None:
-                        self._keep(k, err.record)
+                    # recorded already (a part let go, or one perception failed on): kept, and the
+                    # order goes on after it. A part down in the container is on record before
+                    # anything else (a restart would place it again); one still in the staging area
+                    # is held first, so that a restart between the two holds the order at it (it is
+                    # perceived again) rather than going on to the next with it still lying there
+                    record, perceived = err.record, self.state is State.PERCEIVING
+                    if record is not None and not perceived:
+                        self._keep(k, record)
                         k += 1
                     self.fault = str(err)
                     self._go(State.FAULTED, fault=self.fault)
+                    if record is not None and perceived:
+                        self._keep(k, record)
+                        k += 1
                     if not self.wait_on_fault:
                         raise Aborted from None
                     with self._cond:

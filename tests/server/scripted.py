@@ -22,6 +22,11 @@ class ScriptedLoop:
 
     def perceive(self, k):
         self.calls.append(("perceive", k))
+        fault = self.faults.pop(("perceive", k), None)
+        if fault:  # True, or the record of a part perception failed on (it stays in the staging area)
+            raise StationFault(
+                "misidentified: take it out of the staging area", record=fault if isinstance(fault, dict) else None
+            )
         return self.failures.get(("perceive", k))
 
     def plan(self, k, seed, progress):

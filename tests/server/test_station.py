@@ -190,6 +190,30 @@ def test_a_fault_after_the_release_keeps_the_placement_and_resume_goes_on_with_t
     assert [e["k"] for e in events if e["type"] == "placement"] == [0, 1]
 
 
+def test_a_part_perception_failed_on_is_held_before_it_is_recorded_and_one_let_go_after():
+    # on record first, a restart between the two writes went on to the next object unattended,
+    # with the failed part still in the staging area; a part down in the container must be on
+    # record first, or a restart would place it again
+    events = []
+    loop = ScriptedLoop(
+        faults={("perceive", 0): {"k": 0, "failure": "misidentified"}, ("push", 1): {"k": 1, "failure": None}}
+    )
+    station = Station(loop, 3, on_event=events.append)
+    worker = _start(station)
+    for kept in (1, 2):  # held at the misidentified part, then at the push's fault
+        deadline = time.monotonic() + 5
+        while len(station.placements) < kept and time.monotonic() < deadline:
+            time.sleep(0.002)
+        _until(station, State.FAULTED)
+        station.act("resume")
+    worker.join(5)
+    order = [
+        (e["type"], e.get("to") or e.get("k")) for e in events if e["type"] == "placement" or e.get("to") == "faulted"
+    ]
+    assert order == [("state", "faulted"), ("placement", 0), ("placement", 1), ("state", "faulted"), ("placement", 2)]
+    assert [p["k"] for p in station.placements] == [0, 1, 2]
+
+
 def test_a_fault_after_the_last_release_ends_the_order_on_resume_or_on_a_restart():
     # the last object lay in the container when the reflex came: resume went faulted -> done,
     # an illegal transition, and the packed order was stored as a station error; so did a
