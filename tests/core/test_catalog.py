@@ -397,6 +397,20 @@ class TestWhatAUserGetsWrong:
         with pytest.raises(CatalogError, match=r"object 'cube'.*fingertips reach 8\.0 mm past the object's far side"):
             load_catalog(write_catalog(tmp_path, [cube], {"c.stl": box(0.02, 0.02, 0.02)}))
 
+    def test_numbers_in_exponent_form_are_numbers(self, tmp_path):
+        # YAML 1.1 reads 5e-2 as a string: the strict number fields refused a visible number
+        entry = {
+            "id": "cube",
+            "mesh": "meshes/c.stl",
+            "scale": "1e-3",
+            "mass": "2e-1",
+            "friction": "5E-1",
+            "grasp": "{xyz: [0, 0, 2.0e-2], rpy: [3.14159265, 0, 0], width: 5e-2}",
+        }
+        cube = load_catalog(write_catalog(tmp_path, [entry], {"c.stl": box(50, 50, 50)}))["cube"]
+        assert (cube.mass, cube.friction, cube.grasp.width) == (0.2, 0.5, 0.05)
+        assert cube.extents == pytest.approx([0.05, 0.05, 0.05])
+
     def test_a_mesh_in_millimetres_is_refused_with_a_hint_at_the_scale(self, tmp_path):
         path = write_catalog(
             tmp_path,
