@@ -273,7 +273,7 @@ class PhysicsEpisode:
             self._discard(a.key)
             self._recalibrate = self._recalibrate or isinstance(err, CameraMoved)
             raise StationFault(str(err)) from None
-        except (NoObjectFound, ObjectOutOfView, StagingCrowded, UnrecognisedObject) as err:
+        except tuple(PERCEPTION_FAILURES) as err:
             self._discard(a.key)
             a.perception_seconds = time.perf_counter() - t0
             a.detail = str(err)

@@ -173,19 +173,15 @@ class CameraPerception:
         """((4,) base, m): the table plane a camera's points show beside the container, and the
         median distance of the points it was fitted on from it (the depth's noise on the table)."""
         p = self.config.perception
-        points = voxel_down(self._off_the_container(T_base_cam, points_cam), PLANE_VOXEL / 2)
-        plane = table_plane(
+        return table_plane(
             T_base_cam,
-            points,
+            voxel_down(self._off_the_container(T_base_cam, points_cam), PLANE_VOXEL / 2),
             p.marker.position[2],
             band=MOVED_BAND,
             distance=p.plane_distance,
             iterations=p.plane_iterations,
             seed=self.seed,
         )
-        base = transform_points(T_base_cam, points)
-        near = base[np.abs(base[:, 2] - p.marker.position[2]) < MOVED_BAND]
-        return plane, float(np.median(np.abs(near @ plane[:3] + plane[3])))
 
     def _check_still(self, name: str, points_cam: np.ndarray) -> None:
         """CameraMoved when the table this camera sees has tilted or shifted since calibration:

@@ -148,18 +148,20 @@ def table_plane(
     distance: float,
     iterations: int,
     seed: int = 0,
-) -> np.ndarray:
-    """(4,) base: the plane (unit normal facing +z) of the camera's points within `band` of the
-    table's height; LevellingError when they hold none."""
+) -> tuple[np.ndarray, float]:
+    """((4,) base, m): the plane (unit normal facing +z) of the camera's points within `band` of
+    the table's height, and the median distance of those points from it (the depth's noise on
+    the table); LevellingError when they hold none."""
     P = transform_points(T_base_cam, points_cam)
     near = P[np.abs(P[:, 2] - table_z) < band]
     try:
-        return fit_plane(near, distance, iterations, seed=seed)
+        plane = fit_plane(near, distance, iterations, seed=seed)
     except ValueError as err:
         raise LevellingError(
             f"its depth shows no table plane within {band * 1000:.0f} mm of the table's height z = {table_z:.3f} m "
             f"({err}): is the marker's z right, does the camera see the table beside the container?"
         ) from None
+    return plane, float(np.median(np.abs(near @ plane[:3] + plane[3])))
 
 
 def plane_change(before: np.ndarray, after: np.ndarray, at: np.ndarray) -> tuple[float, float]:
@@ -192,7 +194,7 @@ def level_on_table(
     z = 0, as first calibrated) are its candidates. `table_z`: where the table is known to be;
     the camera is then also moved along base z until its depth puts the table there.
     LevellingError when the depth shows no table plane there, or one tilted past `max_tilt`."""
-    plane = table_plane(
+    plane, _ = table_plane(
         T_base_cam,
         points_cam,
         0.0 if table_z is None else table_z,
