@@ -142,10 +142,10 @@ def test_a_stop_by_the_robots_own_force_reaction_is_a_guard_stop(sim_config):
     assert done.reached and not done.stopped_by_guard
 
 
-def test_the_robots_force_reaction_is_a_change_from_the_motions_start(sim_config, monkeypatch):
-    """The fast guard at 2 x 3 N must not fire on the 5.9 N the held object already puts on
-    the estimate: it compares the change, as the wrist guard does."""
-    built = []
+def _reactions_built(sim_config, monkeypatch, force_limit) -> list[tuple]:
+    """The (axis, start, change) of each franky force reaction a guarded line builds, for a guard
+    that never trips with `force_limit` (axes, threshold N)."""
+    built: list[tuple] = []
     monkeypatch.setattr(panda, "force_reaction", lambda *a: built.append(a) or force_reaction(*a))
     robot = ScriptedRobot(np.eye(4))
     arm = _arm(robot, sim_config)
@@ -155,9 +155,15 @@ def test_the_robots_force_reaction_is_a_change_from_the_motions_start(sim_config
     def guard():
         return False
 
-    guard.force_limit = ((2,), 3.0)
+    guard.force_limit = force_limit
     arm.move_linear(goal, 0.02, guard)
-    assert built == [(2, 5.9, 6.0)]
+    return built
+
+
+def test_the_robots_force_reaction_is_a_change_from_the_motions_start(sim_config, monkeypatch):
+    """The fast guard at 2 x 3 N must not fire on the 5.9 N the held object already puts on
+    the estimate: it compares the change, as the wrist guard does."""
+    assert _reactions_built(sim_config, monkeypatch, ((2,), 3.0)) == [(2, 5.9, 6.0)]
     # franky's own rendering of the condition its 1 kHz loop evaluates
     assert str(force_reaction(2, 5.9, 6.0)) == "((F_z) - (5.900000) > 6.000000) || ((F_z) - (5.900000) < -6.000000)"
     assert str(force_reaction(0, 0.2, 6.0)).startswith("((F_x) - (0.200000) > 6.000000)")
@@ -280,17 +286,6 @@ def test_real_franky_against_a_host_that_accepts_and_never_answers_gives_up_at_t
 def test_the_robots_force_reaction_stays_below_its_collision_reflex(sim_config, monkeypatch):
     # a 2.9 kg part's carry guard is 8 + 2.9 x 5 = 22.5 N; at the 2 x margin its reaction (45 N)
     # came above the 40 N reflex, which faults the station where the reaction only stops the motion
-    built = []
-    monkeypatch.setattr(panda, "force_reaction", lambda *a: built.append(a) or force_reaction(*a))
-    robot = ScriptedRobot(np.eye(4))
-    arm = _arm(robot, sim_config)
-    robot.at, goal = _start_and_goal(arm)
-    robot.ends_after = 1
-
-    def guard():
-        return False
-
-    guard.force_limit = ((0, 1, 2), 22.5)
-    arm.move_linear(goal, 0.02, guard)
+    built = _reactions_built(sim_config, monkeypatch, ((0, 1, 2), 22.5))
     reflex = sim_config.hardware.panda.collision_force
     assert [change for _, _, change in built] == [pytest.approx(0.9 * reflex)] * 3 and 0.9 * reflex < 45.0
