@@ -5,7 +5,8 @@ and its guard (the skills' wrist-force check) is polled at the sensor rate; when
 motion is preempted by franky's stop. The robot's own collision reflex is set above both guards
 so the guard, not the reflex, ends a contact. Targets outside the configured workspace box, and
 speeds beyond the configured limit, are refused before anything moves. A reflex or a lost
-connection raises DeviceError with the robot's message; `recover()` clears it.
+connection raises DeviceError with the robot's message; `recover()` clears it. A motion franky's
+trajectory generator fails on runs once more from where the arm stopped, and a DeviceError after.
 """
 
 from __future__ import annotations
@@ -80,6 +81,16 @@ def franky_errors(name: str) -> Iterator[None]:
 
 #: the robot's own force reaction fires at most at this share of its collision reflex's force
 REFLEX_SHARE = 0.9
+
+#: how franky's trajectory generator (ruckig, run in the 1 kHz loop) reports a state it cannot
+#: plan from: "error code -111" (its time synchronisation) came once in 120 moves on franky-sim
+#: beside two busy processes (none alone). libfranka cancels the motion and the arm stops; from
+#: there the same motion planned and arrived
+PLANNER_FAILURE = "Motion planner failed"
+
+
+class PlannerFailed(Exception):
+    """franky's trajectory generator failed on a motion, which libfranka has cancelled."""
 
 
 def force_reaction(axis: int, start: float, change: float) -> Any:
@@ -156,13 +167,40 @@ class FrankyArm(Device):
         return all(self.reachable(T) for T in poses)
 
     # --- motion ---------------------------------------------------------------------------------
-    def _run(self, motion: Any, guard: Guard | None, goal: np.ndarray | None, reactive: bool = False) -> MotionResult:
-        """Run `motion` polling `guard`; `reactive`: it carries a force reaction (move_linear)."""
-        franky = _franky()
+    def _run(
+        self, make_motion: Callable[[], Any], guard: Guard | None, goal: np.ndarray | None, reactive: bool = False
+    ) -> MotionResult:
+        """Run the motion `make_motion()` builds, polling `guard`; `reactive`: it carries a force
+        reaction (move_linear). A motion franky's trajectory generator fails on is built again
+        and run once more from where the arm stopped."""
         if self._stopped.is_set():
             raise MotionStopped(f"{self.name}: stopped; motions are refused until clear_stop()")
         t0 = time.monotonic()
-        stopped = aborted = False
+        try:
+            stopped, aborted = self._follow(make_motion(), guard)
+        except PlannerFailed as first:
+            if self._stopped.is_set():
+                raise MotionStopped(f"{self.name}: stopped by an abort") from None
+            try:
+                stopped, aborted = self._follow(make_motion(), guard)  # from the standstill libfranka left
+            except PlannerFailed as again:
+                at = np.round(self.tcp_pose()[:3, 3], 3).tolist()
+                raise DeviceError(
+                    f"{self.name}: franky's trajectory generator failed on this motion twice ({first}; then "
+                    f"{again}); the arm stopped at {at}"
+                    + (f" short of {np.round(goal[:3, 3], 3).tolist()}" if goal is not None else "")
+                ) from None
+        if aborted:
+            raise MotionStopped(f"{self.name}: stopped by an abort")
+        T = self.tcp_pose()
+        reached = not stopped and (goal is None or float(np.linalg.norm(T[:3, 3] - goal[:3, 3])) < 0.002)
+        if reactive and not reached:
+            stopped = True  # the robot's own force reaction ended it short of the goal: a guard stop too
+        return MotionResult(reached, stopped, T, time.monotonic() - t0)
+
+    def _follow(self, motion: Any, guard: Guard | None) -> tuple[bool, bool]:
+        """Start `motion` and poll `guard` and the stop until it ends: (stopped, aborted)."""
+        franky = _franky()
 
         def halt() -> None:  # a stop motion takes over from the running one (franky queues it seamlessly)
             joint = isinstance(motion, franky.JointMotion)
@@ -173,13 +211,17 @@ class FrankyArm(Device):
             # join with a timeout of one sensor period: the guard and the stop are checked between
             while not self.robot.join_motion(1.0 / self.config.guard_rate):
                 aborted = self._stopped.is_set()
-                tripped = guard is not None and guard()
-                if aborted or tripped:
+                if aborted or (guard is not None and guard()):
                     halt()
-                    stopped = True
-                    break
+                    return True, aborted
         except franky.Exception as err:
             raise DeviceError(f"{self.name}: {err} (call recover() before the next motion)") from None
+        except RuntimeError as err:
+            if not str(err).startswith(PLANNER_FAILURE):
+                with contextlib.suppress(franky.Exception):
+                    halt()
+                raise
+            raise PlannerFailed(str(err)) from None  # libfranka cancelled the motion: the arm is still
         except BaseException:
             # a guard that cannot read (a silent sensor), Ctrl-C: the motion runs on asynchronously
             # on the robot unless it is stopped here; nothing polls the stop once this loop is left.
@@ -187,13 +229,7 @@ class FrankyArm(Device):
             with contextlib.suppress(franky.Exception):
                 halt()
             raise
-        if aborted:
-            raise MotionStopped(f"{self.name}: stopped by an abort")
-        T = self.tcp_pose()
-        reached = not stopped and (goal is None or float(np.linalg.norm(T[:3, 3] - goal[:3, 3])) < 0.002)
-        if reactive and not reached:
-            stopped = True  # the robot's own force reaction ended it short of the goal: a guard stop too
-        return MotionResult(reached, stopped, T, time.monotonic() - t0)
+        return False, False
 
     def _check(self, T_base_tcp: np.ndarray, speed: float) -> None:
         if not self.reachable(T_base_tcp):
@@ -215,10 +251,8 @@ class FrankyArm(Device):
         with franky_errors(self.name):
             limit = float(self.robot.translation_velocity_limit.get())
         factor = min(speed / limit / self.config.dynamics_factor, 1.0)
-        motion = franky.CartesianMotion(
-            franky.Affine(T_ee), franky.ReferenceType.Absolute, relative_dynamics_factor=factor
-        )
         force_limit = getattr(guard, "force_limit", None)
+        conditions: list[Any] = []
         if force_limit is not None:
             # the fast guard: the robot's own external-force estimate switches to a stop motion in
             # its 1 kHz loop; the polled wrist reading is the slower, more precise one
@@ -229,10 +263,17 @@ class FrankyArm(Device):
             # its inertia) times the margin could reach it, and the reflex faults the station
             # where the reaction would only have stopped the motion
             change = min(threshold * self.config.reaction_margin, REFLEX_SHARE * self.config.collision_force)
-            for axis in axes:
-                condition = force_reaction(axis, float(start[axis]), change)
+            conditions = [force_reaction(axis, float(start[axis]), change) for axis in axes]
+
+        def line() -> Any:  # a fresh motion for each run (franky refuses to run one twice)
+            motion = franky.CartesianMotion(
+                franky.Affine(T_ee), franky.ReferenceType.Absolute, relative_dynamics_factor=factor
+            )
+            for condition in conditions:
                 motion.add_reaction(franky.Reaction(condition, franky.CartesianStopMotion()))
-        return self._run(motion, guard, T_base_tcp, reactive=force_limit is not None)
+            return motion
+
+        return self._run(line, guard, T_base_tcp, reactive=force_limit is not None)
 
     @requires_connection
     def move_to(
@@ -247,8 +288,8 @@ class FrankyArm(Device):
     @requires_connection
     def home(self, speed: float) -> MotionResult:
         franky = _franky()
-        motion = franky.JointMotion(np.asarray(self.config.home), relative_dynamics_factor=min(speed, 1.0))
-        return self._run(motion, None, None)
+        home = np.asarray(self.config.home)
+        return self._run(lambda: franky.JointMotion(home, relative_dynamics_factor=min(speed, 1.0)), None, None)
 
     def stop(self) -> None:
         """Abort from any thread: the motion in progress hands over to a stop motion within one

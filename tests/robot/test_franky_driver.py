@@ -24,9 +24,15 @@ class ScriptedRobot:
     """Moves nowhere: `join_motion` says whether the motion has ended (after `ends_after` polls)."""
 
     def __init__(
-        self, at: np.ndarray, ends_after: int | None = None, state_error: bool = False, speed_limit: float = 1.7
+        self,
+        at: np.ndarray,
+        ends_after: int | None = None,
+        state_error: bool = False,
+        speed_limit: float = 1.7,
+        planner_failures: int = 0,
     ) -> None:
         self.at, self.ends_after, self.state_error = at, ends_after, state_error
+        self.planner_failures = planner_failures  # motions whose first poll raises franky's planner error
         self.motions: list[str] = []
         self.sent: list = []
         self.translation_velocity_limit = SimpleNamespace(get=lambda: speed_limit)
@@ -46,6 +52,9 @@ class ScriptedRobot:
 
     def join_motion(self, timeout):
         self.polls += 1
+        if self.planner_failures:
+            self.planner_failures -= 1
+            raise RuntimeError("Motion planner failed with error code -111")  # as franky raises it
         return self.ends_after is not None and self.polls >= self.ends_after
 
 
@@ -140,6 +149,29 @@ def test_a_stop_by_the_robots_own_force_reaction_is_a_guard_stop(sim_config):
     robot.at = goal @ np.linalg.inv(arm._T_ee_tcp())
     done = arm.move_linear(goal, 0.02)
     assert done.reached and not done.stopped_by_guard
+
+
+@pytest.mark.parametrize("failures", [1, 2])
+def test_a_motion_the_trajectory_generator_fails_on_runs_once_more_and_twice_is_a_device_error(sim_config, failures):
+    # franky's ruckig failed on a line back up on franky-sim (error -111, in CI): its RuntimeError
+    # went up past the driver, a crash of the station instead of a fault for the operator
+    robot = ScriptedRobot(np.eye(4), ends_after=failures + 1, planner_failures=failures)
+    arm = _arm(robot, sim_config)
+    start, goal = _start_and_goal(arm)
+    if failures == 1:
+        robot.at = goal @ np.linalg.inv(arm._T_ee_tcp())  # the second run arrives
+        assert arm.move_linear(goal, 0.02).reached
+    else:
+        robot.at = start
+        with pytest.raises(
+            DeviceError,
+            match=r"Panda at 127\.0\.0\.1: franky's trajectory generator failed on this motion twice \(Motion "
+            r"planner failed with error code -111; then Motion planner failed with error code -111\); the arm "
+            r"stopped at \[0\.5, 0\.0, 0\.2\] short of \[0\.5, 0\.0, 0\.1\]$",
+        ):
+            arm.move_linear(goal, 0.02)
+    # a fresh motion each time (franky refuses to run one twice); no stop sent to a cancelled one
+    assert robot.motions == ["CartesianMotion", "CartesianMotion"] and robot.sent[0] is not robot.sent[1]
 
 
 def _reactions_built(sim_config, monkeypatch, force_limit) -> list[tuple]:
