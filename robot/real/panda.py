@@ -84,13 +84,30 @@ REFLEX_SHARE = 0.9
 
 #: how franky's trajectory generator (ruckig, run in the 1 kHz loop) reports a state it cannot
 #: plan from: "error code -111" (its time synchronisation) came once in 120 moves on franky-sim
-#: beside two busy processes (none alone). libfranka cancels the motion and the arm stops; from
-#: there the same motion planned and arrived
-PLANNER_FAILURE = "Motion planner failed"
+#: beside two busy processes (none alone). libfranka cancels the motion and the arm stops
+PLANNER_FAILURE = "Motion planner failed with error code "
+#: ruckig's numerical failures (execution time, synchronisation), which the same motion planned
+#: again from a standstill does not repeat; the others (-100 invalid input, -102 position
+#: limits, ...) fail the same way every time
+NUMERICAL_FAILURES = (-110, -111)
+#: how long a planner failure's standstill may take to settle into the robot's idle mode
+SETTLE_S = 1.0
+#: joint speed, rad/s, below which the arm counts as still
+STILL_DQ = 0.01
 
 
 class PlannerFailed(Exception):
     """franky's trajectory generator failed on a motion, which libfranka has cancelled."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        tail = message.removeprefix(PLANNER_FAILURE)
+        self.code = int(tail) if tail.lstrip("-").isdigit() else None
+
+
+def is_planner_failure(err: BaseException) -> bool:
+    """franky raises its trajectory generator's failure as a bare RuntimeError."""
+    return type(err) is RuntimeError and str(err).startswith(PLANNER_FAILURE)
 
 
 def force_reaction(axis: int, start: float, change: float) -> Any:
@@ -168,11 +185,16 @@ class FrankyArm(Device):
 
     # --- motion ---------------------------------------------------------------------------------
     def _run(
-        self, make_motion: Callable[[], Any], guard: Guard | None, goal: np.ndarray | None, reactive: bool = False
+        self,
+        make_motion: Callable[[], Any],
+        guard: Guard | None,
+        goal: np.ndarray | None,
+        touching: Callable[[], bool] | None = None,
     ) -> MotionResult:
-        """Run the motion `make_motion()` builds, polling `guard`; `reactive`: it carries a force
-        reaction (move_linear). A motion franky's trajectory generator fails on is built again
-        and run once more from where the arm stopped."""
+        """Run the motion `make_motion()` builds, polling `guard`. `touching`: the robot's own force
+        reaction has fired (move_linear's guarded lines). A motion franky's trajectory generator
+        fails on numerically runs once more from the standstill libfranka leaves, unless a contact
+        or an abort ended it or the robot is not idle and still."""
         if self._stopped.is_set():
             raise MotionStopped(f"{self.name}: stopped; motions are refused until clear_stop()")
         t0 = time.monotonic()
@@ -181,22 +203,53 @@ class FrankyArm(Device):
         except PlannerFailed as first:
             if self._stopped.is_set():
                 raise MotionStopped(f"{self.name}: stopped by an abort") from None
-            try:
-                stopped, aborted = self._follow(make_motion(), guard)  # from the standstill libfranka left
-            except PlannerFailed as again:
-                at = np.round(self.tcp_pose()[:3, 3], 3).tolist()
-                raise DeviceError(
-                    f"{self.name}: franky's trajectory generator failed on this motion twice ({first}; then "
-                    f"{again}); the arm stopped at {at}"
-                    + (f" short of {np.round(goal[:3, 3], 3).tolist()}" if goal is not None else "")
-                ) from None
+            if (guard is not None and guard()) or (touching is not None and touching()):
+                stopped, aborted = True, False  # in contact: what a guard stop is, not a motion to go on with
+            else:
+                self._retry_allowed(first, goal)
+                try:
+                    stopped, aborted = self._follow(make_motion(), guard)
+                except PlannerFailed as again:
+                    raise DeviceError(
+                        f"{self.name}: franky's trajectory generator failed on this motion twice ({first}; then "
+                        f"{again}); the arm stopped at {self._where(goal)}"
+                    ) from None
         if aborted:
             raise MotionStopped(f"{self.name}: stopped by an abort")
         T = self.tcp_pose()
         reached = not stopped and (goal is None or float(np.linalg.norm(T[:3, 3] - goal[:3, 3])) < 0.002)
-        if reactive and not reached:
+        if touching is not None and not reached:
             stopped = True  # the robot's own force reaction ended it short of the goal: a guard stop too
         return MotionResult(reached, stopped, T, time.monotonic() - t0)
+
+    def _where(self, goal: np.ndarray | None) -> str:
+        at = np.round(self.tcp_pose()[:3, 3], 3).tolist()
+        return f"{at}" + (f" short of {np.round(goal[:3, 3], 3).tolist()}" if goal is not None else "")
+
+    def _retry_allowed(self, failure: PlannerFailed, goal: np.ndarray | None) -> None:
+        """DeviceError unless `failure` is numerical and the robot has settled idle and still
+        within SETTLE_S: libfranka's cancel stops the motion generator, not the joints, and a
+        motion the robot cut off may leave it in a reflex, where a new motion is refused."""
+        franky = _franky()
+        if failure.code not in NUMERICAL_FAILURES:
+            raise DeviceError(
+                f"{self.name}: franky's trajectory generator refused this motion ({failure}); the arm stopped "
+                f"at {self._where(goal)}"
+            )
+        deadline = time.monotonic() + SETTLE_S
+        while True:
+            with franky_errors(self.name):
+                state = self.robot.state
+                mode, dq = state.robot_mode, float(np.max(np.abs(np.asarray(state.dq, dtype=float))))
+            if mode == franky.RobotMode.Idle and dq < STILL_DQ:
+                return
+            if time.monotonic() > deadline:
+                raise DeviceError(
+                    f"{self.name}: franky's trajectory generator failed on this motion ({failure}) and the robot "
+                    f"is in {getattr(mode, 'name', mode)} mode, joints at up to {dq:.3f} rad/s; the arm stopped at "
+                    f"{self._where(goal)} (call recover() before the next motion)"
+                )
+            time.sleep(1.0 / self.config.guard_rate)
 
     def _follow(self, motion: Any, guard: Guard | None) -> tuple[bool, bool]:
         """Start `motion` and poll `guard` and the stop until it ends: (stopped, aborted)."""
@@ -204,7 +257,11 @@ class FrankyArm(Device):
 
         def halt() -> None:  # a stop motion takes over from the running one (franky queues it seamlessly)
             joint = isinstance(motion, franky.JointMotion)
-            self.robot.move(franky.JointStopMotion() if joint else franky.CartesianStopMotion())
+            try:
+                self.robot.move(franky.JointStopMotion() if joint else franky.CartesianStopMotion())
+            except RuntimeError as err:  # the stop's own plan failed and libfranka cancelled it: stopped too
+                if not is_planner_failure(err):
+                    raise
 
         try:
             self.robot.move(motion, asynchronous=True)
@@ -217,11 +274,11 @@ class FrankyArm(Device):
         except franky.Exception as err:
             raise DeviceError(f"{self.name}: {err} (call recover() before the next motion)") from None
         except RuntimeError as err:
-            if not str(err).startswith(PLANNER_FAILURE):
+            if not is_planner_failure(err):
                 with contextlib.suppress(franky.Exception):
                     halt()
                 raise
-            raise PlannerFailed(str(err)) from None  # libfranka cancelled the motion: the arm is still
+            raise PlannerFailed(str(err)) from None  # libfranka cancelled the motion, nothing to stop
         except BaseException:
             # a guard that cannot read (a silent sensor), Ctrl-C: the motion runs on asynchronously
             # on the robot unless it is stopped here; nothing polls the stop once this loop is left.
@@ -265,6 +322,11 @@ class FrankyArm(Device):
             change = min(threshold * self.config.reaction_margin, REFLEX_SHARE * self.config.collision_force)
             conditions = [force_reaction(axis, float(start[axis]), change) for axis in axes]
 
+            def touching() -> bool:  # what the reactions test, against the first run's start
+                with franky_errors(self.name):
+                    now = np.asarray(self.robot.state.O_F_ext_hat_K, dtype=float)
+                return bool(np.any(np.abs(now[list(axes)] - start[list(axes)]) > change))
+
         def line() -> Any:  # a fresh motion for each run (franky refuses to run one twice)
             motion = franky.CartesianMotion(
                 franky.Affine(T_ee), franky.ReferenceType.Absolute, relative_dynamics_factor=factor
@@ -273,7 +335,7 @@ class FrankyArm(Device):
                 motion.add_reaction(franky.Reaction(condition, franky.CartesianStopMotion()))
             return motion
 
-        return self._run(line, guard, T_base_tcp, reactive=force_limit is not None)
+        return self._run(line, guard, T_base_tcp, touching if force_limit is not None else None)
 
     @requires_connection
     def move_to(

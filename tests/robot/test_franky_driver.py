@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from core.config import PandaConfig
-from robot.base import Device, DeviceError
+from robot.base import Device, DeviceError, MotionStopped
 from robot.real import panda
 from robot.real.panda import FrankyArm, FrankyGripper, force_reaction
 
@@ -29,16 +29,24 @@ class ScriptedRobot:
         ends_after: int | None = None,
         state_error: bool = False,
         speed_limit: float = 1.7,
-        planner_failures: int = 0,
+        planner_failures: tuple[int, ...] = (),
     ) -> None:
         self.at, self.ends_after, self.state_error = at, ends_after, state_error
-        self.planner_failures = planner_failures  # motions whose first poll raises franky's planner error
+        # the error codes franky's trajectory generator fails with on the first poll of the next motions
+        self.planner_failures = list(planner_failures)
+        self.on_planner_failure = lambda: None  # what else happens as it fails (a contact, an abort)
+        self.stop_fails = False  # a stop motion's own plan fails
         self.motions: list[str] = []
         self.sent: list = []
         self.translation_velocity_limit = SimpleNamespace(get=lambda: speed_limit)
         self.polls = 0
         # the robot's external-force estimate while it holds a 0.6 kg object the load model lacks
-        self.state = SimpleNamespace(F_T_EE=SimpleNamespace(matrix=np.eye(4)), O_F_ext_hat_K=HOLDING)
+        self.state = SimpleNamespace(
+            F_T_EE=SimpleNamespace(matrix=np.eye(4)),
+            O_F_ext_hat_K=HOLDING,
+            robot_mode=franky.RobotMode.Idle,
+            dq=np.zeros(7),
+        )
 
     @property
     def current_cartesian_state(self):
@@ -49,12 +57,14 @@ class ScriptedRobot:
     def move(self, motion, asynchronous=False):
         self.motions.append(type(motion).__name__)
         self.sent.append(motion)
+        if self.stop_fails and "Stop" in type(motion).__name__:
+            raise RuntimeError("Motion planner failed with error code -111")
 
     def join_motion(self, timeout):
         self.polls += 1
         if self.planner_failures:
-            self.planner_failures -= 1
-            raise RuntimeError("Motion planner failed with error code -111")  # as franky raises it
+            self.on_planner_failure()
+            raise RuntimeError(f"Motion planner failed with error code {self.planner_failures.pop(0)}")  # as franky
         return self.ends_after is not None and self.polls >= self.ends_after
 
 
@@ -155,7 +165,7 @@ def test_a_stop_by_the_robots_own_force_reaction_is_a_guard_stop(sim_config):
 def test_a_motion_the_trajectory_generator_fails_on_runs_once_more_and_twice_is_a_device_error(sim_config, failures):
     # franky's ruckig failed on a line back up on franky-sim (error -111, in CI): its RuntimeError
     # went up past the driver, a crash of the station instead of a fault for the operator
-    robot = ScriptedRobot(np.eye(4), ends_after=failures + 1, planner_failures=failures)
+    robot = ScriptedRobot(np.eye(4), ends_after=failures + 1, planner_failures=(-111,) * failures)
     arm = _arm(robot, sim_config)
     start, goal = _start_and_goal(arm)
     if failures == 1:
@@ -172,6 +182,81 @@ def test_a_motion_the_trajectory_generator_fails_on_runs_once_more_and_twice_is_
             arm.move_linear(goal, 0.02)
     # a fresh motion each time (franky refuses to run one twice); no stop sent to a cancelled one
     assert robot.motions == ["CartesianMotion", "CartesianMotion"] and robot.sent[0] is not robot.sent[1]
+
+
+def test_a_planner_failure_is_not_run_again_where_running_again_cannot_help(sim_config, monkeypatch):
+    monkeypatch.setattr(panda, "SETTLE_S", 0.05)
+    robot = ScriptedRobot(np.eye(4), ends_after=2, planner_failures=(-100,))  # invalid input: the same each time
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+    with pytest.raises(DeviceError, match=r"refused this motion \(Motion planner failed with error code -100\)"):
+        arm.move_linear(goal, 0.02)
+    # the cut-off motion left the robot in a reflex (a Panda's may), where a new motion is refused
+    robot.planner_failures, robot.state.robot_mode = [-111], franky.RobotMode.Reflex
+    with pytest.raises(
+        DeviceError,
+        match=r"\(Motion planner failed with error code -111\) and the robot is in "
+        r"Reflex mode, joints at up to 0\.000 rad/s; .*\(call recover\(\) before the next motion\)$",
+    ):
+        arm.move_linear(goal, 0.02)
+    # idle, but the joints still braking past the settling time
+    robot.planner_failures, robot.state.robot_mode, robot.state.dq = [-111], franky.RobotMode.Idle, np.full(7, 0.2)
+    with pytest.raises(DeviceError, match=r"Idle mode, joints at up to 0\.200 rad/s"):
+        arm.move_linear(goal, 0.02)
+    assert robot.motions == ["CartesianMotion"] * 3  # not one run again
+
+
+def test_a_planner_failure_in_contact_or_during_an_abort_ends_the_motion_there(sim_config):
+    robot = ScriptedRobot(np.eye(4), ends_after=3, planner_failures=(-111,))
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+    contact = threading.Event()
+
+    def guard():
+        return contact.is_set()
+
+    robot.on_planner_failure = contact.set  # the descent met the part as it failed: the wrist reads it
+    result = arm.move_linear(goal, 0.02, guard)
+    assert result.stopped_by_guard and not result.reached and robot.motions == ["CartesianMotion"]
+
+    # the robot's own force estimate moved past its reaction's change from the first run's start
+    guard.force_limit = ((2,), 3.0)
+    contact.clear()
+    robot.planner_failures = [-111]
+    robot.on_planner_failure = lambda: setattr(robot.state, "O_F_ext_hat_K", HOLDING + [0.0, 0.0, 6.5, 0, 0, 0])
+    result = arm.move_linear(goal, 0.02, guard)
+    assert result.stopped_by_guard and robot.motions == ["CartesianMotion"] * 2
+
+    # clear of contact, the line runs again with its reactions built from the first run's start
+    robot.state.O_F_ext_hat_K, robot.planner_failures = HOLDING, [-111]
+    robot.on_planner_failure = lambda: setattr(robot.state, "O_F_ext_hat_K", HOLDING + [0.0, 0.0, 2.0, 0, 0, 0])
+    robot.polls, robot.ends_after = 0, 2
+    arm.move_linear(goal, 0.02, guard)
+    assert robot.motions == ["CartesianMotion"] * 4 and len(robot.sent[3].reactions) == 1
+
+    robot.planner_failures, robot.on_planner_failure = [-111], arm.stop  # an abort as it failed
+    with pytest.raises(MotionStopped, match="stopped by an abort"):
+        arm.move_linear(goal, 0.02)
+    assert robot.motions == ["CartesianMotion"] * 5
+
+
+def test_a_stop_whose_own_plan_fails_has_stopped_and_another_runtime_error_still_stops(sim_config):
+    robot = ScriptedRobot(np.eye(4))  # the motion runs on until stopped
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+    robot.stop_fails = True  # libfranka cancelled the stop motion on its own planner failure: still
+    result = arm.move_linear(goal, 0.02, lambda: True)
+    assert result.stopped_by_guard and robot.motions == ["CartesianMotion", "CartesianStopMotion"]
+
+    robot.stop_fails, robot.motions = False, []
+
+    def join_motion(timeout):  # any other error out of franky's control thread
+        raise RuntimeError("std::bad_alloc")
+
+    robot.join_motion = join_motion
+    with pytest.raises(RuntimeError, match="bad_alloc"):
+        arm.move_linear(goal, 0.02)
+    assert robot.motions == ["CartesianMotion", "CartesianStopMotion"]
 
 
 def _reactions_built(sim_config, monkeypatch, force_limit) -> list[tuple]:
@@ -293,6 +378,7 @@ def test_a_refused_connection_is_unreachable_with_libfrankas_reason(sim_config, 
         FrankyArm(PandaConfig(host="127.0.0.1"), sim_config.gripper, 0.0).connect()
 
 
+@pytest.mark.xdist_group("libfranka-port")  # with test_contract.py's franky-sim
 def test_real_franky_against_a_host_that_accepts_and_never_answers_gives_up_at_the_timeout(sim_config):
     # libfranka's own handshake, not a stand-in: it must leave the interpreter free to time out
     import socket
