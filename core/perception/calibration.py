@@ -134,7 +134,7 @@ def check_depth_scale(
         raise CalibrationError(
             camera,
             f"its depth at the marker reads {reads:.4g} m, but the marker's image puts it {p[2]:.3f} m "
-            f"away ({ratio:.3g} times): depth frames must be in metres (a raw z16 or 16UC1 image is in "
+            f"away ({ratio:.4g} times): depth frames must be in metres (a raw z16 or 16UC1 image is in "
             "millimetres; or the depth scale is wrong)",
         )
 
