@@ -26,9 +26,11 @@ lint: install
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 
+# the suite on two workers (a test that binds a fixed port keeps to one: xdist_group): 16 min
+# alone here, 13 on two
 test: install lint
 	@[ -x /usr/lib/chromium/chromium-headless-shell ] || ls -d $${PLAYWRIGHT_BROWSERS_PATH:-$$HOME/.cache/ms-playwright}/chromium_headless_shell-* >/dev/null 2>&1 || $(MAKE) browser
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n 2 --dist loadgroup
 
 clean:
 	rm -rf var .pytest_cache .mypy_cache .ruff_cache

@@ -9,6 +9,7 @@ import pytest
 from bench.perception_bench import BARS, run_perception_bench, summarise, summary_lines
 
 
+@pytest.mark.slow
 def test_a_short_perception_bench_measures_every_figure_and_writes_json(printed, ycb, sim_config, tmp_path):
     lines: list[str] = []
     out = tmp_path / "perception.json"

@@ -23,6 +23,8 @@ from robot.episode import PhysicsEpisode
 from robot.skills import force_guard
 
 franky = pytest.importorskip("franky")
+# franky-sim listens on libfranka's fixed command port: one worker runs every test that binds it
+pytestmark = pytest.mark.xdist_group("libfranka-port")
 
 
 class VirtualFloor:

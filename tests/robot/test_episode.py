@@ -297,6 +297,7 @@ def test_a_part_that_falls_over_after_release_is_recorded_apart_from_failures(pr
     assert s["objects_packed"] == 1  # inside the container: utilisation counts it
 
 
+@pytest.mark.slow
 def test_a_pushed_object_is_remembered_where_the_cameras_see_it_not_where_the_push_would_put_it(ycb, sim_config):
     # YCB seed 0: the push along y runs 37 mm behind the banana, which rolls 8 deg instead of
     # sliding; remembered 37 mm along, its model filled the wall's shadow 15 mm from where it lay

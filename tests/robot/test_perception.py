@@ -24,6 +24,10 @@ from robot.sim.rig import sim_cameras, sim_perception
 from robot.sim.world import SimWorld, rotation_angle
 from server.headless import run_order, run_physics_episode
 
+# the rig's world and cameras carry their noise generators from test to test: one worker runs
+# the module, in its order, as a run without workers does
+pytestmark = pytest.mark.xdist_group("sim perception rig")
+
 
 @pytest.fixture(scope="module")
 def rig(printed: Catalog, sim_config: DensepackConfig) -> Iterator[tuple[SimWorld, list, CameraPerception]]:
@@ -554,7 +558,7 @@ def test_depth_in_millimetres_fails_calibration_naming_the_units(rig, printed):
     with pytest.raises(
         CalibrationError,
         match=r"camera 'd455' failed: its depth at the marker reads \d+(\.\d+)? m, but the marker's image puts it "
-        r"0\.\d+ m away \((99\d|1\.0\de\+03) times\): depth frames must be in metres",
+        r"0\.\d+ m away \((99\d(\.\d)?|100\d) times\): depth frames must be in metres",
     ):
         perception.calibrate()
 

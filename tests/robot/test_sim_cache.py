@@ -6,6 +6,7 @@ import multiprocessing
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from core.catalog import load_catalog
 from core.config import load_config
@@ -34,6 +35,7 @@ def _build_station(cache_dir: str) -> int:
         world.close()
 
 
+@pytest.mark.slow
 def test_workers_building_one_fresh_cache_at_once_all_succeed(tmp_path):
     cache = str(tmp_path / "cache")
     with multiprocessing.get_context("spawn").Pool(3) as pool:
