@@ -192,7 +192,7 @@ def test_depth_that_disagrees_with_the_marker_distance_names_the_units():
     with pytest.raises(
         CalibrationError,
         match=rf"camera 'd415' failed: its depth at the marker reads {distance * 1000:.4g} m, but the marker's "
-        rf"image puts it {distance:.3f} m away \(1e\+03 times\): depth frames must be in metres \(a raw z16",
+        rf"image puts it {distance:.3f} m away \(1000 times\): depth frames must be in metres \(a raw z16",
     ):
         check_depth_scale("d415", depth * 1000, K, T_base_cam, marker)
 
