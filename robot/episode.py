@@ -25,6 +25,7 @@ from core.perception.errors import (
     CameraMoved,
     NoObjectFound,
     ObjectOutOfView,
+    ObjectsTouching,
     PerceptionError,
     StagingCrowded,
     UnrecognisedObject,
@@ -61,6 +62,7 @@ PERCEPTION_FAILURES: dict[type[PerceptionError], str] = {
     NoObjectFound: "no object found",
     ObjectOutOfView: "object out of view",
     StagingCrowded: "staging crowded",
+    ObjectsTouching: "objects touching",
     UnrecognisedObject: "unrecognised object",
 }
 

@@ -365,6 +365,7 @@ class CameraPerception:
             max_distance=p.icp_max_distance,
             iterations=p.icp_iterations,
             unrecognised=p.unrecognised_chamfer,
+            touching_margin=p.touching_margin,
         )
         t4 = time.perf_counter()
         timings = {

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import open3d as o3d
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial.distance import pdist
 
 from core.geometry import transform_points
 
@@ -153,6 +154,15 @@ def edge_distance(points: np.ndarray, T_base_cam: np.ndarray, K: np.ndarray, sha
     v = K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]
     h, w = shape
     return float(np.min(np.minimum.reduce([u, v, w - 1 - u, h - 1 - v])))
+
+
+def span(points: np.ndarray) -> float:
+    """The largest distance between two of `points` (N, 3): the diameter, whatever the pose."""
+    if len(points) < 2:
+        return 0.0
+    if len(points) > 16:  # the farthest pair are hull vertices (QJ: a flat or straight set has a hull too)
+        points = points[ConvexHull(points, qhull_options="QJ").vertices]
+    return float(pdist(points).max())
 
 
 def merge_views(views: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:

@@ -45,6 +45,30 @@ class StagingCrowded(PerceptionError):
         self.centres = centres
 
 
+class ObjectsTouching(StagingCrowded):
+    """The staged object spans more than the catalog shape that matches it best: two parts set
+    down touching, which DBSCAN cannot part (two L-shapes side by side matched the support at
+    10 mm, "unrecognised": recorded failed), or a part not in the catalog. Matched, such a pair
+    could pass as one larger shape and be picked as it.
+
+    extent, best_extent: the object's and its best match's span (the largest distance between
+    two of their points), metres."""
+
+    def __init__(
+        self, points: int, centre: tuple[float, float], extent: float, best_id: str, best_extent: float
+    ) -> None:
+        x, y = centre
+        PerceptionError.__init__(
+            self,
+            f"the object in the staging area ({points} points at base x {x * 1000:.0f}, y {y * 1000:.0f} mm) "
+            f"spans {extent * 1000:.0f} mm, more than its best match {best_id!r} does ({best_extent * 1000:.0f} "
+            "mm, perception.touching_margin): two objects touching, or one not in the catalog; leave one "
+            "object in the staging area, apart from anything else",
+        )
+        self.sizes, self.centres = [points], [centre]
+        self.extent, self.best_id, self.best_extent = extent, best_id, best_extent
+
+
 class ObjectOutOfView(PerceptionError):
     """The staged object reaches the edge of every camera's image: part of it is not seen, and
     what is seen may match another shape better than its own (a vase cut off at the top of the

@@ -20,7 +20,8 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from core.geometry import transform_points
-from core.perception.errors import UnrecognisedObject
+from core.perception.clouds import span
+from core.perception.errors import ObjectsTouching, UnrecognisedObject
 
 #: model points this close above the table are hidden underneath the object
 HIDDEN_BOTTOM = 0.004
@@ -61,6 +62,7 @@ class ModelCloud:
     points: np.ndarray  # (N, 3)
     normals: np.ndarray  # (N, 3)
     rests: list[np.ndarray]  # (3, 3) starting orientations: as modelled, and near-upright rests
+    span: float  # metres, the largest distance between two points of the mesh
     tree: cKDTree = field(repr=False)
     target: o3d.geometry.PointCloud = field(repr=False)  # for ICP (point-to-plane)
     #: the mesh (object frame), to tell the points the object hides from a camera behind itself
@@ -101,9 +103,10 @@ def model_library(meshes: Sequence[tuple[str, trimesh.Trimesh]], spacing: float,
             o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.vertices, np.float32)),
             o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.faces, np.uint32)),
         )
-        model = _model(ids, points, normals, rests, surface)
+        extent = span(np.asarray(mesh.vertices))
+        model = _model(ids, points, normals, rests, extent, surface)
         thin = slice(None, None, COARSE_MODEL_STRIDE)
-        model.coarse = _model(ids, points[thin], normals[thin], rests, surface)
+        model.coarse = _model(ids, points[thin], normals[thin], rests, extent, surface)
         models.append(model)
     return models
 
@@ -113,9 +116,10 @@ def _model(
     points: np.ndarray,
     normals: np.ndarray,
     rests: list[np.ndarray],
+    extent: float,
     surface: o3d.t.geometry.RaycastingScene,
 ) -> ModelCloud:
-    return ModelCloud(ids, points, normals, rests, cKDTree(points), _oriented_cloud(points, normals), surface)
+    return ModelCloud(ids, points, normals, rests, extent, cKDTree(points), _oriented_cloud(points, normals), surface)
 
 
 def _oriented_cloud(points: np.ndarray, normals: np.ndarray) -> o3d.geometry.PointCloud:
@@ -347,9 +351,12 @@ def identify(
     max_distance: float,
     iterations: int,
     unrecognised: float,
+    touching_margin: float,
 ) -> Identification:
-    """The catalog shape and pose that explain `cluster` (base) best; UnrecognisedObject when even
-    the best Chamfer exceeds `unrecognised` metres."""
+    """The catalog shape and pose that explain `cluster` (base) best. ObjectsTouching when the
+    cluster spans more than that shape by over `touching_margin` metres (one object's cluster
+    spans at most its own shape, a few mm of noise aside); else UnrecognisedObject when even the
+    best Chamfer exceeds `unrecognised` metres."""
     results = []
     for model in models:
         chamfer, T = match_model(
@@ -363,6 +370,10 @@ def identify(
         )
         results.append((chamfer, T, model))
     chamfer, T, model = min(results, key=lambda r: r[0])
+    extent = span(cluster)
+    if extent > model.span + touching_margin:
+        x, y = cluster[:, :2].mean(axis=0)
+        raise ObjectsTouching(len(cluster), (float(x), float(y)), extent, model.ids[0], model.span)
     if chamfer > unrecognised:
         raise UnrecognisedObject(model.ids[0], chamfer, unrecognised)
     scores = {m.ids[0]: c for c, _, m in results}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial.distance import pdist
 from scipy.spatial.transform import Rotation
 
 from core.geometry import transform_points
@@ -27,8 +28,9 @@ from core.perception.clouds import (
     limit_threads,
     other_objects,
     register_depth,
+    span,
 )
-from core.perception.errors import CalibrationError, UnrecognisedObject
+from core.perception.errors import CalibrationError, ObjectsTouching, UnrecognisedObject
 from core.perception.identify import (
     _rest_tilt,
     _turned_towards_a_rest,
@@ -350,6 +352,7 @@ def _identify(cluster, library):
         max_distance=0.015,
         iterations=40,
         unrecognised=0.004,
+        touching_margin=0.01,
     )
 
 
@@ -418,6 +421,33 @@ def test_a_shape_unlike_every_model_is_unrecognised_with_its_score(library):
     ) as err:
         _identify(cluster, library)
     assert err.value.chamfer > 0.004
+
+
+def test_span_is_the_largest_distance_between_two_points():
+    box = _box((0.09, 0.05, 0.04))
+    assert span(np.asarray(box.vertices)) == pytest.approx(np.sqrt(0.09**2 + 0.05**2 + 0.04**2))
+    flat = np.c_[np.random.default_rng(0).uniform(0, 0.1, (200, 2)), np.zeros(200)]  # no volume: a joggled hull
+    assert span(flat) == pytest.approx(pdist(flat).max())
+    assert span(np.array([[0.0, 0.0, 0.0], [0.03, 0.04, 0.0]])) == pytest.approx(0.05)
+    assert span(np.zeros((1, 3))) == 0.0
+
+
+def test_two_boxes_end_to_end_are_objects_touching_not_one_larger_shape(library):
+    # 1 mm apart, one cluster for DBSCAN: 192 mm corner to corner, more than any model spans (the flat box 146)
+    rng = np.random.default_rng(8)
+    box = library[0]
+    first = _observe(box, pose([0, 0, 0], [0.40, 0.38, 0.0]), VIEWPOINTS, rng)
+    second = _observe(box, pose([0, 0, 0], [0.491, 0.38, 0.0]), VIEWPOINTS, rng)
+    with pytest.raises(
+        ObjectsTouching,
+        match=r"^the object in the staging area \(2400 points at base x 4[45]\d, y 38\d mm\) spans 19\d mm, more "
+        r"than its best match 'flat' does \(146 mm, perception\.touching_margin\): two objects touching, "
+        r"or one not in the catalog; leave one object in the staging area, apart from anything else$",
+    ) as err:
+        _identify(np.concatenate([first, second]), library)
+    assert err.value.extent > err.value.best_extent + 0.01 and err.value.sizes == [2400]
+    alone = _identify(first, library)  # each box alone spans no more than the box
+    assert alone.object_id == "box" and span(first) < box.span + 0.003
 
 
 def test_a_pose_is_near_a_rest_at_any_yaw_up_to_45_degrees_of_tilt_and_never_upside_down(library):

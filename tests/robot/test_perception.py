@@ -14,7 +14,7 @@ from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.perception import tracking
 from core.perception.clouds import chamfer, clusters, crop_box, merge_views, other_objects, voxel_down
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, StagingCrowded
+from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, ObjectsTouching, StagingCrowded
 from robot import perception as robot_perception
 from robot.base import Camera, CameraFault
 from robot.episode import PhysicsEpisode, stage_object
@@ -131,6 +131,32 @@ def test_two_objects_in_the_staging_area_are_refused_with_their_count_sizes_and_
         assert perception.perceive().target.object_id == "vase_1"
     finally:
         for key in ("s:vase", "s:duck"):
+            if key in world.objects:
+                world.remove_object(key)
+
+
+def test_two_objects_pressed_together_are_objects_touching_not_an_unrecognised_one(rig, printed):
+    # DBSCAN cannot part them: the two L-shapes side by side were one cluster, "unrecognised object:
+    # best match 'support' at Chamfer 11.0 mm", a failed placement recorded for the part of the order
+    world, _, perception = rig
+    c = np.asarray(world.config.layout.staging_center)
+    width = float(printed["l_1"].mesh.extents[0])
+    _put(world, "s:l_1", printed["l_1"], c - [width / 2, 0])
+    _put(world, "s:l_2", printed["l_2"], c + [width / 2, 0])
+    try:
+        with pytest.raises(ObjectsTouching) as touching:
+            perception.perceive()
+        assert re.fullmatch(
+            r"the object in the staging area \(\d+ points at base x 4\d\d, y 37\d mm\) spans 1[89]\d mm, more than "
+            r"its best match 'support' does \(170 mm, perception\.touching_margin\): two objects touching, or one "
+            r"not in the catalog; leave one object in the staging area, apart from anything else",
+            str(touching.value),
+        ), str(touching.value)
+        assert isinstance(touching.value, StagingCrowded)  # the stations hold on it, recording nothing
+        world.remove_object("s:l_2")  # the operator takes one away
+        assert perception.perceive().target.object_id in ("l_1", "l_2")
+    finally:
+        for key in ("s:l_1", "s:l_2"):
             if key in world.objects:
                 world.remove_object(key)
 
