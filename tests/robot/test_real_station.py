@@ -78,28 +78,47 @@ def test_the_real_loop_packs_what_the_operator_stages(cell, printed):
     assert summary["mode"] == "real" and summary["objects_packed"] == 1 and not summary["end_to_end_success"]
 
 
-def test_two_objects_in_the_staging_area_hold_the_order_until_one_is_taken_away(cell, printed):
-    # the largest was picked and the other ignored; one left after a failed placement failed the next
+@pytest.mark.parametrize(
+    ("wanted", "other", "offsets", "held_for"),
+    [
+        # apart: the largest was picked and the other ignored; one left after a failed placement failed the next
+        (
+            "support",
+            "duck_1",
+            ((-0.05, -0.05), (0.07, 0.07)),
+            r"2 objects in the staging area \(\d+ points at base "
+            r"x \d+, y \d+ mm; \d+ points .*\): leave one object in the staging area",
+        ),
+        # side by side (l_1 is 90 mm long), one cluster: it was "unrecognised object", and l_1 was recorded failed
+        (
+            "l_1",
+            "l_2",
+            ((-0.045, 0.0), (0.045, 0.0)),
+            r"the object in the staging area \(\d+ points at base x \d+, "
+            r"y \d+ mm\) spans 1\d\d mm, more than its best match '\w+' does .*apart from anything else",
+        ),
+    ],
+    ids=["apart", "touching"],
+)
+def test_two_objects_in_the_staging_area_hold_the_order_until_one_is_taken_away(
+    cell, printed, wanted, other, offsets, held_for
+):
     world, station = cell
-    station.begin(["support", "duck_1"])
+    station.begin([wanted, "vase_1"])
     c = np.asarray(station.config.layout.staging_center)
-    for key, xy in (("support", c + [-0.05, -0.05]), ("left", c + [0.07, 0.07])):
-        obj = printed["support" if key == "support" else "duck_1"]
+    for key, offset in zip((wanted, "left"), offsets, strict=True):
+        obj = printed[wanted if key == wanted else other]
         T = np.eye(4)
-        T[:2, 3] = xy - obj.mesh.bounds.mean(axis=0)[:2]
+        T[:2, 3] = c + offset - obj.mesh.bounds.mean(axis=0)[:2]
         T[2, 3] = -float(obj.mesh.vertices[:, 2].min()) + 0.002
         world.add_object(key, obj, T)
     world.step(600)
-    with pytest.raises(
-        StationFault,
-        match=r"^2 objects in the staging area \(\d+ points at base x \d+, y \d+ mm; \d+ points .*\): "
-        r"leave one object in the staging area \('support'\), then resume$",
-    ) as held:
+    with pytest.raises(StationFault, match=rf"^{held_for} \({wanted!r}\), then resume$") as held:
         station.perceive(0)
-    assert held.value.record is None and station.placements == []  # nothing recorded: 'support' is asked again
+    assert held.value.record is None and station.placements == []  # nothing recorded: it is asked again
     world.remove_object("left")  # the operator clears the staging area and resumes
     assert station.perceive(0) is None and station._percept is not None
-    assert station._percept.target.object_id == "support"
+    assert wanted in station._percept.target.same_shape
 
 
 def test_an_object_perception_failed_on_is_recorded_and_the_order_holds_to_take_it_away(cell, printed):
