@@ -210,7 +210,7 @@ perception:                         # the camera pipeline (core/perception, robo
   icp_iterations: 40
   model_spacing: 0.002              # m, catalog surface samples for matching
   unrecognised_chamfer: 0.004       # m: a best match worse than this is "unrecognised object"
-  touching_margin: 0.01             # m: spanning more than the best match by this is "objects touching"
+  touching_margin: 0.01             # m: unrecognised and spanning more than the best match by this: "objects touching"
   threads: 1                        # open3d's CPU threads (0: all); more than 1 makes ICP, and the plans, differ run to run
 
 hardware:                           # the real station (robot/real); addresses live in config/panda.yaml

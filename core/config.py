@@ -507,8 +507,9 @@ class PerceptionConfig(_Model):
     model_spacing: Positive = 0.002
     #: best Chamfer (m, symmetric mean) above this: "unrecognised object"
     unrecognised_chamfer: Positive = 0.004
-    #: a staged object spanning more than its best match by over this (m) is two objects touching
-    #: ("objects touching"; one object spans at most its own shape: -5 to +1 mm over 15 shapes)
+    #: an unrecognised staged object spanning more than its best match by over this (m) is two
+    #: objects touching ("objects touching"; one object spans at most its own shape: -5 to +1 mm
+    #: over 15 shapes)
     touching_margin: Positive = 0.01
     #: CPU threads open3d may use (process-wide; 0 = all). Its TBB reductions sum in a different
     #: order on every run, so with more than one thread ICP poses, and the episodes planned on

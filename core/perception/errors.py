@@ -46,10 +46,10 @@ class StagingCrowded(PerceptionError):
 
 
 class ObjectsTouching(StagingCrowded):
-    """The staged object spans more than the catalog shape that matches it best: two parts set
-    down touching, which DBSCAN cannot part (two L-shapes side by side matched the support at
-    10 mm, "unrecognised": recorded failed), or a part not in the catalog. Matched, such a pair
-    could pass as one larger shape and be picked as it.
+    """The staged object matches no catalog shape and spans more than the one that matches it
+    best: two parts set down touching, which DBSCAN cannot part (two L-shapes side by side matched
+    the support at 11 mm: "unrecognised object", and the order's part was recorded failed), or a
+    part not in the catalog. Either way nothing is recorded: the operator clears it.
 
     extent, best_extent: the object's and its best match's span (the largest distance between
     two of their points), metres."""
@@ -60,10 +60,11 @@ class ObjectsTouching(StagingCrowded):
         x, y = centre
         PerceptionError.__init__(
             self,
-            f"the object in the staging area ({points} points at base x {x * 1000:.0f}, y {y * 1000:.0f} mm) "
-            f"spans {extent * 1000:.0f} mm, more than its best match {best_id!r} does ({best_extent * 1000:.0f} "
-            "mm, perception.touching_margin): two objects touching, or one not in the catalog; leave one "
-            "object in the staging area, apart from anything else",
+            f"the object in the staging area at base x {x * 1000:.0f}, y {y * 1000:.0f} mm matches no catalog "
+            f"object and spans {extent * 1000:.0f} mm, more than its best match {best_id!r} does "
+            f"({best_extent * 1000:.0f} mm, perception.touching_margin): two objects touching, or one not in the "
+            "catalog; set them apart or take away what is not in the catalog, and leave one object in the "
+            "staging area",
         )
         self.sizes, self.centres = [points], [centre]
         self.extent, self.best_id, self.best_extent = extent, best_id, best_extent

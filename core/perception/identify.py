@@ -353,10 +353,12 @@ def identify(
     unrecognised: float,
     touching_margin: float,
 ) -> Identification:
-    """The catalog shape and pose that explain `cluster` (base) best. ObjectsTouching when the
-    cluster spans more than that shape by over `touching_margin` metres (one object's cluster
-    spans at most its own shape, a few mm of noise aside); else UnrecognisedObject when even the
-    best Chamfer exceeds `unrecognised` metres."""
+    """The catalog shape and pose that explain `cluster` (base) best. Where even the best Chamfer
+    exceeds `unrecognised` metres: ObjectsTouching when the cluster spans more than that shape by
+    over `touching_margin` metres, else UnrecognisedObject. Only there: a span is a maximum, which
+    a few stray points set (flying pixels added to the simulated depth took a lone duck 10 mm
+    past its shape, identified at 1.7 mm), while a second object in the cluster lies far from any
+    one shape's surface (the pairs seen as one matched at 6.7 to 13.5 mm)."""
     results = []
     for model in models:
         chamfer, T = match_model(
@@ -370,11 +372,11 @@ def identify(
         )
         results.append((chamfer, T, model))
     chamfer, T, model = min(results, key=lambda r: r[0])
-    extent = span(cluster)
-    if extent > model.span + touching_margin:
-        x, y = cluster[:, :2].mean(axis=0)
-        raise ObjectsTouching(len(cluster), (float(x), float(y)), extent, model.ids[0], model.span)
     if chamfer > unrecognised:
+        extent = span(cluster)
+        if extent > model.span + touching_margin:
+            x, y = cluster[:, :2].mean(axis=0)
+            raise ObjectsTouching(len(cluster), (float(x), float(y)), extent, model.ids[0], model.span)
         raise UnrecognisedObject(model.ids[0], chamfer, unrecognised)
     scores = {m.ids[0]: c for c, _, m in results}
     return Identification(model.ids[0], model.ids, T, chamfer, scores, len(cluster))

@@ -440,14 +440,20 @@ def test_two_boxes_end_to_end_are_objects_touching_not_one_larger_shape(library)
     second = _observe(box, pose([0, 0, 0], [0.491, 0.38, 0.0]), VIEWPOINTS, rng)
     with pytest.raises(
         ObjectsTouching,
-        match=r"^the object in the staging area \(2400 points at base x 4[45]\d, y 38\d mm\) spans 19\d mm, more "
-        r"than its best match 'flat' does \(146 mm, perception\.touching_margin\): two objects touching, "
-        r"or one not in the catalog; leave one object in the staging area, apart from anything else$",
+        match=r"^the object in the staging area at base x 4[45]\d, y 38\d mm matches no catalog object and spans "
+        r"19\d mm, more than its best match 'flat' does \(146 mm, perception\.touching_margin\): two objects "
+        r"touching, or one not in the catalog; set them apart or take away what is not in the catalog, and "
+        r"leave one object in the staging area$",
     ) as err:
         _identify(np.concatenate([first, second]), library)
     assert err.value.extent > err.value.best_extent + 0.01 and err.value.sizes == [2400]
     alone = _identify(first, library)  # each box alone spans no more than the box
     assert alone.object_id == "box" and span(first) < box.span + 0.003
+    # stray points 25 mm past both ends (a real camera's flying pixels) stretch the span, not the match
+    stray = np.array([[0.40 - 0.045 - 0.025, 0.38, 0.02], [0.40 + 0.045 + 0.025, 0.38, 0.02]])
+    stretched = np.concatenate([first, stray])
+    assert span(stretched) > box.span + 0.025
+    assert _identify(stretched, library).object_id == "box"
 
 
 def test_a_pose_is_near_a_rest_at_any_yaw_up_to_45_degrees_of_tilt_and_never_upside_down(library):

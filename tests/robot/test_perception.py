@@ -147,9 +147,10 @@ def test_two_objects_pressed_together_are_objects_touching_not_an_unrecognised_o
         with pytest.raises(ObjectsTouching) as touching:
             perception.perceive()
         assert re.fullmatch(
-            r"the object in the staging area \(\d+ points at base x 4\d\d, y 37\d mm\) spans 1[89]\d mm, more than "
-            r"its best match 'support' does \(170 mm, perception\.touching_margin\): two objects touching, or one "
-            r"not in the catalog; leave one object in the staging area, apart from anything else",
+            r"the object in the staging area at base x 4\d\d, y 37\d mm matches no catalog object and spans 1[89]\d "
+            r"mm, more than its best match 'support' does \(170 mm, perception\.touching_margin\): two objects "
+            r"touching, or one not in the catalog; set them apart or take away what is not in the catalog, and "
+            r"leave one object in the staging area",
             str(touching.value),
         ), str(touching.value)
         assert isinstance(touching.value, StagingCrowded)  # the stations hold on it, recording nothing

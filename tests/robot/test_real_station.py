@@ -94,8 +94,8 @@ def test_the_real_loop_packs_what_the_operator_stages(cell, printed):
             "l_1",
             "l_2",
             ((-0.045, 0.0), (0.045, 0.0)),
-            r"the object in the staging area \(\d+ points at base x \d+, "
-            r"y \d+ mm\) spans 1\d\d mm, more than its best match '\w+' does .*apart from anything else",
+            r"the object in the staging area at base x \d+, y \d+ mm matches no catalog object and spans 1\d\d mm, "
+            r"more than its best match '\w+' does .*and leave one object in the staging area",
         ),
     ],
     ids=["apart", "touching"],
