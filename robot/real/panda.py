@@ -207,6 +207,8 @@ class FrankyArm(Device):
                 stopped, aborted = True, False  # in contact: what a guard stop is, not a motion to go on with
             else:
                 self._retry_allowed(first, goal)
+                if self._stopped.is_set():  # an abort while it settled
+                    raise MotionStopped(f"{self.name}: stopped by an abort") from None
                 try:
                     stopped, aborted = self._follow(make_motion(), guard)
                 except PlannerFailed as again:
@@ -241,8 +243,8 @@ class FrankyArm(Device):
             with franky_errors(self.name):
                 state = self.robot.state
                 mode, dq = state.robot_mode, float(np.max(np.abs(np.asarray(state.dq, dtype=float))))
-            if mode == franky.RobotMode.Idle and dq < STILL_DQ:
-                return
+            if (mode == franky.RobotMode.Idle and dq < STILL_DQ) or self._stopped.is_set():
+                return  # (an abort is for the caller to raise)
             if time.monotonic() > deadline:
                 raise DeviceError(
                     f"{self.name}: franky's trajectory generator failed on this motion ({failure}) and the robot "
@@ -297,6 +299,14 @@ class FrankyArm(Device):
         if speed > self.config.max_speed:
             raise UnreachablePoseError(f"{self.name}: {speed} m/s is above the configured {self.config.max_speed} m/s")
 
+    @staticmethod
+    def _stop_reaction(condition: Any, fired: threading.Event) -> Any:
+        """A reaction that switches to a stop motion when `condition` holds, setting `fired`
+        (franky calls back from its control loop with the state and two times)."""
+        reaction = _franky().Reaction(condition, _franky().CartesianStopMotion())
+        reaction.register_callback(lambda *_: fired.set())
+        return reaction
+
     @requires_connection
     def move_linear(self, T_base_tcp: np.ndarray, speed: float, guard: Guard | None = None) -> MotionResult:
         franky = _franky()
@@ -310,6 +320,10 @@ class FrankyArm(Device):
         factor = min(speed / limit / self.config.dynamics_factor, 1.0)
         force_limit = getattr(guard, "force_limit", None)
         conditions: list[Any] = []
+        # a reaction that fired has met something, whatever the force reads once the motion is
+        # cancelled (an impact's spike falls back): a planner failure of its stop motion must not
+        # run the line again into it
+        fired = threading.Event()
         if force_limit is not None:
             # the fast guard: the robot's own external-force estimate switches to a stop motion in
             # its 1 kHz loop; the polled wrist reading is the slower, more precise one
@@ -322,7 +336,9 @@ class FrankyArm(Device):
             change = min(threshold * self.config.reaction_margin, REFLEX_SHARE * self.config.collision_force)
             conditions = [force_reaction(axis, float(start[axis]), change) for axis in axes]
 
-            def touching() -> bool:  # what the reactions test, against the first run's start
+            def touching() -> bool:  # a reaction fired, or what they test reads past its change now
+                if fired.is_set():
+                    return True
                 with franky_errors(self.name):
                     now = np.asarray(self.robot.state.O_F_ext_hat_K, dtype=float)
                 return bool(np.any(np.abs(now[list(axes)] - start[list(axes)]) > change))
@@ -332,7 +348,7 @@ class FrankyArm(Device):
                 franky.Affine(T_ee), franky.ReferenceType.Absolute, relative_dynamics_factor=factor
             )
             for condition in conditions:
-                motion.add_reaction(franky.Reaction(condition, franky.CartesianStopMotion()))
+                motion.add_reaction(self._stop_reaction(condition, fired))
             return motion
 
         return self._run(line, guard, T_base_tcp, touching if force_limit is not None else None)

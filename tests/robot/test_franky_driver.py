@@ -240,6 +240,42 @@ def test_a_planner_failure_in_contact_or_during_an_abort_ends_the_motion_there(s
     assert robot.motions == ["CartesianMotion"] * 5
 
 
+def test_a_force_reaction_that_fired_before_a_planner_failure_is_contact_though_the_force_fell_back(
+    sim_config, monkeypatch
+):
+    # the reaction's stop motion failed to plan after an impact whose spike had passed: the force
+    # read under the reaction's change, and the line ran again into what it hit
+    made: list[threading.Event] = []
+    real = FrankyArm._stop_reaction
+    monkeypatch.setattr(
+        FrankyArm, "_stop_reaction", staticmethod(lambda c, fired: made.append(fired) or real(c, fired))
+    )
+    robot = ScriptedRobot(np.eye(4), ends_after=3, planner_failures=(-111,))
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+    robot.on_planner_failure = lambda: made[-1].set()  # franky's callback, from its control loop
+
+    def guard():
+        return False
+
+    guard.force_limit = ((2,), 3.0)
+    result = arm.move_linear(goal, 0.02, guard)
+    assert result.stopped_by_guard and not result.reached and robot.motions == ["CartesianMotion"]
+    assert len(made) == 1 and len(robot.sent[0].reactions) == 1
+
+
+def test_an_abort_while_a_planner_failure_settles_sends_no_motion_again(sim_config):
+    robot = ScriptedRobot(np.eye(4), ends_after=3, planner_failures=(-111,))
+    robot.state.dq = np.full(7, 0.2)  # still braking: the driver waits for it to settle
+    arm = _arm(robot, sim_config)
+    robot.at, goal = _start_and_goal(arm)
+    threading.Timer(0.1, arm.stop).start()
+    t0 = time.monotonic()
+    with pytest.raises(MotionStopped, match="stopped by an abort"):
+        arm.move_linear(goal, 0.02)
+    assert time.monotonic() - t0 < 0.5 and robot.motions.count("CartesianMotion") == 1
+
+
 def test_a_stop_whose_own_plan_fails_has_stopped_and_another_runtime_error_still_stops(sim_config):
     robot = ScriptedRobot(np.eye(4))  # the motion runs on until stopped
     arm = _arm(robot, sim_config)
