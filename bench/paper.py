@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.paper_figures import config_bars, packings_grid
-from bench.paper_plan import CONFIGURATIONS, QUICK, Trial, catalog_file, code_version, plan_trials
+from bench.paper_plan import CONFIGURATIONS, QUICK, Trial, catalog_file, code_version, is_shipped, plan_trials
 from bench.paper_report import all_stats, bar_checks, markdown_tables
 from bench.paper_run import RunReport, run_trials
 from bench.paper_store import TrialStore
@@ -27,6 +27,10 @@ from core.config import DensepackConfig
 #: wall-time bars of the issue: the full run and --quick, on the 2-core machine
 FULL_RUN_BAR_S = 3600.0
 QUICK_BAR_S = 300.0
+#: the full run the 60 min bar was set for: 5 trials of each configuration on the shipped sets
+#: (fewer trials or another set would meet it cheaply; more that meet it meet it, more that miss
+#: it say nothing)
+FULL_RUN_TRIALS = 5 * len(CONFIGURATIONS)
 
 
 def paper_trials(
@@ -48,11 +52,14 @@ def run_paper(
     ray_address: str | None = None,
     command: str = "",
     quick: bool = False,
+    code: str | None = None,
     log: Callable[[str], object] = print,
 ) -> RunReport:
-    """Run what is missing under `out`, record the invocation, and print its wall-time verdict."""
+    """Run what is missing under `out`, record the invocation, and print its wall-time verdict.
+    `code`: the code each record names (default: `code_version()`, taken before any write)."""
     started = time.time()
-    report = run_trials(trials, config, out, workers=workers, ray_address=ray_address, log=log)
+    code = code_version() if code is None else code
+    report = run_trials(trials, config, out, workers=workers, ray_address=ray_address, code=code, log=log)
     TrialStore(out).append_invocation(
         {
             "command": command,
@@ -65,19 +72,42 @@ def run_paper(
     )
     for line in report.failed:
         log(f"crashed (will run again next time): {line}")
-    log(timing_line(report, quick))
+    log(timing_line(report, quick, full_run=is_full_run(trials)))
     return report
 
 
-def timing_line(report: RunReport, quick: bool) -> str:
-    """The wall-time bar, judged only on an invocation that ran every trial itself."""
+def is_full_run(trials: list[Trial]) -> bool:
+    """Whether `trials` are at least the run the full-run bar was set for: FULL_RUN_TRIALS or
+    more, every configuration on the shipped sets."""
+    names = {c.name for c in CONFIGURATIONS}
+    return (
+        len(trials) >= FULL_RUN_TRIALS
+        and {t.configuration for t in trials} == names
+        and all(is_shipped(t.catalog_path) for t in trials)
+    )
+
+
+def timing_line(report: RunReport, quick: bool, *, full_run: bool = False) -> str:
+    """The wall-time bar, judged only on an invocation that ran every trial itself, and (the full
+    run's) only on the trials it was set for (`full_run`, see is_full_run)."""
     limit, what = (QUICK_BAR_S, "--quick") if quick else (FULL_RUN_BAR_S, "full run")
+    if not quick and not full_run:
+        return (
+            f"wall time {report.wall_seconds:.0f} s for {report.ran} trials: the full-run bar (<= "
+            f"{limit / 60:.0f} min) is set for {FULL_RUN_TRIALS} trials, 5 of each configuration on the "
+            "shipped sets: not judged"
+        )
     if report.skipped or report.failed or not report.ran:
         return (
             f"wall time {report.wall_seconds:.0f} s for {report.ran} trials ({report.skipped} skipped, "
             f"{len(report.failed)} crashed): not a measure of the {what} bar"
         )
     verdict = "met" if report.wall_seconds <= limit else "MISSED"
+    if not quick and verdict == "MISSED" and report.ran > FULL_RUN_TRIALS:
+        return (
+            f"wall time {report.wall_seconds:.0f} s for {report.ran} trials, over {limit / 60:.0f} min but more than "
+            f"the {FULL_RUN_TRIALS} the full-run bar is set for: not judged"
+        )
     return f"bar {what} in <= {limit / 60:.0f} min: {verdict} ({report.wall_seconds:.0f} s for {report.ran} trials)"
 
 
@@ -176,13 +206,20 @@ def build_report(
     stats = all_stats(records)
     bars = bar_checks(stats)
     catalogs = {path: load_catalog(catalog_file(path), config) for path in {r["catalog_path"] for r in records}}
-    bars_png = config_bars({k: v for k, v in stats.items() if k != "Overall"}, out / "config_bars.png")
+    # the paper's numbers are of its own object sets: beside a user's catalog they compare nothing
+    paper = all(is_shipped(r["catalog_path"]) for r in records)
+    bars_png = config_bars({k: v for k, v in stats.items() if k != "Overall"}, out / "config_bars.png", paper=paper)
     grid_png = packings_grid(records, catalogs, config, out / "packings.png")
     header = ["# The paper's experiments in simulation", "", *made_by(_invocations_of(store.invocations(), records))]
     header += code_lines(records, code_version())
+    beside = (
+        "ours first, the paper's real-robot number in brackets"
+        if paper
+        else "ours alone (the trials ran on another catalog than the paper's sets, so its numbers are left out)"
+    )
     header += [
         "",
-        f"{len(records)} trials; ours first, the paper's real-robot number in brackets; mean ± sample std over "
+        f"{len(records)} trials; {beside}; mean ± sample std over "
         "trials; planner seconds are each trial's mean CMA-ES (or HM) wall time per object, then mean ± std over "
         "trials.",
         "",
@@ -194,7 +231,7 @@ def build_report(
             "",
             *(f"- {b.line()}" for b in bars),
             "",
-            markdown_tables(stats),
+            markdown_tables(stats, paper=paper),
             "## Figures",
             "",
             f"![utilisation and objects packed]({bars_png.name})",

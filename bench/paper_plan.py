@@ -186,6 +186,12 @@ def portable(path: str | Path) -> str:
     return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(p)
 
 
+def is_shipped(recorded: str) -> bool:
+    """Whether a recorded catalog path is one of the paper's sets as shipped (the printed-like
+    or the YCB-like catalog), not a user's `--catalog`."""
+    return catalog_file(recorded).resolve() in (PRINTED.resolve(), YCB.resolve())
+
+
 def catalog_file(recorded: str) -> Path:
     """Where a recorded catalog path points from this checkout."""
     p = Path(recorded)

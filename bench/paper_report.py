@@ -163,8 +163,9 @@ def paper_cell(name: str, metric: str) -> str | None:
     return figure.text() if figure else None
 
 
-def markdown_table(title: str, names: Sequence[str], stats: dict[str, ConfigStats]) -> str:
-    """One of the paper's tables: a column per configuration, ours first and the paper's in brackets."""
+def markdown_table(title: str, names: Sequence[str], stats: dict[str, ConfigStats], *, paper: bool = True) -> str:
+    """One of the paper's tables: a column per configuration, ours first and the paper's in brackets
+    (`paper`: False for trials on a user's catalog, which the paper's numbers are not of)."""
     present = [n for n in names if n in stats]
     if not present:
         return f"### {title}\n\nnot run\n"
@@ -172,14 +173,14 @@ def markdown_table(title: str, names: Sequence[str], stats: dict[str, ConfigStat
     for label, metric in ROWS:
         cells = []
         for n in present:
-            ours, paper = cell(stats[n], metric), paper_cell(n, metric)
-            cells.append(f"{ours} (paper {paper})" if paper else ours)
+            ours, theirs = cell(stats[n], metric), paper_cell(n, metric) if paper else None
+            cells.append(f"{ours} (paper {theirs})" if theirs else ours)
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def markdown_tables(stats: dict[str, ConfigStats]) -> str:
-    return "\n".join(markdown_table(title, names, stats) for title, names in TABLES)
+def markdown_tables(stats: dict[str, ConfigStats], *, paper: bool = True) -> str:
+    return "\n".join(markdown_table(title, names, stats, paper=paper) for title, names in TABLES)
 
 
 # --- bars --------------------------------------------------------------------------------------

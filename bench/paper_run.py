@@ -50,9 +50,10 @@ def _catalog(path: str, config: DensepackConfig) -> Catalog:
     return _CATALOGS[key]
 
 
-def run_trial(trial: Trial, config: DensepackConfig) -> dict[str, Any]:
+def run_trial(trial: Trial, config: DensepackConfig, code: str) -> dict[str, Any]:
     """One physics episode of `trial`; its record: the trial's fields, key, the summary, every
-    placement, the final poses (object id -> T_ws_obj, 4 x 4) and the wall seconds."""
+    placement, the final poses (object id -> T_ws_obj, 4 x 4), the wall seconds and `code`, the
+    parent's `code_version()` (a worker's own would see the records the run has appended)."""
     from server.headless import run_physics_episode
 
     t0 = time.perf_counter()
@@ -75,7 +76,7 @@ def run_trial(trial: Trial, config: DensepackConfig) -> dict[str, Any]:
         "final_poses": {oid: T.tolist() for oid, T in result.final_poses.items()},
         "wall_seconds": time.perf_counter() - t0,
         "finished_at": time.time(),
-        "code": code_version(),
+        "code": code,
     }
 
 
@@ -84,37 +85,37 @@ def crashed(trial: Trial, error: str) -> dict[str, Any]:
     return {"key": trial.key, "configuration": trial.configuration, "seed": trial.seed, "error": error}
 
 
-def run_trial_safely(trial: Trial, config: DensepackConfig) -> dict[str, Any]:
+def run_trial_safely(trial: Trial, config: DensepackConfig, code: str) -> dict[str, Any]:
     """`run_trial`, with a crash reported as {"key", "error"} instead of ending the whole run."""
     single_threaded()
     try:
-        return run_trial(trial, config)
+        return run_trial(trial, config, code)
     except Exception:
         return crashed(trial, traceback.format_exc())
 
 
-def _in_process(trials: list[Trial], config: DensepackConfig) -> Iterator[dict[str, Any]]:
+def _in_process(trials: list[Trial], config: DensepackConfig, code: str) -> Iterator[dict[str, Any]]:
     for t in trials:
-        yield run_trial_safely(t, config)
+        yield run_trial_safely(t, config, code)
 
 
-def _local_pool(trials: list[Trial], config: DensepackConfig, workers: int) -> Iterator[dict[str, Any]]:
+def _local_pool(trials: list[Trial], config: DensepackConfig, code: str, workers: int) -> Iterator[dict[str, Any]]:
     """A worker process that dies (a segfault, the OOM killer) breaks the whole pool: the trials
     then in flight run again, each alone in a fresh worker, so the one that kills its process
     is recorded as crashed and takes no other with it; the rest go on in a fresh pool."""
     queue = deque(trials)
     while queue:
         broken: list[Trial] = []
-        yield from _pool_until_broken(queue, config, workers, broken)
+        yield from _pool_until_broken(queue, config, code, workers, broken)
         for trial in broken:
             again: list[Trial] = []
-            yield from _pool_until_broken(deque([trial]), config, 1, again)
+            yield from _pool_until_broken(deque([trial]), config, code, 1, again)
             if again:
                 yield crashed(trial, "its worker process died (twice; the last time it ran alone)")
 
 
 def _pool_until_broken(
-    queue: deque[Trial], config: DensepackConfig, workers: int, broken: list[Trial]
+    queue: deque[Trial], config: DensepackConfig, code: str, workers: int, broken: list[Trial]
 ) -> Iterator[dict[str, Any]]:
     """Run trials from `queue`, at most `workers` at a time; if the pool breaks, the trials in
     flight go to `broken` and the rest stay queued."""
@@ -124,7 +125,7 @@ def _pool_until_broken(
         while queue or running:
             while queue and len(running) < workers:
                 trial = queue.popleft()
-                running[ex.submit(run_trial_safely, trial, config)] = trial
+                running[ex.submit(run_trial_safely, trial, config, code)] = trial
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for f in done:
                 trial = running.pop(f)
@@ -165,7 +166,12 @@ def _ray_loopback_only() -> Iterator[None]:
 
 
 def _ray(
-    trials: list[Trial], config: DensepackConfig, address: str, workers: int, log: Callable[[str], object]
+    trials: list[Trial],
+    config: DensepackConfig,
+    code: str,
+    address: str,
+    workers: int,
+    log: Callable[[str], object],
 ) -> Iterator[dict[str, Any]]:
     """Trials as Ray tasks of one CPU each. `address` is an existing cluster ("auto", "ray://host:10001",
     "host:6379"), or "local" for a fresh instance on this machine, on loopback, with `workers` CPUs;
@@ -184,7 +190,7 @@ def _ray(
         nodes = sorted({n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]})
         log(f"Ray: {len(nodes)} node(s) at {', '.join(nodes)}, {int(ray.cluster_resources().get('CPU', 0))} CPUs")
         task = ray.remote(num_cpus=1)(run_trial_safely)
-        refs = {task.remote(t, config): t for t in trials}
+        refs = {task.remote(t, config, code): t for t in trials}
         pending = list(refs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
@@ -267,10 +273,13 @@ def run_trials(
     *,
     workers: int = 1,
     ray_address: str | None = None,
+    code: str | None = None,
     log: Callable[[str], object] = print,
 ) -> RunReport:
-    """Run the trials not yet finished under `out`, storing each as it arrives."""
+    """Run the trials not yet finished under `out`, storing each as it arrives. `code`: what each
+    record names as the code that ran it (default: `code_version()`, taken here, before any write)."""
     t0 = time.perf_counter()
+    code = code_version() if code is None else code
     store = TrialStore(out)
     trials = list(trials)
     finished = store.finished_keys()
@@ -283,11 +292,11 @@ def run_trials(
     if todo:
         os.environ["OMP_NUM_THREADS"] = "1"  # inherited by spawned workers before they import torch
         if ray_address:
-            records = _ray(todo, config, ray_address, workers, log)
+            records = _ray(todo, config, code, ray_address, workers, log)
         elif workers <= 1:
-            records = _in_process(todo, config)
+            records = _in_process(todo, config, code)
         else:
-            records = _local_pool(todo, config, min(workers, len(todo)))
+            records = _local_pool(todo, config, code, min(workers, len(todo)))
         bar = ProgressBar(len(todo), log)
         try:
             for record in records:

@@ -76,8 +76,32 @@ def _port(text: str) -> int:
 _seed = _int_at_least(0)
 
 
+def _list_items(text: str, what: str) -> list[str]:
+    """The stripped items of a comma-separated option list; an empty item ("0,,1", a trailing
+    comma) is refused, as a typo that would silently drop an item. All empty: no items."""
+    items = [t.strip() for t in text.split(",")]
+    if not any(items):
+        return []
+    if not all(items):
+        raise argparse.ArgumentTypeError(f"{text!r} has an empty item: give each {what} once, comma-separated")
+    return items
+
+
+def _no_repeats(values: Iterable[Any], what: str) -> None:
+    """Refuse a list naming one value twice: a repeated seed averages one deterministic episode
+    as several, a repeated name runs and prints the same rows twice."""
+    seen: set[Any] = set()
+    repeated: list[str] = []
+    for v in values:
+        if v in seen and str(v) not in repeated:
+            repeated.append(str(v))
+        seen.add(v)
+    if repeated:
+        raise argparse.ArgumentTypeError(f"{what} {', '.join(repeated)} given more than once")
+
+
 def _seed_list(text: str) -> tuple[int, ...]:
-    items = _comma_separated(text)
+    items = _list_items(text, "seed")
     if not items:
         raise argparse.ArgumentTypeError("no seeds given")
     seeds = []
@@ -86,6 +110,7 @@ def _seed_list(text: str) -> tuple[int, ...]:
             seeds.append(_seed(t))
         except argparse.ArgumentTypeError as err:
             raise argparse.ArgumentTypeError(f"seed {t!r}: {err}") from None
+    _no_repeats(seeds, "seed(s)")
     return tuple(seeds)
 
 
@@ -93,11 +118,12 @@ def _names_from(allowed: Iterable[str], what: str) -> Callable[[str], tuple[str,
     known = tuple(allowed)
 
     def parse(text: str) -> tuple[str, ...]:
-        names = tuple(_comma_separated(text))
+        names = tuple(_list_items(text, what))
         unknown = [n for n in names if n not in known]
         if unknown or not names:
             given = ", ".join(unknown) if unknown else "none"
             raise argparse.ArgumentTypeError(f"unknown {what} {given}; choose from {', '.join(known)}")
+        _no_repeats(names, f"{what}(s)")
         return names
 
     return parse
@@ -296,6 +322,8 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
     import shlex
 
     from bench.paper import ReportError, build_report, paper_trials, run_paper
+    from bench.paper_plan import code_version
+    from bench.paper_store import INVOCATIONS, PLACEMENTS, TRIALS
 
     config = _with_perception(load_config(args.config), args.perception)
     out = Path(args.out)
@@ -325,19 +353,29 @@ def cmd_bench_paper(args: argparse.Namespace) -> int:
         except ReportError as err:
             raise UsageError(str(err)) from None
         return 0
+    # before any write: the run's own appends (to a tracked --out) would read as "+changes"
+    code = code_version()
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out}: not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise OutputError(f"--out {out}: cannot make the folder ({err.strerror})") from None
+    for name in (TRIALS, PLACEMENTS, INVOCATIONS):  # found now, not after the first trial's minute
+        try:
+            with (out / name).open("a"):
+                pass
+        except OSError as err:
+            raise OutputError(f"--out {out}: cannot write {out / name} ({err.strerror or err})") from None
     # the user's set takes the printed-like set's place; the YCB table is left out
     paths = {"printed": Path(args.catalog)} if args.catalog else {"printed": PRINTED, "ycb": YCB}
     catalogs = {k: load_catalog(p, config) for k, p in paths.items()}
     trials = paper_trials(config, catalogs, trials=args.trials or 5, quick=args.quick)
     workers = args.workers or os.cpu_count() or 1
     command = "densepack " + shlex.join(sys.argv[1:] if args.argv is None else args.argv)
-    report = run_paper(trials, config, out, workers=workers, ray_address=args.ray, command=command, quick=args.quick)
+    report = run_paper(
+        trials, config, out, workers=workers, ray_address=args.ray, command=command, quick=args.quick, code=code
+    )
     build_report(out, config, keys={t.key for t in trials})
     return 1 if report.failed else 0
 
@@ -500,7 +538,12 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument(
         "--catalog", help="your catalog.yaml in place of the printed-like set (its largest-first order; no YCB table)"
     )
-    paper.add_argument("--out", default="reports/paper", help="JSON lines, REPORT.md and figures go here")
+    paper.add_argument(
+        "--out",
+        default="var/paper",
+        help="JSON lines, REPORT.md and figures go here (default var/paper, untracked; the published run "
+        "is reports/paper)",
+    )
     paper.add_argument("--workers", type=_int_at_least(1), help="local worker processes (default: one per CPU)")
     paper.add_argument("--ray", metavar="ADDRESS", help="run the trials on this Ray cluster ('local': start one here)")
     paper.add_argument("--quick", action="store_true", help="one trial each of Optimized A0, A3 and HM_High")

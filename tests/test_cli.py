@@ -127,6 +127,38 @@ def test_bench_paper_refuses_an_out_it_cannot_use(tmp_path, capsys):
     assert "cannot make the folder" in capsys.readouterr().err
 
 
+def test_bench_paper_refuses_an_out_it_cannot_append_to_before_planning(tmp_path, capsys, monkeypatch):
+    # it planned, ran the first trial (85 s) and then died of a raw PermissionError on the append
+    import bench.paper
+
+    def planned(*args, **kwargs):
+        raise AssertionError("planned trials for an --out it cannot write")
+
+    monkeypatch.setattr(bench.paper, "paper_trials", planned)
+    out = tmp_path / "p"
+    (out / "trials.jsonl").mkdir(parents=True)  # unwritable as a file, for root as well
+    assert main(["bench", "paper", "--quick", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: --out {out}: cannot write {out / 'trials.jsonl'} (Is a directory)"), err
+
+
+def test_bench_paper_writes_an_untracked_folder_by_default():
+    # the default was the committed reports/paper: the README's command overwrote the published
+    # report and appended to its tracked JSON lines
+    import subprocess
+
+    from cli.main import build_parser
+
+    out = build_parser().parse_args(["bench", "paper"]).out
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    tracked = subprocess.run(["git", "-C", str(root), "ls-files", out], capture_output=True, text=True, check=True)
+    assert tracked.stdout == ""
+    ignored = subprocess.run(["git", "-C", str(root), "check-ignore", "-q", f"{out}/trials.jsonl"])
+    assert ignored.returncode == 0
+
+
 def test_bench_paper_refuses_flags_it_would_ignore(tmp_path, capsys):
     # --report-only took --quick, --catalog (even one that does not exist), --perception; --quick dropped --trials
     (tmp_path / "p").mkdir()
@@ -204,6 +236,17 @@ def test_check_hardware_names_every_device_that_does_not_answer(tmp_path, capsys
             "argument --ablations: unknown ablation A9; choose from A0, A1, A2, A3",
         ),
         (["bench", "planner", "--sequences", "optimized,zigzag"], "unknown sequence zigzag; choose from optimized"),
+        # an empty item or a repeat was dropped or counted twice (one deterministic episode as three)
+        (["bench", "sim", "--seeds", "0,,1"], "argument --seeds: '0,,1' has an empty item"),
+        (["bench", "planner", "--seeds", "0,1,"], "argument --seeds: '0,1,' has an empty item"),
+        (["bench", "sim", "--seeds", "0,0,0"], "argument --seeds: seed(s) 0 given more than once"),
+        (["bench", "planner", "--seeds", "1,2,01"], "argument --seeds: seed(s) 1 given more than once"),
+        (["bench", "sim", "--ablations", "A0,A0"], "argument --ablations: ablation(s) A0 given more than once"),
+        (["bench", "sim", "--ablations", "A0,,A2"], "argument --ablations: 'A0,,A2' has an empty item"),
+        (
+            ["bench", "planner", "--sequences", "optimized,random1,optimized"],
+            "argument --sequences: sequence(s) optimized given more than once",
+        ),
         (["bench", "paper", "--trials", "0"], "argument --trials: 0 is below the least allowed, 1"),
         (["bench", "paper", "--workers", "0"], "argument --workers: 0 is below the least allowed, 1"),
         (["bench", "perception", "--trials", "1"], "argument --trials: 1 is below the least allowed, 2"),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from matplotlib.container import BarContainer
 
-from bench.paper_figures import config_bars, config_bars_figure, packings_grid
+from bench.paper_figures import config_bars, config_bars_figure, object_colour, packings_grid
 from bench.paper_plan import PAPER
 from bench.paper_report import all_stats
 
@@ -57,6 +57,15 @@ def test_grid_has_a_column_per_configuration_and_a_row_per_seed(tmp_path, config
         return int(((rgb.max(axis=-1) - rgb.min(axis=-1)) > 0.25).sum())
 
     assert coloured(grey) < 0.8 * coloured(small)
+    # an object whose own placement failed is not counted either, though it ended inside (48 of
+    # them were drawn coloured in the published figure, under a caption saying grey: not counted)
+    failed = _trial("Optimized", 0, inside)
+    failed["placements"] = [
+        {"object_id": "support", "failure": None},
+        {"object_id": "duck_1", "failure": "post-release disturbance"},
+    ]
+    greyed = mpimg.imread(packings_grid([failed], catalogs, config, tmp_path / "failed.png"))
+    assert coloured(greyed) < 0.8 * coloured(small)
 
 
 def test_bars_have_a_pair_per_configuration(tmp_path):
@@ -79,3 +88,20 @@ def test_bars_have_a_pair_per_configuration(tmp_path):
     assert bars(packed)[0] == pytest.approx([2.0, 2.0, 3.0])
     img = mpimg.imread(config_bars(all_stats(records), tmp_path / "bars.png"))
     assert img.ndim == 3 and img.shape[1] > img.shape[0] > 300
+
+
+def test_bars_of_a_users_catalog_leave_the_papers_out():
+    # its bars stood beside "paper (real)" ones, measured on other objects
+    records = [_trial(n, s, {}) for n in ("Optimized", "HM_Low") for s in (0, 1)]
+    fig = config_bars_figure(all_stats(records), paper=False)
+    for ax in fig.axes:
+        (ours,) = [c for c in ax.containers if isinstance(c, BarContainer)]
+        assert len(ours) == 2
+        assert [t.get_text() for t in ax.get_legend().get_texts()] == ["ours (sim)"]
+
+
+def test_no_object_is_drawn_in_the_grey_of_one_not_counted():
+    # tab10's eighth colour is grey: YCB's eighth object looked not counted
+    for index in range(20):
+        rgb = np.asarray(object_colour(index)[:3])
+        assert rgb.max() - rgb.min() > 0.25, index

@@ -230,3 +230,68 @@ def test_a_report_names_the_code_and_only_the_invocations_that_made_its_trials(t
     assert "Made by `densepack bench paper --trials 2`: 2 trials" in text and "--quick" not in text
     assert "Code: aaaa (2 trials)." in text and f"**Not this checkout's code ({code_version()})**" in text
     assert code_lines([{"code": "bbbb"}], "bbbb") == ["", "Code: bbbb (1 trial)."]
+
+
+def test_a_report_on_a_users_catalog_leaves_the_papers_numbers_out(tmp_path, config):
+    # "(paper 95.59 ± 6.06)" stood beside trials of a set that is not the paper's
+    from bench.paper_plan import OBJECTS
+
+    mine = tmp_path / "mine" / "catalog.yaml"
+    mine.parent.mkdir()
+    meshes = OBJECTS / "printed" / "meshes"
+    mine.write_text(
+        "objects:\n"
+        + "".join(
+            f"- {{id: {i}, mesh: {meshes / m}, mass: 0.2, friction: 0.6}}\n"
+            for i, m in (("support", "support.stl"), ("duck_1", "duck.stl"))
+        )
+    )
+    out = tmp_path / "out"
+    store = TrialStore(out)
+    for seed in (0, 1):
+        r = record("Optimized", seed, 0.9, 2) | {"catalog_path": str(mine), "config_digest": "d", "run_id": f"r{seed}"}
+        store.append(r | {"key": f"k{seed}"})
+    build_report(out, config, log=lambda line: None)
+    text = (out / "REPORT.md").read_text()
+    assert "| Space utilisation (%) | 90.00 ± 0.00 |" in text and "(paper" not in text
+    assert "the paper's real-robot number in brackets" not in text and "its numbers are left out" in text
+    shipped = record("Optimized", 0, 0.9, 7) | {"config_digest": "d", "run_id": "s0", "key": "s0"}
+    TrialStore(tmp_path / "shipped").append(shipped)
+    build_report(tmp_path / "shipped", config, log=lambda line: None)
+    assert "(paper 95.59 ± 6.06)" in (tmp_path / "shipped" / "REPORT.md").read_text()
+
+
+def test_the_full_run_wall_time_bar_is_judged_only_on_the_trials_it_was_set_for():
+    # `--trials 1` (9 trials) printed "bar full run in <= 60 min: met"
+    from bench import paper
+    from bench.paper_run import RunReport
+
+    one_each = RunReport(planned=9, skipped=0, ran=9, failed=[], wall_seconds=600.0)
+    line = paper.timing_line(one_each, quick=False)
+    assert "met" not in line and line.endswith("not judged")
+    assert f"set for {paper.FULL_RUN_TRIALS} trials, 5 of each configuration" in line
+    full = RunReport(planned=45, skipped=0, ran=45, failed=[], wall_seconds=3000.0)
+    assert (
+        paper.timing_line(full, quick=False, full_run=True) == "bar full run in <= 60 min: met (3000 s for 45 trials)"
+    )
+    # ten of each (the published runs): under the limit it is met, over it says nothing
+    ten_each = RunReport(planned=90, skipped=0, ran=90, failed=[], wall_seconds=2952.0)
+    assert paper.timing_line(ten_each, quick=False, full_run=True).startswith("bar full run in <= 60 min: met")
+    slow = RunReport(planned=90, skipped=0, ran=90, failed=[], wall_seconds=4000.0)
+    assert paper.timing_line(slow, quick=False, full_run=True).endswith(
+        "the 45 the full-run bar is set for: not judged"
+    )
+    quick = RunReport(planned=3, skipped=0, ran=3, failed=[], wall_seconds=100.0)
+    assert paper.timing_line(quick, quick=True) == "bar --quick in <= 5 min: met (100 s for 3 trials)"
+
+
+def test_five_or_more_trials_of_every_configuration_on_the_shipped_sets_is_the_full_run(config, printed):
+    from bench.paper import is_full_run, paper_trials
+    from bench.paper_plan import YCB
+    from core.catalog import load_catalog
+
+    catalogs = {"printed": printed, "ycb": load_catalog(YCB, config)}
+    assert is_full_run(paper_trials(config, catalogs, trials=5))
+    assert not is_full_run(paper_trials(config, catalogs, trials=1))
+    assert is_full_run(paper_trials(config, catalogs, trials=10))
+    assert not is_full_run(paper_trials(config, {"printed": printed}, trials=5))  # --catalog: no YCB

@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import sys
 
+import numpy as np
+
 from bench.paper_plan import Trial, config_digest
 from bench.paper_run import ProgressBar, run_trials
 from bench.paper_store import TrialStore
@@ -54,3 +56,30 @@ def test_progress_without_tqdm_prints_elapsed_and_eta(monkeypatch):
     bar.step("second")
     assert lines[0].startswith("[1/4] 0m30s elapsed, ETA 1m30s  first")
     assert lines[1].startswith("[2/4] 0m30s elapsed, ETA 0m30s  second")
+
+
+def test_every_record_names_the_code_the_parent_took_before_any_write(config, tmp_path, monkeypatch):
+    # each worker ran `git diff --quiet HEAD` itself: with a tracked --out it saw the trials the
+    # run had appended so far and stamped the later ones "+changes"
+    import server.headless
+    from bench import paper_run
+
+    class Result:
+        def __init__(self) -> None:
+            self.final_poses = {"support": np.eye(4)}
+
+        def to_json(self):
+            summary = {"utilization": 1.0, "objects_packed": 1, "objects_total": 1, "end_to_end_success": True}
+            return {"summary": {**summary, "failures": {}}, "placements": [{"object_id": "support", "failure": None}]}
+
+    def git_in_the_worker():
+        raise AssertionError("a worker worked out the code version itself")
+
+    monkeypatch.setattr(server.headless, "run_physics_episode", lambda *args, **kwargs: Result())
+    monkeypatch.setattr(paper_run, "code_version", git_in_the_worker)
+    trials = [
+        Trial("Optimized", "core/objects/printed/catalog.yaml", ("support",), "cma", "A0", s, "x") for s in (0, 1)
+    ]
+    report = run_trials(trials, config, tmp_path, workers=1, code="0123abcd", log=lambda line: None)
+    assert (report.ran, report.failed) == (2, [])
+    assert [r["code"] for r in TrialStore(tmp_path).load()] == ["0123abcd", "0123abcd"]
