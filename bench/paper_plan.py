@@ -147,14 +147,21 @@ PAPER: dict[str, dict[str, PaperFigure]] = {
         "per_placement": _n(7, 35),
         "planner_seconds": _f(2.69, 0.39),
     },
+    # the end-to-end and per-placement records of both HM settings are in the text beside Table
+    # hm_compare: "All three configurations complete every trial end-to-end (5/5) with a clean
+    # per-placement record (35/35)"
     "HM_Low": {
         "utilization": _f(77.66, 8.33),
         "objects_packed": _f(5.00, 0.71),
+        "end_to_end": _n(5, 5),
+        "per_placement": _n(35, 35),
         "planner_seconds": _f(0.42, 0.03),
     },
     "HM_High": {
         "utilization": _f(82.35, 6.06),
         "objects_packed": _f(5.40, 0.55),
+        "end_to_end": _n(5, 5),
+        "per_placement": _n(35, 35),
         "planner_seconds": _f(1.04, 0.03),
     },
 }

@@ -150,6 +150,9 @@ class TestTables:
         assert "| Space utilisation (%) | 95.50 ± 0.71 (paper 95.59 ± 6.06) |" in text
         assert "(paper 14/15)" in text and "(paper 0.42 ± 0.03)" in text  # Overall e2e, HM_Low seconds
         assert "approach collision 2" in text  # A3's failure categories
+        hm = text[text.index("Table hm_compare") :]  # the paper's text gives both HM settings' records
+        assert "| End-to-end success | 2/2 (paper 5/5) | 2/2 (paper 5/5) | 2/2 (paper 5/5) |\n" in hm
+        assert "| Per-placement success | 14/14 (paper 35/35) | 14/14 (paper 35/35) | 14/14 (paper 35/35) |\n" in hm
         assert "### Table ycb: the YCB-like set\n\nnot run" in text
         assert not any(math.isnan(s.utilization.mean) for s in all_stats(full_set()).values())
 
