@@ -56,9 +56,8 @@ def run_paper(
     log: Callable[[str], object] = print,
 ) -> RunReport:
     """Run what is missing under `out`, record the invocation, and print its wall-time verdict.
-    `code`: the code each record names (default: `code_version()`, taken before any write)."""
+    `code`: the code each record names (see run_trials)."""
     started = time.time()
-    code = code_version() if code is None else code
     report = run_trials(trials, config, out, workers=workers, ray_address=ray_address, code=code, log=log)
     TrialStore(out).append_invocation(
         {
