@@ -4,7 +4,8 @@ Per object set: calibrate both cameras on the marker (extrinsics error against t
 poses), put a few objects in the container, then stage random objects one at a time at random
 positions and yaws and perceive: identification (the matched shape is the staged one), pose error
 (centroid mm, rotation deg up to the object's symmetries), the container as seen against the
-noise-free view of it from the true camera poses (symmetric Chamfer), and the wall seconds of one
+noise-free view of it from the true camera poses (symmetric Chamfer, and the share of its points
+stray off that view: mid-air ones the planner would steer round), and the wall seconds of one
 perceive step. Medians are checked
 against the bars of the perception issue.
 """
@@ -19,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from core.catalog import Catalog
 from core.config import DensepackConfig
@@ -33,6 +35,9 @@ from robot.sim.world import SimWorld, rotation_angle
 
 #: ws (x, y) where the container holds objects during the benchmark
 CONTAINER_SPOTS = ((0.04, 0.05), (0.11, 0.15), (0.05, 0.25))
+#: (m) a point of the container as seen farther than this (a heightmap cell) from what perfect
+#: cameras see there is stray: in mid-air, the planner steers round it as if it were a part
+STRAY_DISTANCE = 0.005
 #: tolerance (m) for deciding that a turn maps an object's surface onto itself, on this many samples
 SYMMETRY_TOLERANCE = 0.0003
 SYMMETRY_SAMPLES = 6000
@@ -120,6 +125,7 @@ def run_perception_bench(
                     # are the planner's completion, not a measurement)
                     assert percept.observed is not None
                     fwd, bwd = chamfer(percept.observed, truth_view)
+                    off, _ = cKDTree(truth_view).query(percept.observed)
                     row.update(
                         identified=got.object_id,
                         correct=obj.id in got.same_shape,
@@ -128,6 +134,7 @@ def run_perception_bench(
                         pose_error_deg=float(np.degrees(angle)),
                         add_s_mm=add_s * 1000,
                         container_chamfer_mm=(fwd + bwd) / 2 * 1000,
+                        container_stray=float(np.mean(off > STRAY_DISTANCE)),
                         perceive_seconds=percept.seconds,
                         timings=percept.timings,
                     )
@@ -153,6 +160,7 @@ def _format_row(row: dict[str, Any]) -> str:
     return (
         f"{head} -> {row['identified']:<16} {mark} chamfer {row['chamfer_score_mm']:4.1f} mm  pose "
         f"{row['pose_error_mm']:4.1f} mm {row['pose_error_deg']:5.1f} deg  C_k {row['container_chamfer_mm']:4.2f} mm"
+        f" {row['container_stray']:6.2%} stray"
         f"  {row['perceive_seconds']:4.2f} s"
     )
 
@@ -175,6 +183,8 @@ def summarise(extrinsics: list[dict[str, Any]], rows: list[dict[str, Any]]) -> d
         "pose_error_deg": median([r["pose_error_deg"] for r in correct]),
         "pose_error_mm_p90": float(np.percentile([r["pose_error_mm"] for r in correct], 90)) if correct else None,
         "container_chamfer_mm": median([r["container_chamfer_mm"] for r in done]),
+        "container_stray": median([r["container_stray"] for r in done]),
+        "container_stray_max": max((r["container_stray"] for r in done), default=float("nan")),
         "perceive_seconds": median([r["perceive_seconds"] for r in done]),
     }
 
@@ -193,5 +203,7 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         f"pose error      median {s['pose_error_mm']:.2f} mm {s['pose_error_deg']:.2f} deg   bar <= 5 mm, 5 deg: "
         f"{verdict('pose_error_mm')}, {verdict('pose_error_deg')}",
         f"C_k Chamfer     median {s['container_chamfer_mm']:.2f} mm   bar <= 3 mm: {verdict('container_chamfer_mm')}",
+        f"C_k stray       median {s['container_stray']:.2%} of its points over {STRAY_DISTANCE * 1000:.0f} mm from "
+        f"the truth (worst {s['container_stray_max']:.2%})",
         f"perceive step   median {s['perceive_seconds']:.2f} s   bar <= 3 s: {verdict('perceive_seconds')}",
     ]

@@ -65,6 +65,16 @@ def _days(text: str) -> float:
     return value
 
 
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= value <= 1:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"{text} is not a fraction between 0 and 1")
+    return value
+
+
 def _port(text: str) -> int:
     value = _int_at_least(0)(text)
     if value > 65535:
@@ -313,6 +323,9 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
     from bench.perception_bench import run_perception_bench
 
     config = load_config(args.config)
+    if args.flying_pixels is not None:
+        cameras = [c.model_copy(update={"flying_pixel_rate": args.flying_pixels}) for c in config.sim.cameras]
+        config = config.model_copy(update={"sim": config.sim.model_copy(update={"cameras": cameras})})
     catalogs = {name: load_catalog(path, config) for name, path in (("printed", PRINTED), ("ycb", YCB))}
     run_perception_bench(catalogs, config, trials=args.trials, seed=args.seed, json_path=args.json)
     return 0
@@ -559,6 +572,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--trials", type=_int_at_least(2), default=40, help="staged objects, split over both object sets"
     )
     perception.add_argument("--seed", type=_seed, default=0)
+    perception.add_argument(
+        "--flying-pixels",
+        type=_fraction,
+        metavar="RATE",
+        help="this fraction of the pixels next to a depth step fly in both simulated cameras "
+        "(sim.cameras[*].flying_pixel_rate; default as configured, 0)",
+    )
     perception.add_argument("--json", help="write the medians, calibrations and trials here")
     perception.set_defaults(func=cmd_bench_perception)
     console = bench_sub.add_parser(

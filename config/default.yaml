@@ -149,6 +149,7 @@ sim:                                # the pybullet station (robot/sim)
       max_depth: 3.0
       edge_step: 0.01                 # m: pixels next to a depth step larger than this ...
       edge_hole_rate: 0.5             # ... lose their return this often
+      flying_pixel_rate: 0.0          # ... or return a depth mixed between both sides this often (flying pixels)
       dropout_rate: 0.003
       color_noise: 2.0                # grey levels RMS
     - name: d455
@@ -167,6 +168,7 @@ sim:                                # the pybullet station (robot/sim)
       max_depth: 3.0
       edge_step: 0.01
       edge_hole_rate: 0.5
+      flying_pixel_rate: 0.0
       dropout_rate: 0.003
       color_noise: 2.0
 
@@ -191,6 +193,10 @@ perception:                         # the camera pipeline (core/perception, robo
   captures: 10                      # depth frames per camera averaged in each perceive step
   min_valid_fraction: 0.5           # a pixel keeps its depth when half the captures returned one
   min_depth_coverage: 0.2           # a camera with depth on fewer pixels than this is faulted
+  flying_pixel_step: 0.0            # m: a pixel with no neighbour this close in depth on either side (a row, column or
+                                    # diagonal) is a flying pixel, mixed across an edge: it takes a nearer surface's
+                                    # depth beside it, or goes. 0: off (the default; 0.01 for a real D4xx's flying
+                                    # pixels, though it can lower a curved part's edge-on silhouette a 5 mm column)
   voxel: 0.002                      # m, merged-cloud voxel
   plane_distance: 0.004             # m, RANSAC table inliers; points this close above the table go too
   plane_iterations: 300

@@ -303,6 +303,10 @@ class SimCameraConfig(_Model):
     #: pixels next to a depth step larger than this (m) lose their return with `edge_hole_rate`
     edge_step: Positive = 0.01
     edge_hole_rate: Annotated[float, Field(ge=0, le=1)] = 0.5
+    #: of those pixels next to a step, this fraction returns a depth mixed between the two sides
+    #: (a flying pixel, the same at every capture of a still scene) rather than a hole; a real
+    #: D4xx has them, and the perception settles them (perception.flying_pixel_step)
+    flying_pixel_rate: Annotated[float, Field(ge=0, le=1)] = 0.0
     #: random loss of returns anywhere
     dropout_rate: Annotated[float, Field(ge=0, le=1)] = 0.003
     #: colour noise, grey levels RMS
@@ -471,6 +475,11 @@ class PerceptionConfig(_Model):
     min_valid_fraction: Annotated[float, Field(gt=0, le=1)] = 0.5
     #: a camera whose averaged depth covers less than this fraction of its pixels is faulted
     min_depth_coverage: Annotated[float, Field(ge=0, le=1)] = 0.2
+    #: a pixel with no neighbour this close in depth (m) on either side along some image direction
+    #: is a flying pixel (mixed across an edge, in mid-air): it takes the depth of a nearer surface
+    #: beside it or goes (core/perception/clouds.settle_flying_pixels); 0 (the default) keeps every
+    #: pixel as read: settling still lowers an edge-on curved part's silhouette a column in a test
+    flying_pixel_step: NonNegative = 0.0
     #: merged clouds are voxel-downsampled to this, metres
     voxel: Positive = 0.002
     #: table plane: RANSAC inlier distance (m) and iterations; points this close above it go too

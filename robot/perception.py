@@ -2,9 +2,9 @@
 
 `CameraPerception` runs the core/perception pipeline on any `robot.base.Camera` (simulated or
 RealSense): calibrate each camera on the table marker once, then per step average depth over
-captures, merge both views in `base`, remove the table (RANSAC), crop the container (C_k, in ws)
-and the staging area, cluster it (DBSCAN) and identify the largest cluster (ICP + Chamfer); a
-second object beside it is refused (StagingCrowded), not ignored.
+captures and settle its flying pixels, merge both views in `base`, remove the table (RANSAC),
+crop the container (C_k, in ws) and the staging area, cluster it (DBSCAN) and identify the
+largest cluster (ICP + Chamfer); a second object beside it is refused (StagingCrowded), not ignored.
 
 Both cameras look over the same container wall, so a low object just behind it can be hidden from
 both. C_k takes the models of the objects placed so far (`remember`) in the columns that no camera
@@ -46,6 +46,7 @@ from core.perception.clouds import (
     merge_views,
     other_objects,
     rounded,
+    settle_flying_pixels,
     voxel_down,
 )
 from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, ObjectOutOfView, StagingCrowded
@@ -148,7 +149,7 @@ class CameraPerception:
             )
             depth, K_depth = self._depth(cam)
             check_depth_scale(cam.name, depth, K_depth, T, self.T_base_marker[:3, 3])
-            points = depth_to_points(depth, K_depth)
+            points = self._points(depth, K_depth)
             if p.level_on_table:
                 try:
                     T = level_on_table(
@@ -231,9 +232,14 @@ class CameraPerception:
         self.images[cam.name] = (frames[0].K, (int(depth.shape[0]), int(depth.shape[1])))
         return depth, frames[0].K
 
+    def _points(self, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """(N, 3) camera frame: `depth` back-projected, its flying pixels settled first."""
+        step = self.config.perception.flying_pixel_step
+        return depth_to_points(settle_flying_pixels(depth, step) if step > 0 else depth, K)
+
     def _depth_points(self, cam: Camera) -> np.ndarray:
-        """(N, 3) camera frame: the averaged depth (`_depth`), back-projected."""
-        return depth_to_points(*self._depth(cam))
+        """(N, 3) camera frame: the averaged depth (`_depth`), back-projected (`_points`)."""
+        return self._points(*self._depth(cam))
 
     def _views(self) -> list[tuple[np.ndarray, np.ndarray]]:
         views = []

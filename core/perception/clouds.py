@@ -22,6 +22,49 @@ def average_depth(frames: np.ndarray, min_valid_fraction: float) -> np.ndarray:
     return mean
 
 
+#: image directions a flying pixel is told along: row, column and both diagonals
+_DIRECTIONS = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+def settle_flying_pixels(depth: np.ndarray, step: float) -> np.ndarray:
+    """(H, W) depth, 0 for no return, with its flying pixels settled. A stereo or ToF pixel
+    across an edge mixes the near surface with what lies behind it: its depth falls between the
+    two, off both, a point in mid-air. A pixel is flying where along some direction (row, column,
+    diagonal) neither neighbour returned a depth within `step` (m) of it. A flying pixel beside a
+    pixel that is not, and lies within `step`, is on that surface and stays (holes beside it made
+    it look flying); else one beside a nearer surface takes that surface's depth, the nearest:
+    across a part's edge it is the part's, a pixel wider, and the silhouette of a curved part seen
+    edge-on is never lowered (a column read lower than it is would be planned into); else it goes.
+    A surface seen at a slant steeper than `step` a pixel is flying too, and settles the same way."""
+    d = np.asarray(depth, np.float32)
+    height, width = d.shape
+    padded = np.pad(d, 1, mode="edge")  # past the image's border a pixel is its own neighbour
+
+    def shifted(image: np.ndarray, dy: int, dx: int) -> np.ndarray:
+        return image[1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width]
+
+    def near(dy: int, dx: int) -> np.ndarray:
+        n = shifted(padded, dy, dx)
+        return (n > 0) & (np.abs(n - d) <= step)
+
+    flying = np.zeros(d.shape, bool)
+    for dy, dx in _DIRECTIONS:
+        flying |= ~near(dy, dx) & ~near(-dy, -dx)
+    flying &= d > 0
+    solid = np.pad(np.where(flying, np.float32(0.0), d), 1, mode="edge")  # the returns that are not flying
+    on_surface = np.zeros(d.shape, bool)
+    nearer = np.full(d.shape, np.inf, np.float32)
+    for dy, dx in [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]:
+        n = shifted(solid, dy, dx)
+        on_surface |= (n > 0) & (np.abs(n - d) <= step)
+        nearer = np.minimum(nearer, np.where((n > 0) & (n < d - step), n, np.inf))
+    out = d.copy()
+    snap = flying & ~on_surface & np.isfinite(nearer)
+    out[snap] = nearer[snap]
+    out[flying & ~on_surface & ~snap] = 0.0
+    return out
+
+
 def depth_to_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(N, 3) camera-frame points (OpenCV: x right, y down, z forward) of the pixels with depth."""
     v, u = np.nonzero(depth > 0)

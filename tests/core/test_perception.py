@@ -28,6 +28,7 @@ from core.perception.clouds import (
     limit_threads,
     other_objects,
     register_depth,
+    settle_flying_pixels,
     span,
 )
 from core.perception.errors import CalibrationError, ObjectsTouching, UnrecognisedObject
@@ -421,6 +422,31 @@ def test_a_shape_unlike_every_model_is_unrecognised_with_its_score(library):
     ) as err:
         _identify(cluster, library)
     assert err.value.chamfer > 0.004
+
+
+def test_flying_pixels_across_an_edge_take_the_nearer_surface_or_go_and_both_surfaces_stay():
+    # a part's top 100 mm nearer than the floor behind it, and two columns mixed across the edge:
+    # a curtain, each pixel as deep as its neighbours along the edge, 30-40 mm off either side
+    depth = np.full((40, 60), 0.60, np.float32)
+    depth[:, :20] = 0.50
+    depth[:, 20], depth[:, 21] = 0.53, 0.57
+    depth[5, 40] = 0.45  # a lone spike off the floor, towards the camera
+    depth[29, 45] = depth[31, 45] = 0.0  # holes above and below a floor pixel, its floor either side
+    depth[10, 22] = 0.595  # a floor pixel 5 mm off the rest (noise): within the step
+    settled = settle_flying_pixels(depth, 0.01)
+    # the column beside the part is the part's, a pixel wider (never lower than it); the one
+    # beside the floor has no nearer surface beside it, and goes with the spike
+    assert np.all(settled[:, 20] == np.float32(0.50)) and not settled[:, 21].any() and settled[5, 40] == 0.0
+    # every other pixel is as it was: both edges, the image's border rows and corners, the floor between holes
+    rest = np.ones(depth.shape, bool)
+    rest[:, 20:22] = rest[5, 40] = False
+    assert np.array_equal(settled[rest], depth[rest]) and settled[30, 45] == np.float32(0.60)
+    # a surface seen at a slant steps 8 mm a pixel and stays whole; at 12 mm a pixel it reads as
+    # flying: the pixel beside the (border) surface joins it, the rest go
+    ramp = np.tile(np.arange(30, dtype=np.float32) * 0.008 + 0.5, (10, 1))
+    assert np.array_equal(settle_flying_pixels(ramp, 0.01), ramp)
+    steep = settle_flying_pixels(ramp * 1.5, 0.01)
+    assert np.all(steep[:, 1] == steep[:, 0]) and not steep[:, 2:-2].any()
 
 
 def test_span_is_the_largest_distance_between_two_points():

@@ -7,13 +7,22 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from core.catalog import Catalog
 from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.perception import tracking
-from core.perception.clouds import chamfer, clusters, crop_box, merge_views, other_objects, voxel_down
+from core.perception.clouds import (
+    chamfer,
+    clusters,
+    crop_box,
+    depth_to_points,
+    merge_views,
+    other_objects,
+    voxel_down,
+)
 from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, ObjectsTouching, StagingCrowded
 from robot import perception as robot_perception
 from robot.base import Camera, CameraFault
@@ -100,6 +109,37 @@ def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, print
     finally:
         world.remove_object("c:duck")
         world.remove_object("s:l_1")
+
+
+def test_flying_pixels_across_edges_are_settled_before_they_reach_the_container_cloud(printed, sim_config):
+    # both cameras return a depth mixed across half the pixels next to an edge, as a real D4xx
+    # does: points in mid-air behind the duck and the walls, which the planner would steer round
+    cameras = tuple(c.model_copy(update={"flying_pixel_rate": 0.5}) for c in sim_config.sim.cameras)
+    unfiltered = _with(sim_config, sim=sim_config.sim.model_copy(update={"cameras": cameras}))
+    config = _with(unfiltered, perception=unfiltered.perception.model_copy(update={"flying_pixel_step": 0.01}))
+    world = SimWorld(config, seed=0)
+    try:
+        cams = sim_cameras(world, config, seed=0)
+        duck = printed["duck_1"]
+        T_ws = np.eye(4)
+        T_ws[:3, 3] = [0.07, 0.15, -duck.mesh.vertices[:, 2].min() + 0.001]
+        world.add_object("c:duck", duck, world.T_base_ws @ T_ws)
+        stage_object(world, "s:l_1", printed["l_1"], np.random.default_rng(5))
+        world.step(120)
+        lo, hi = robot_perception.container_box(config)
+        seen = merge_views([(c.T_base_cam, depth_to_points(c.true_depth(), c.K)) for c in cams])
+        truth = cKDTree(crop_box(transform_points(np.linalg.inv(world.T_base_ws), seen), lo, hi))
+        stray = {}
+        for name, cfg in (("filtered", config), ("unfiltered", unfiltered)):
+            perception = CameraPerception(cams, printed, cfg, world.T_base_ws)
+            perception.calibrate()
+            percept = perception.perceive()
+            assert percept.target.object_id in ("l_1", "l_2")
+            off, _ = truth.query(percept.observed)
+            stray[name] = float(np.mean(off > 0.005))
+        assert stray["unfiltered"] > 0.2 and stray["filtered"] < 0.06, stray  # 30.6 % and 4.3 %
+    finally:
+        world.close()
 
 
 def _put(world: SimWorld, key: str, obj, xy) -> None:
