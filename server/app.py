@@ -55,9 +55,10 @@ def order_model(catalog: Catalog) -> type[OrderIn]:
     class CatalogOrder(OrderIn):
         items: list[str] = Field(
             min_length=1,
-            max_length=len(ids),  # each id once
             description="catalog ids, in order",
-            json_schema_extra={"items": {"enum": list[JsonValue](ids)}, "uniqueItems": True},
+            # each id once: in the schema, while the validator names what is repeated (a length
+            # limit ran first and said only "at most 7 items")
+            json_schema_extra={"items": {"enum": list[JsonValue](ids)}, "uniqueItems": True, "maxItems": len(ids)},
         )
 
         @field_validator("items")

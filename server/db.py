@@ -78,11 +78,18 @@ class EventRow(Base):
     created_at: Mapped[datetime] = mapped_column(default=_now)
 
 
+#: seconds a write waits for another connection's lock before 'database is locked'
+BUSY_TIMEOUT = 60.0
+
+
 def make_engine(url: str, *, migrate_it: bool = True) -> Engine:
     db = sqlite_file(url)
     if db is not None:
         db.parent.mkdir(parents=True, exist_ok=True)
-    engine = create_engine(url)
+    # a writer waits this long for another's lock (pysqlite's default is 5 s): `db prune --vacuum`
+    # beside a console holds the file for as long as the copy takes (1.8 s for 190 MB here), and
+    # an event the station could not write failed its order mid-motion
+    engine = create_engine(url, connect_args={"timeout": BUSY_TIMEOUT} if url.startswith("sqlite") else {})
     if engine.dialect.name == "sqlite":
 
         @event.listens_for(engine, "connect")

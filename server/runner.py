@@ -181,7 +181,12 @@ class Runner:
         except Exception as err:  # a bug or a device fault the loop did not turn into StationFault
             what = err.args[0] if isinstance(err, KeyError) and err.args else err  # KeyError's repr quotes
             where = "station error" if loop is not None else "the station could not start"
-            self.store.set_status(order.id, "failed", detail=f"{where}: {what}")
+            with self._lock:
+                cancelled = loop is None and self._abort_on_start  # the operator's abort stands
+            if cancelled:
+                self.store.set_status(order.id, "aborted", detail=f"aborted while its station started; {where}: {what}")
+            else:
+                self.store.set_status(order.id, "failed", detail=f"{where}: {what}")
         finally:
             if loop is not None:
                 loop.close()

@@ -179,6 +179,9 @@ class Station:
             state = self.state
             if state not in ALLOWED[action]:
                 raise ActionRefused(action, state)
+            if self._abort_requested and action in (Action.APPROVE, Action.REJECT, Action.STEP, Action.PAUSE):
+                # the order ends at its next boundary: nothing it decides now can happen
+                raise ActionRefused(action, state, "the order is aborting")
             if action is Action.STEP:
                 if self.mode is not Mode.STEP:
                     raise ActionRefused(action, state, "not in step mode")
@@ -290,6 +293,8 @@ class Station:
             outcome = self.loop.plan(k, seed, lambda p: self.on_event({"type": "progress", "k": k, **p}))
             self.last_plan = outcome.summary
             self.on_event({"type": "plan", "k": k, "feasible": outcome.feasible, "plan": outcome.summary})
+            # an abort or pause while it planned is honoured before the plan is put to the operator
+            self._checkpoint(hold_for_step=False)
             if not outcome.feasible:
                 failure = outcome.failure or "optimizer-infeasible"
                 break
@@ -375,6 +380,8 @@ class Station:
                     if self._abort_requested:
                         raise Aborted from None
                     self.fault, after_fault = None, True  # resume: object k (again, or the next), re-perceived
+            if self.state is State.VERIFYING:  # an abort or pause taken while the last object was verified
+                self._checkpoint(hold_for_step=False)
         except Aborted:
             if self._interrupted:
                 return None

@@ -127,7 +127,13 @@ def test_bad_requests_are_answered_with_what_is_wrong(served):
         r.status_code == 422 and error["loc"] == ["body", "mdoe"] and error["msg"] == "Extra inputs are not permitted"
     )
     r = client.post("/api/orders", json={"items": ["l_1"] * 500})
-    assert r.status_code == 422 and "at most 7 items" in r.json()["detail"][0]["msg"]
+    assert r.status_code == 422 and "object id(s) l_1 repeated in the order" in r.json()["detail"][0]["msg"]
+    # longer than the catalog by a repeat: the repeat is named (a length limit said "at most 7 items")
+    whole = ["support", "duck_1", "duck_2", "l_1", "l_2", "vase_1", "vase_2", "support"]
+    r = client.post("/api/orders", json={"items": whole})
+    assert r.status_code == 422 and "object id(s) support repeated in the order" in r.json()["detail"][0]["msg"]
+    schema = client.get("/openapi.json").json()["components"]["schemas"]
+    assert any(p.get("properties", {}).get("items", {}).get("maxItems") == 7 for p in schema.values())
     assert client.get("/api/orders").json() == []  # none of them was queued
     r = client.get("/api/orders/999")
     assert r.status_code == 404 and r.json()["detail"] == "no order 999"
@@ -366,6 +372,29 @@ def test_a_cancel_while_the_station_is_being_built_aborts_the_order(served):
     assert _wait_status(client, second["id"], {"aborted", "done", "failed"})["status"] == "aborted"
     assert not any(c[0] == "perceive" for c in loops[-1].calls)
     assert client.post(f"/api/orders/{second['id']}/cancel").status_code == 409
+
+
+def test_an_order_cancelled_while_its_station_starts_is_aborted_though_the_start_then_fails(served):
+    # the cancel answered "aborting", and the order then read "failed: the station could not start"
+    client, _, runner, _ = served
+    building, release = threading.Event(), threading.Event()
+
+    def failing_factory(order, finished):
+        building.set()
+        release.wait(5)
+        raise RuntimeError("camera 'd455' did not connect")
+
+    runner.loop_factory = failing_factory
+    order = client.post("/api/orders", json={"items": ["duck_1"]}).json()
+    assert building.wait(5)
+    assert client.post(f"/api/orders/{order['id']}/cancel").json()["detail"].startswith("aborting")
+    release.set()
+    ended = _wait_status(client, order["id"], {"aborted", "failed"})
+    assert (ended["status"], ended["detail"]) == (
+        "aborted",
+        "aborted while its station started; the station could not start: camera 'd455' did not connect",
+    )
+    assert client.get("/api/health").json()["station"] == "idle"
 
 
 def test_a_resumed_order_that_failed_an_object_before_the_restart_ends_failed(tmp_path):

@@ -154,6 +154,51 @@ def test_abort_stops_the_robot_and_ends_the_order():
     assert station.state is State.ABORTED and not any(c[0] == "pick" for c in loop.calls)
 
 
+def test_an_abort_while_it_plans_never_puts_the_plan_to_the_operator():
+    # the plan went to awaiting-approval after the accepted abort, and an approve there got a 200
+    gate, events = threading.Event(), []
+    station = Station(ScriptedLoop(gate=gate), 2, Mode.SUPERVISED, on_event=events.append)
+    worker = _start(station)
+    _until(station, State.PLANNING)
+    assert station.act("abort") is State.PLANNING
+    with pytest.raises(ActionRefused, match="cannot pause while planning: the order is aborting"):
+        station.act("pause")
+    gate.set()
+    worker.join(5)
+    assert station.state is State.ABORTED
+    assert "awaiting_approval" not in [e["to"] for e in events if e["type"] == "state"]
+
+
+class _VerifyGated(ScriptedLoop):
+    """A loop whose verify waits for `verified`."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.verified = threading.Event()
+
+    def verify(self, k, failure):
+        self.verified.wait(5)
+        return super().verify(k, failure)
+
+
+@pytest.mark.parametrize("action", ["abort", "pause"])
+def test_an_abort_or_pause_while_the_last_object_is_verified_is_honoured(action):
+    # accepted ("was": "verifying"), then dropped: the order ended done
+    loop = _VerifyGated()
+    station = Station(loop, 1)
+    worker = _start(station)
+    _until(station, State.VERIFYING)
+    station.act(action)
+    loop.verified.set()
+    if action == "pause":
+        _until(station, State.PAUSED)
+        assert station.snapshot().paused_in is State.VERIFYING
+        station.act("resume")
+    worker.join(5)
+    assert station.state is (State.ABORTED if action == "abort" else State.DONE)
+    assert len(station.placements) == 1  # verified before the abort: on record
+
+
 def test_a_station_fault_waits_for_the_operator_and_resume_re_perceives_the_same_object():
     loop = ScriptedLoop(faults={("release", 0): True})
     station = Station(loop, 2)

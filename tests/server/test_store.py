@@ -4,6 +4,7 @@ file an older densepack wrote leave behind (a real SQLite file, a scripted stati
 from __future__ import annotations
 
 import sqlite3
+import threading
 import time
 from datetime import UTC, datetime, timedelta
 
@@ -116,6 +117,26 @@ def test_the_queue_outlives_a_database_busy_for_a_moment(tmp_path):
     finally:
         runner.stop()
     assert calls["n"] >= 2
+
+
+def test_an_event_waits_out_a_lock_held_past_sqlite_s_five_seconds(tmp_path):
+    # a VACUUM or a sqlite3 shell beside the console held the file 7 s: the event write failed
+    # with 'database is locked' after 5 s, and the order failed mid-motion with its record lost
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    order = store.add_order(["l_1"], "given", "auto")
+    other = sqlite3.connect(tmp_path / "densepack.db", isolation_level=None, check_same_thread=False)
+    other.execute("BEGIN IMMEDIATE")  # holds the write lock
+    release = threading.Timer(6.0, lambda: other.execute("COMMIT"))
+    release.start()
+    t0 = time.monotonic()
+    try:
+        store.record_event(order.id, {"type": "placement", "k": 0, "placement": {"k": 0, "failure": None}})
+    finally:
+        release.join()
+        other.close()
+    assert time.monotonic() - t0 >= 5.5  # it did wait for the lock
+    assert [p["k"] for p in store.placements(order.id)] == [0]
 
 
 def _console_config(config, url: str):
