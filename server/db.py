@@ -301,6 +301,12 @@ class Store:
         """Queued -> cancelled in one statement; False when the order is no longer queued."""
         return self._move(order_id, QUEUED, "cancelled", "")
 
+    def abort_stranded(self, order_id: int) -> bool:
+        """Running -> aborted, for an order the console's runner is not running (its end could not
+        be written, the database locked); False when it is not running."""
+        detail = "aborted by the operator: no station was running it (the end of its run could not be written)"
+        return self._move(order_id, RUNNING, "aborted", detail)
+
     def _move(self, order_id: int, old: str, new: str, detail: str) -> bool:
         with self.session() as s, s.begin():
             moved = s.execute(

@@ -84,6 +84,8 @@ class Runner:
             if order_id != self.order_id:
                 if self.store.cancel_queued(order_id):
                     return "cancelled"
+                if self.store.abort_stranded(order_id):  # running, but not here: nothing else can end it
+                    return "aborted"
                 order = self.store.order(order_id)
                 raise ValueError(f"order {order_id} is already {order.status if order else 'gone'}")
             station = self.station
@@ -184,9 +186,13 @@ class Runner:
             with self._lock:
                 cancelled = loop is None and self._abort_on_start  # the operator's abort stands
             if cancelled:
-                self.store.set_status(order.id, "aborted", detail=f"aborted while its station started; {where}: {what}")
+                status, detail = "aborted", f"aborted while its station started; {where}: {what}"
             else:
-                self.store.set_status(order.id, "failed", detail=f"{where}: {what}")
+                status, detail = "failed", f"{where}: {what}"
+            try:
+                self.store.set_status(order.id, status, detail=detail)
+            except Exception:  # the database is still locked: the order reads running; a cancel ends it
+                log.exception("order %s ended %s (%s), which could not be written", order.id, status, detail)
         finally:
             if loop is not None:
                 loop.close()

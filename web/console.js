@@ -168,7 +168,12 @@ async function refreshStation() {
     // the chart too, unless this order's first progress has already come in on the stream
     if (!String(ui.progressKey).startsWith(`${s.order_id}:`)) { ui.progress = []; ui.progressKey = null; scheduleDraw(); }
   }
-  if (s.last_plan) showPlan(s.last_plan);
+  // while object k is perceived or planned, last_plan is object k-1's (or k's rejected one): it
+  // is not the current plan, and it read as one until the next plan came. Held in planning (step
+  // mode), the plan is made and waits for a step
+  const stale = s.state === "perceiving" || (s.state === "planning" && !s.held);
+  if (s.last_plan && !stale) showPlan(s.last_plan);
+  else if (running && stale) showPlan({});
   if (running && ui.progressKey === null) {  // page opened mid-order
     ui.progressKey = `${s.order_id}:${s.k}`;
     // while object k is perceived or planned, last_plan is object k-1's: its history is not this chart's

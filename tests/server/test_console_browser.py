@@ -242,14 +242,17 @@ def test_a_page_opened_mid_plan_charts_only_that_plan_and_a_refused_action_clear
             page.reload()  # the operator opens the page now
             page.wait_for_function("() => ui.progressKey === '1:1'", timeout=10000)
             assert page.evaluate("() => ui.progress.length") == 0  # object 1's two generations are not this plan's
+            # nor is object 1's plan the current one (the station's last_plan): it read as object 2's
+            assert page.inner_text("#plan-object") == "" and page.inner_text("#score") == "–"
             page.evaluate("() => act('approve')")  # nothing awaits approval in auto mode: refused
             page.wait_for_function("() => !document.getElementById('error').hidden", timeout=5000)
             assert "cannot approve while planning" in page.inner_text("#error")
         finally:
             hold.set()
         page.wait_for_function("() => document.getElementById('error').hidden", timeout=10000)  # it moved on
-        # the chart ends as object 2's finished history
+        # the chart ends as object 2's finished history, and its plan is shown
         page.wait_for_function("() => ui.progress.map((p) => p.best).join() === '0.5,0.25'", timeout=10000)
+        page.wait_for_function("() => document.getElementById('plan-object').textContent !== ''", timeout=10000)
 
 
 @pytest.mark.timeout(120)

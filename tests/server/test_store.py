@@ -139,6 +139,24 @@ def test_an_event_waits_out_a_lock_held_past_sqlite_s_five_seconds(tmp_path):
     assert [p["k"] for p in store.placements(order.id)] == [0]
 
 
+def test_an_order_left_running_when_its_end_could_not_be_written_can_be_cancelled(tmp_path):
+    # the station's failure could not be written either (the database still locked): the order
+    # read running with the runner idle, and cancel answered "order 1 is already running"
+    url = f"sqlite:///{tmp_path / 'densepack.db'}"
+    store = Store(url)
+    order = store.add_order(["l_1"], "given", "auto")
+    store.set_status(order.id, "running")
+    runner = Runner(store, lambda o, finished: ScriptedLoop())  # not started: it runs nothing
+    assert runner.cancel(order.id) == "aborted"
+    ended = store.order(order.id)
+    assert (ended.status, ended.detail) == (
+        "aborted",
+        "aborted by the operator: no station was running it (the end of its run could not be written)",
+    )
+    with pytest.raises(ValueError, match=f"order {order.id} is already aborted"):
+        runner.cancel(order.id)
+
+
 def _console_config(config, url: str):
     server = config.server.model_copy(update={"port": 0, "viewer_port": None, "db_url": url})
     return config.model_copy(update={"server": server})
