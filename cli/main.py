@@ -27,11 +27,6 @@ YCB = OBJECTS / "ycb" / "catalog.yaml"
 # -- argument types: a bad value stops argparse with a message naming the option and the value ----
 
 
-def _comma_separated(text: str) -> list[str]:
-    """The non-empty items of a comma-separated list, stripped."""
-    return [t.strip() for t in text.split(",") if t.strip()]
-
-
 def _int_at_least(minimum: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
@@ -193,7 +188,10 @@ def cmd_pack(args: argparse.Namespace) -> int:
         given = " and ".join(o for o, on in (("--perception", args.perception), ("--gui", args.gui)) if on)
         raise UsageError(f"{given} only act(s) with --mode sim (a kinematic episode has no cameras or window)")
     catalog = _catalog(args, config, [args.sequence] if args.sequence else [])
-    order = list(SEQUENCES[args.sequence]) if args.sequence else _comma_separated(args.order)
+    try:  # an empty item ("support,,l_1") is refused as the other lists' are: a typo that drops an id
+        order = list(SEQUENCES[args.sequence]) if args.sequence else _list_items(args.order, "object id")
+    except argparse.ArgumentTypeError as err:
+        raise UsageError(f"--order: {err}") from None
     if not order:
         raise UsageError("--order names no object (give catalog ids, e.g. --order support,l_1)")
     _check_order(catalog, order)

@@ -98,6 +98,11 @@ def test_pack_refuses_an_order_naming_an_object_twice(capsys):
 def test_pack_refuses_an_empty_order_and_sim_options_in_a_kinematic_episode(capsys):
     assert main(["pack", "--order", ",", "--planner", "hm-low"]) == 2
     assert "--order names no object" in capsys.readouterr().err
+    # an empty item is a typo that would drop an id: refused, as the benches' lists are
+    assert main(["pack", "--order", "support,,l_1"]) == 2
+    assert "--order: 'support,,l_1' has an empty item: give each object id once, comma-separated" in (
+        capsys.readouterr().err
+    )
     assert main(["pack", "--order", "support", "--planner", "hm-low", "--perception", "oracle", "--gui"]) == 2
     assert "--perception and --gui only act(s) with --mode sim" in capsys.readouterr().err
 
