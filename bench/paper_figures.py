@@ -65,6 +65,11 @@ def config_bars_figure(stats: dict[str, ConfigStats], *, paper: bool = True) -> 
     return fig
 
 
+#: inches kept above the grid for the two-line title (8 pt): tight_layout alone set it over the
+#: column headings
+TITLE_INCHES = 0.45
+
+
 def packings_grid(
     records: list[dict[str, Any]],
     catalogs: dict[str, Catalog],
@@ -74,6 +79,11 @@ def packings_grid(
     """Top views of every trial's final packing: a column per configuration, a row per seed. Objects
     not counted are drawn in grey: those that ended outside the container, and those whose own
     placement failed (wherever they ended)."""
+    return _save(packings_figure(records, catalogs, config), path)
+
+
+def packings_figure(records: list[dict[str, Any]], catalogs: dict[str, Catalog], config: DensepackConfig) -> Any:
+    """The figure of `packings_grid`."""
     names = [c.name for c in CONFIGURATIONS if any(r["configuration"] == c.name for r in records)]
     names += sorted({r["configuration"] for r in records} - set(names))
     seeds = sorted({r["seed"] for r in records})
@@ -116,8 +126,8 @@ def packings_grid(
                 fontsize=7,
             )
     fig.suptitle("final packings from above\ngrey: not counted (outside, or its placement failed)", fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - TITLE_INCHES / fig.get_figheight()))
+    return fig
 
 
 def object_colour(index: int) -> tuple[float, ...]:

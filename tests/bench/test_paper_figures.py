@@ -4,11 +4,12 @@ configuration, a row per seed)."""
 from __future__ import annotations
 
 import matplotlib.image as mpimg
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from matplotlib.container import BarContainer
 
-from bench.paper_figures import config_bars, config_bars_figure, object_colour, packings_grid
+from bench.paper_figures import config_bars, config_bars_figure, object_colour, packings_figure, packings_grid
 from bench.paper_plan import PAPER
 from bench.paper_report import all_stats
 
@@ -66,6 +67,19 @@ def test_grid_has_a_column_per_configuration_and_a_row_per_seed(tmp_path, config
     ]
     greyed = mpimg.imread(packings_grid([failed], catalogs, config, tmp_path / "failed.png"))
     assert coloured(greyed) < 0.8 * coloured(small)
+
+
+def test_the_grid_title_clears_the_column_headings(config, printed):
+    # tight_layout alone set the two-line title over the headings of the middle columns
+    catalogs = {"core/objects/printed/catalog.yaml": printed}
+    names = ("Optimized", "Random 1", "Random 2", "YCB", "A1 prism", "A2 no push", "A3 no gripper", "HM_Low", "HM_High")
+    fig = packings_figure([_trial(n, s, {}) for n in names for s in range(10)], catalogs, config)
+    renderer = fig.canvas.get_renderer()
+    title = fig._suptitle.get_window_extent(renderer)
+    headings = [ax.title.get_window_extent(renderer) for ax in fig.axes if ax.get_title()]
+    assert len(headings) == len(names)
+    assert all(title.y0 > h.y1 for h in headings)  # wholly above every heading
+    plt.close(fig)
 
 
 def test_bars_have_a_pair_per_configuration(tmp_path):
