@@ -52,10 +52,12 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
-def z_axis_angle(T_a: np.ndarray, T_b: np.ndarray) -> float:
-    """Angle (rad) between the z axes of two poses or rotations: how far one is turned over
-    from the other, yaw about z aside."""
-    return float(np.arccos(np.clip(T_a[:3, 2] @ T_b[:3, 2], -1.0, 1.0)))
+def tilt_between(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """Angle (rad) between two poses' or rotations' views of the world's up (row 2 of each
+    rotation: up in the object's frame): how far one is turned over from the other, any turn
+    about the world's z aside. The objects' own z axes turn with a yaw unless they stand
+    upright: a box lying on its side (its mesh z horizontal) read a 30 deg yaw as 30 deg over."""
+    return float(np.arccos(np.clip(T_a[2, :3] @ T_b[2, :3], -1.0, 1.0)))
 
 
 def tilt_from_down(approach: np.ndarray) -> float:

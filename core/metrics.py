@@ -37,6 +37,15 @@ def inside_container(points_ws: np.ndarray, container: ContainerConfig, tol: flo
     )
 
 
+def outside_extent(points_ws: np.ndarray, container: ContainerConfig) -> str | None:
+    """None when `points_ws` lie inside the container (`inside_container`); else their extent,
+    "x lo..hi, y lo..hi, z lo..hi" in ws millimetres, for a record that says where they ended."""
+    if inside_container(points_ws, container):
+        return None
+    lo, hi = points_ws.min(axis=0) * 1000, points_ws.max(axis=0) * 1000
+    return ", ".join(f"{n} {a:.0f}..{b:.0f}" for n, a, b in zip("xyz", lo, hi, strict=True))
+
+
 def utilisation(placed_volume: float, set_volume: float) -> float:
     """Volume of placed objects over the volume of the whole set, 0-1."""
     return placed_volume / set_volume if set_volume > 0 else 0.0

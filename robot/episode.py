@@ -18,8 +18,8 @@ from core.catalog import Catalog, CatalogObject, load_catalog
 from core.choices import Ablation, Planner
 from core.config import DensepackConfig
 from core.episode import BodyCache, EpisodeResult, Placement, check_choices, make_placement, plan_one, summarise
-from core.geometry import transform_points, z_axis_angle
-from core.metrics import inside_container
+from core.geometry import tilt_between, transform_points
+from core.metrics import outside_extent
 from core.perception.errors import (
     CalibrationError,
     CameraMoved,
@@ -40,11 +40,13 @@ from robot.sim.drivers import SimArm, SimForceTorqueSensor, SimGripper
 from robot.sim.rig import sim_perception
 from robot.sim.world import ContactWatch, SimWorld
 from robot.skills import (
+    NO_CONTACT,
     DescentResult,
     PlacementCheck,
     Station,
     carry_threshold,
     consolidation_push,
+    floor_gap,
     guarded_descent,
     hand_in_container,
     move_above,
@@ -93,28 +95,31 @@ class Judge:
     config: DensepackConfig
 
     def disturbed(self, before: dict[str, np.ndarray]) -> list[str]:
-        """Placed objects that moved more than the distance or tilted (their z axis turned) more
-        than the angle since `before` (key -> T_base_obj); yaw alone is not a disturbance."""
+        """Placed objects whose centroid moved more than the distance or that tilted more than the
+        angle since `before` (key -> T_base_obj); yaw alone is not a disturbance. The centroid,
+        not the mesh frame's origin, which may lie off the part (the YCB banana's, 135 mm: a 5 deg
+        turn in place moved it 11.8 mm)."""
         ex = self.config.execution
         out = []
         for key, T0 in before.items():
             T = self.world.object_pose(key)
-            moved = np.linalg.norm(T[:3, 3] - T0[:3, 3])
-            tilt = z_axis_angle(T0, T)
+            centroid = np.asarray(self.world.objects[key].obj.mesh.centroid, float)
+            moved = np.linalg.norm(transform_points(T, centroid[None]) - transform_points(T0, centroid[None]))
+            tilt = tilt_between(T0, T)
             if moved > ex.disturbance_distance or tilt > ex.disturbance_angle:
                 out.append(f"{key} ({moved * 1000:.0f} mm, {np.degrees(tilt):.0f} deg)")
         return out
 
     def fell_over(self, key: str, T_ws_planned: np.ndarray) -> str | None:
-        """How far object `key` turned over from its planned orientation (the angle its z axis
-        turned) when that is more than the disturbance angle; None when it rests as planned.
+        """How far object `key` turned over from its planned orientation (`tilt_between`) when that
+        is more than the disturbance angle; None when it rests as planned.
 
         A released object that falls over (an L sliding off a curved back onto its side) but
         disturbs nothing and stays inside is placed in the paper's terms: its end-to-end success
         counts "an aborted insertion, dropped grasp, or toppled neighbor". It is recorded
         (`Placement.fell_over`) and counted apart (`end_to_end_upright`)."""
         T = self.world.object_pose_ws(key)
-        tilt = z_axis_angle(T_ws_planned, T)
+        tilt = tilt_between(T_ws_planned, T)
         if tilt <= self.config.execution.disturbance_angle:
             return None
         return f"{key} toppled after release ({np.degrees(tilt):.0f} deg off its planned orientation)"
@@ -122,13 +127,8 @@ class Judge:
     def left_container(self, key: str, obj: CatalogObject) -> str | None:
         """How object `key` ended outside the container (above the height limit included), in ws
         millimetres; None when it lies inside."""
-        T = self.world.object_pose_ws(key)
-        points = transform_points(T, obj.cloud)
-        if inside_container(points, self.config.container):
-            return None
-        lo, hi = points.min(axis=0) * 1000, points.max(axis=0) * 1000
-        spans = ", ".join(f"{n} {a:.0f}..{b:.0f}" for n, a, b in zip("xyz", lo, hi, strict=True))
-        return f"{key} ended outside the container ({spans} mm)"
+        spans = outside_extent(transform_points(self.world.object_pose_ws(key), obj.cloud), self.config.container)
+        return None if spans is None else f"{key} ended outside the container ({spans} mm)"
 
 
 @dataclass
@@ -411,7 +411,8 @@ class PhysicsEpisode:
                 return "approach collision"
             a.late_failure = "approach collision"  # it went on; judged after the release
         self.world.watch = a.touch = ContactWatch()
-        a.descent = guarded_descent(self.station, a.goal)
+        assert a.plan is not None
+        a.descent = guarded_descent(self.station, a.goal, floor_gap(a.obj, a.plan.T_ws_obj))
         self.world.watch = None
         return None
 
@@ -475,8 +476,14 @@ class PhysicsEpisode:
             if left:
                 failure = failure or "post-release disturbance"
                 a.notes.append(left)
+            if not a.descent.contact:
+                failure = failure or "insertion abort"
+                a.notes.append(NO_CONTACT)
             ws_z = self.world.T_base_ws[2, 3]
-            extra.update(contact_height=a.descent.contact_z - ws_z, planned_tcp_height=a.descent.planned_z - ws_z)
+            extra.update(
+                contact_height=a.descent.contact_z - ws_z if a.descent.contact else None,
+                planned_tcp_height=a.descent.planned_z - ws_z,
+            )
         elif failure == "approach collision":
             self.world.step(int(0.3 / self.world.dt))
         T_final = self.world.object_pose_ws(a.key) if a.key in self.world.objects else plan.T_ws_obj

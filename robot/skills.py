@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.catalog import CatalogObject
 from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.gripper import FinRayGripper
@@ -334,15 +335,36 @@ def descent_end(station: Station, T_base_tcp_goal: np.ndarray) -> np.ndarray:
     return shifted(T_base_tcp_goal, dz=-station.config.execution.descent_overshoot)
 
 
-def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray) -> DescentResult:
-    """Descend along base -z at fixed rotation until the z force changes by the threshold.
+#: a record's note when the descent's force guard never tripped
+NO_CONTACT = (
+    "the descent met nothing (its force guard never tripped) down to the container floor: is the wrist sensor reading?"
+)
 
-    The baseline is averaged at the start pose, so the held object's weight cancels; the
-    descent runs at most `descent_overshoot` below the planned pose."""
+
+def floor_gap(obj: CatalogObject, T_ws_obj: np.ndarray) -> float:
+    """m: how high the object's lowest point stands over the container floor at T_ws_obj."""
+    return max(float(transform_points(T_ws_obj, obj.mesh.vertices)[:, 2].min()), 0.0)
+
+
+def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray, floor_gap: float = 0.0) -> DescentResult:
+    """Descend along base -z at fixed rotation until the z force changes by the threshold: the
+    paper's descent "stops on first contact".
+
+    The baseline is averaged at the start pose, so the held object's weight cancels. The descent
+    runs `descent_overshoot` below the planned pose, and on down to that far below where the held
+    object's lowest point would meet the container floor (`floor_gap`: how high it is over the
+    floor at the plan, m) where the arm makes that line: a part planned over something that is
+    not under it (a 5 mm heightmap cell holds a neighbour's edge) met nothing within the overshoot
+    and was let go in the air, recorded as placed."""
     ex = station.config.execution
     reference = baseline(station.ft, ex.baseline_samples)
     guard = force_guard(station.ft, reference, ex.descent_force_threshold, (2,))
-    result = station.arm.move_linear(descent_end(station, T_base_tcp_goal), ex.descent_speed, guard)
+    end = descent_end(station, T_base_tcp_goal)
+    if floor_gap > 0:
+        deeper = shifted(T_base_tcp_goal, dz=-(floor_gap + ex.descent_overshoot))
+        if station.arm.reaches([station.arm.tcp_pose(), deeper]):
+            end = deeper
+    result = station.arm.move_linear(end, ex.descent_speed, guard)
     return DescentResult(
         result.stopped_by_guard, float(result.T_base_tcp[2, 3]), float(T_base_tcp_goal[2, 3]), result.duration
     )

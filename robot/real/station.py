@@ -25,6 +25,8 @@ from core.catalog import Catalog, load_catalog
 from core.choices import Ablation, Planner
 from core.config import DensepackConfig
 from core.episode import BodyCache, Placement, check_choices, make_placement, plan_one, summarise
+from core.geometry import transform_points
+from core.metrics import outside_extent
 from core.perception.errors import (
     CalibrationError,
     CameraMoved,
@@ -51,11 +53,13 @@ from robot.base import (
 from robot.loop import PlanOutcome, SceneView, StationFault, plan_detail, plan_failure, relocate_detail
 from robot.perception import CameraPerception, Percept
 from robot.skills import (
+    NO_CONTACT,
     DescentResult,
     PlacementCheck,
     Station,
     carry_threshold,
     consolidation_push,
+    floor_gap,
     guarded_descent,
     hand_in_container,
     move_above,
@@ -353,7 +357,8 @@ class RealStation:
             self._detail = f"the wrist force guard stopped the carry (over {carry_threshold(self.station, mass):.1f} N)"
             self._back_off()
             return "approach collision"
-        self._descent = guarded_descent(self.station, self._goal)
+        assert self._plan is not None
+        self._descent = guarded_descent(self.station, self._goal, floor_gap(self.objects[k], self._plan.T_ws_obj))
         return None
 
     def _release(self, k: int) -> str | None:
@@ -401,12 +406,20 @@ class RealStation:
             if failure is None and self._descent.above_plan > self.config.execution.insertion_abort_margin:
                 failure = "insertion abort"
                 self._detail = f"descent stopped {self._descent.above_plan * 1000:.0f} mm above the plan"
+            elif failure is None and not self._descent.contact:
+                failure, self._detail = "insertion abort", "; ".join(d for d in (self._detail, NO_CONTACT) if d)
             T_final = self._located(k)
+            spans = outside_extent(transform_points(T_final, obj.cloud), self.config.container)
+            if spans is not None:  # as the summary counts it: out (the cameras see it outside, or too high)
+                failure = failure or "post-release disturbance"
+                self._detail = "; ".join(
+                    d for d in (self._detail, f"{obj.id} ended outside the container ({spans} mm, as seen)") if d
+                )
             self.final.append((obj.id, T_final))
             self.perception.remember(obj, self.T_base_ws @ T_final)
             ws_z = self.T_base_ws[2, 3]
             extra = {
-                "contact_height": self._descent.contact_z - ws_z,
+                "contact_height": self._descent.contact_z - ws_z if self._descent.contact else None,
                 "planned_tcp_height": self._descent.planned_z - ws_z,
                 "released": True,
             }

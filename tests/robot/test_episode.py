@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.geometry import transform_points
+from core.geometry import tilt_between, transform_points
 from core.sequencing import SEQUENCES
-from robot.episode import PhysicsEpisode
+from robot.episode import Judge, PhysicsEpisode
 from robot.loop import StationFault
 from robot.sim.drivers import SimArm
+from robot.sim.world import SimWorld
 from robot.skills import hand_in_container
 from server.headless import run_order, run_physics_episode
 
@@ -166,6 +167,28 @@ def test_an_object_whose_placement_failed_is_not_packed_though_it_rests_in_the_c
     assert result.summary["objects_packed"] == 0 and result.summary["utilization"] == 0.0
 
 
+def test_a_descent_whose_guard_never_tripped_is_an_insertion_abort_with_no_contact_height(
+    printed, oracle_config, monkeypatch
+):
+    # it was recorded placed, its "contact height" where the descent happened to end
+    import dataclasses
+
+    import robot.episode
+    from robot.skills import NO_CONTACT
+
+    descend = robot.episode.guarded_descent
+
+    def never_tripped(station, goal, *args, **kwargs):
+        return dataclasses.replace(descend(station, goal, *args, **kwargs), contact=False)
+
+    monkeypatch.setattr(robot.episode, "guarded_descent", never_tripped)
+    with PhysicsEpisode(printed, oracle_config, seed=0) as episode:
+        result = run_order(episode, ["support"])
+    (p,) = result.placements
+    assert p.failure == "insertion abort" and p.contact_height is None and NO_CONTACT in p.detail
+    assert p.planned_tcp_height is not None
+
+
 def test_a_part_dropped_outside_the_container_by_a_stopped_carry_is_taken_away_before_the_next_is_staged(
     printed, oracle_config, monkeypatch
 ):
@@ -310,3 +333,51 @@ def test_a_pushed_object_is_remembered_where_the_cameras_see_it_not_where_the_pu
         truth = episode.world.object_pose_ws("2:banana")
     centroid = ycb["banana"].cloud.mean(axis=0)[None]
     assert np.linalg.norm(transform_points(remembered, centroid) - transform_points(truth, centroid)) < 0.003
+
+
+def _turned(T: np.ndarray, axis: str, degrees: float, about: np.ndarray) -> np.ndarray:
+    """T turned by `degrees` about the world `axis` through the world point `about`."""
+    from scipy.spatial.transform import Rotation
+
+    R = np.eye(4)
+    R[:3, :3] = Rotation.from_euler(axis, degrees, degrees=True).as_matrix()
+    to, back = np.eye(4), np.eye(4)
+    to[:3, 3], back[:3, 3] = -about, about
+    return back @ R @ to @ T
+
+
+def test_tilt_is_how_far_a_pose_turned_over_whatever_way_its_mesh_z_points():
+    lying = _turned(np.eye(4), "x", 90.0, np.zeros(3))  # its mesh z horizontal, as a can on its side
+    assert tilt_between(lying, _turned(lying, "z", 30.0, np.zeros(3))) == pytest.approx(0.0, abs=1e-9)
+    over = _turned(lying, "y", 30.0, np.zeros(3))
+    assert np.degrees(tilt_between(lying, _turned(over, "z", 45.0, np.zeros(3)))) == pytest.approx(30.0)
+
+
+def test_a_placed_part_turned_in_place_is_no_disturbance_wherever_its_mesh_frame_lies(ycb, sim_config):
+    # the banana's frame origin lies 135 mm off it: a 5 deg turn in place moved it 11.8 mm, over the
+    # 10 mm limit; a can lying on its side turned 30 deg read as 30 deg of tilt
+    world = SimWorld(sim_config, seed=0)
+    try:
+        judge = Judge(world, sim_config)
+        banana, can = ycb["banana"], ycb["potted_meat_can"]
+        T_banana = world.T_base_ws @ _turned(np.eye(4), "z", 0.0, np.zeros(3))
+        T_banana[:3, 3] += [0.05, 0.1, 0.02]
+        world.add_object("b", banana, T_banana)
+        T_can = _turned(np.eye(4), "x", 90.0, np.zeros(3))
+        T_can[:3, 3] = world.T_base_ws[:3, 3] + [0.1, 0.2, 0.05]
+        world.add_object("c", can, T_can)
+        T_banana, T_can = world.object_pose("b"), world.object_pose("c")  # as the world holds them
+        centre = {
+            k: transform_points(T, o.mesh.centroid[None])[0] for k, T, o in (("b", T_banana, banana), ("c", T_can, can))
+        }
+        # `before`: where each was a turn ago; the world holds it now
+        yawed = {"b": _turned(T_banana, "z", -5.0, centre["b"]), "c": _turned(T_can, "z", -30.0, centre["c"])}
+        assert judge.disturbed(yawed) == []
+        assert np.linalg.norm(yawed["b"][:3, 3] - T_banana[:3, 3]) > 0.01  # the frame origin did move that far
+        tipped = {"c": _turned(T_can, "y", -20.0, centre["c"])}
+        assert judge.disturbed(tipped) == ["c (0 mm, 20 deg)"]
+        shoved = {"b": T_banana.copy()}
+        shoved["b"][:3, 3] -= [0.012, 0.0, 0.0]
+        assert judge.disturbed(shoved) == ["b (12 mm, 0 deg)"]
+    finally:
+        world.close()

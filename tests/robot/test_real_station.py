@@ -3,6 +3,7 @@ what an operator puts in the staging area, and turns what needs a person into st
 
 from __future__ import annotations
 
+import re
 import socket
 import time
 
@@ -388,3 +389,47 @@ def test_the_carry_guard_of_the_real_station_allows_for_the_held_parts_mass(cell
     assert payloads == [printed["support"].mass]
     threshold = 8.0 + printed["support"].mass * 5.0
     assert station._detail == f"the wrist force guard stopped the carry (over {threshold:.1f} N)"
+
+
+def test_a_real_descent_whose_guard_never_tripped_is_an_insertion_abort_with_no_contact_height(
+    cell, printed, monkeypatch
+):
+    # recorded placed, with the height where the descent happened to end as its contact height
+    import dataclasses
+
+    import robot.real.station as real
+    from robot.skills import NO_CONTACT
+
+    world, station = cell
+    _support_planned(world, station, printed)
+    descend = real.guarded_descent
+    gaps: list[float] = []
+
+    def never_tripped(st, goal, gap=0.0):
+        gaps.append(gap)
+        return dataclasses.replace(descend(st, goal, gap), contact=False)
+
+    monkeypatch.setattr(real, "guarded_descent", never_tripped)
+    for phase in PHASES:
+        assert station.execute(0, phase) is None, station._detail
+    record = station.verify(0, None)
+    assert record["failure"] == "insertion abort" and record["contact_height"] is None
+    assert NO_CONTACT in record["detail"] and record["released"]
+    assert len(gaps) == 1 and 0.0 <= gaps[0] < 0.01  # the support is planned on the floor
+
+
+def test_a_part_the_cameras_see_outside_the_container_after_its_release_is_not_recorded_placed(
+    cell, printed, monkeypatch
+):
+    # the record said placed while the summary's in/out rule left it out
+    world, station = cell
+    _support_planned(world, station, printed)
+    for phase in PHASES:
+        assert station.execute(0, phase) is None, station._detail
+    seen = np.asarray(station._plan.T_ws_obj).copy()
+    seen[0, 3] += 0.2  # over the wall, as the cameras report it
+    monkeypatch.setattr(station, "_located", lambda k: seen)
+    record = station.verify(0, None)
+    assert record["failure"] == "post-release disturbance" and record["released"]
+    assert re.search(r"support ended outside the container \(x \d+\.\.\d+, y .* mm, as seen\)", record["detail"])
+    assert station.summary()["objects_packed"] == 0

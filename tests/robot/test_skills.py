@@ -23,6 +23,7 @@ from robot.skills import (
     choose_flip,
     choose_grasp,
     consolidation_push,
+    floor_gap,
     guarded_descent,
     move_above,
     pick,
@@ -340,6 +341,23 @@ class TestGuardedDescent:
         result = guarded_descent(station.station, goal)
         assert result.contact
         assert abs(result.contact_z - true_contact) < 0.003
+
+    def test_a_descent_planned_over_nothing_goes_on_down_to_first_contact(self, station, printed):
+        # planned 40 mm up over bare floor (a ghost support, or a neighbour's edge in a 5 mm cell):
+        # the descent ended 15 mm below the plan without contact, and the part was let go in the air
+        G, _ = _pick(station, printed, "vase_1")
+        goal_ws = np.eye(4)
+        goal_ws[:3, 3] = [0.07, 0.15, 0.04]
+        goal = station.world.T_base_ws @ goal_ws @ G
+        assert not move_above(station.station, goal, 0.12).stopped_by_guard
+        short = guarded_descent(station.station, goal)  # the overshoot alone
+        assert not short.contact and short.contact_z == pytest.approx(goal[2, 3] - 0.015, abs=0.001)
+        low = transform_points(station.world.object_pose("held"), printed["vase_1"].mesh.vertices)[:, 2].min()
+        true_contact = station.world.tcp_pose()[2, 3] - (low - station.world.T_base_ws[2, 3])
+        gap = floor_gap(printed["vase_1"], goal_ws)
+        assert gap > 0.035
+        result = guarded_descent(station.station, goal, gap)
+        assert result.contact and abs(result.contact_z - true_contact) < 0.003
 
     @pytest.mark.parametrize(("payload", "stopped"), [(0.0, True), (2.9, False)])
     def test_the_carry_guard_allows_for_a_heavy_parts_own_inertia(self, station, printed, payload, stopped):
