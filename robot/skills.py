@@ -337,7 +337,8 @@ def descent_end(station: Station, T_base_tcp_goal: np.ndarray) -> np.ndarray:
 
 #: a record's note when the descent's force guard never tripped
 NO_CONTACT = (
-    "the descent met nothing (its force guard never tripped) down to the container floor: is the wrist sensor reading?"
+    "the descent met nothing: its force guard never tripped as far down as the arm could go, and the part "
+    "was let go there (is the wrist sensor reading?)"
 )
 
 
@@ -351,22 +352,28 @@ def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray, floor_gap: fl
     paper's descent "stops on first contact".
 
     The baseline is averaged at the start pose, so the held object's weight cancels. The descent
-    runs `descent_overshoot` below the planned pose, and on down to that far below where the held
-    object's lowest point would meet the container floor (`floor_gap`: how high it is over the
-    floor at the plan, m) where the arm makes that line: a part planned over something that is
-    not under it (a 5 mm heightmap cell holds a neighbour's edge) met nothing within the overshoot
-    and was let go in the air, recorded as placed."""
+    runs `descent_overshoot` below the planned pose; where it met nothing there, a second line goes
+    on down to that far below where the held object's lowest point would meet the container floor
+    (`floor_gap`: how high it is over the floor at the plan, m), where the arm makes that line. A
+    part planned over something that is not under it (a 5 mm heightmap cell holds a neighbour's
+    edge) met nothing within the overshoot and was let go in the air, recorded as placed: the YCB
+    potted-meat can, in every seed of `bench sim --sequence ycb`."""
     ex = station.config.execution
     reference = baseline(station.ft, ex.baseline_samples)
     guard = force_guard(station.ft, reference, ex.descent_force_threshold, (2,))
-    end = descent_end(station, T_base_tcp_goal)
-    if floor_gap > 0:
+    result = station.arm.move_linear(descent_end(station, T_base_tcp_goal), ex.descent_speed, guard)
+    duration = result.duration
+    if not result.stopped_by_guard and floor_gap > 0:
+        # on from where it stopped, a line of its own: the first one's motion (its speed at each
+        # height) is the same whether or not this one follows, and this one starts from rest
         deeper = shifted(T_base_tcp_goal, dz=-(floor_gap + ex.descent_overshoot))
-        if station.arm.reaches([station.arm.tcp_pose(), deeper]):
-            end = deeper
-    result = station.arm.move_linear(end, ex.descent_speed, guard)
+        try:
+            result = station.arm.move_linear(deeper, ex.descent_speed, guard)
+            duration += result.duration
+        except UnreachablePoseError:  # refused before moving: it stays where the first line ended
+            pass
     return DescentResult(
-        result.stopped_by_guard, float(result.T_base_tcp[2, 3]), float(T_base_tcp_goal[2, 3]), result.duration
+        result.stopped_by_guard, float(result.T_base_tcp[2, 3]), float(T_base_tcp_goal[2, 3]), duration
     )
 
 
