@@ -347,26 +347,26 @@ def floor_gap(obj: CatalogObject, T_ws_obj: np.ndarray) -> float:
     return max(float(transform_points(T_ws_obj, obj.mesh.vertices)[:, 2].min()), 0.0)
 
 
-def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray, floor_gap: float = 0.0) -> DescentResult:
+def guarded_descent(station: Station, T_base_tcp_goal: np.ndarray, over_floor: float = 0.0) -> DescentResult:
     """Descend along base -z at fixed rotation until the z force changes by the threshold: the
     paper's descent "stops on first contact".
 
     The baseline is averaged at the start pose, so the held object's weight cancels. The descent
     runs `descent_overshoot` below the planned pose; where it met nothing there, a second line goes
     on down to that far below where the held object's lowest point would meet the container floor
-    (`floor_gap`: how high it is over the floor at the plan, m), where the arm makes that line. A
-    part planned over something that is not under it (a 5 mm heightmap cell holds a neighbour's
-    edge) met nothing within the overshoot and was let go in the air, recorded as placed: the YCB
-    potted-meat can, in every seed of `bench sim --sequence ycb`."""
+    (`over_floor`: how high it is over the floor at the plan, m, as `floor_gap` gives it), where
+    the arm makes that line. A part planned over something that is not under it (a 5 mm heightmap
+    cell holds a neighbour's edge) met nothing within the overshoot and was let go in the air,
+    recorded as placed: the YCB potted-meat can, in every seed of `bench sim --sequence ycb`."""
     ex = station.config.execution
     reference = baseline(station.ft, ex.baseline_samples)
     guard = force_guard(station.ft, reference, ex.descent_force_threshold, (2,))
     result = station.arm.move_linear(descent_end(station, T_base_tcp_goal), ex.descent_speed, guard)
     duration = result.duration
-    if not result.stopped_by_guard and floor_gap > 0:
+    if not result.stopped_by_guard and over_floor > 0:
         # on from where it stopped, a line of its own: the first one's motion (its speed at each
         # height) is the same whether or not this one follows, and this one starts from rest
-        deeper = shifted(T_base_tcp_goal, dz=-(floor_gap + ex.descent_overshoot))
+        deeper = shifted(T_base_tcp_goal, dz=-(over_floor + ex.descent_overshoot))
         try:
             result = station.arm.move_linear(deeper, ex.descent_speed, guard)
             duration += result.duration

@@ -43,20 +43,19 @@ def settle_flying_pixels(depth: np.ndarray, step: float) -> np.ndarray:
     def shifted(image: np.ndarray, dy: int, dx: int) -> np.ndarray:
         return image[1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width]
 
-    def near(dy: int, dx: int) -> np.ndarray:
-        n = shifted(padded, dy, dx)
+    def close(n: np.ndarray) -> np.ndarray:  # a return within the step of each pixel's own
         return (n > 0) & (np.abs(n - d) <= step)
 
     flying = np.zeros(d.shape, bool)
     for dy, dx in _DIRECTIONS:
-        flying |= ~near(dy, dx) & ~near(-dy, -dx)
+        flying |= ~close(shifted(padded, dy, dx)) & ~close(shifted(padded, -dy, -dx))
     flying &= d > 0
     solid = np.pad(np.where(flying, np.float32(0.0), d), 1, mode="edge")  # the returns that are not flying
     on_surface = np.zeros(d.shape, bool)
     nearer = np.full(d.shape, np.inf, np.float32)
     for dy, dx in [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]:
         n = shifted(solid, dy, dx)
-        on_surface |= (n > 0) & (np.abs(n - d) <= step)
+        on_surface |= close(n)
         nearer = np.minimum(nearer, np.where((n > 0) & (n < d - step), n, np.inf))
     out = d.copy()
     snap = flying & ~on_surface & np.isfinite(nearer)

@@ -396,6 +396,10 @@ class RealStation:
             return believed
         return np.linalg.inv(self.T_base_ws) @ T_base
 
+    def _add_detail(self, text: str) -> None:
+        """Add `text` to the placement record's detail, after what it says already."""
+        self._detail = f"{self._detail}; {text}" if self._detail else text
+
     def verify(self, k: int, failure: str | None) -> dict[str, Any]:
         obj = self.objects[k]
         plan = self._plan or PlanResult.unplanned(obj.id, self.planner)
@@ -407,14 +411,13 @@ class RealStation:
                 failure = "insertion abort"
                 self._detail = f"descent stopped {self._descent.above_plan * 1000:.0f} mm above the plan"
             elif failure is None and not self._descent.contact:
-                failure, self._detail = "insertion abort", "; ".join(d for d in (self._detail, NO_CONTACT) if d)
+                failure = "insertion abort"
+                self._add_detail(NO_CONTACT)
             T_final = self._located(k)
             spans = outside_extent(transform_points(T_final, obj.cloud), self.config.container)
             if spans is not None:  # as the summary counts it: out (the cameras see it outside, or too high)
                 failure = failure or "post-release disturbance"
-                self._detail = "; ".join(
-                    d for d in (self._detail, f"{obj.id} ended outside the container ({spans} mm, as seen)") if d
-                )
+                self._add_detail(f"{obj.id} ended outside the container ({spans} mm, as seen)")
             self.final.append((obj.id, T_final))
             self.perception.remember(obj, self.T_base_ws @ T_final)
             ws_z = self.T_base_ws[2, 3]

@@ -107,7 +107,7 @@ class SimCamera(Device):
         self.seed = seed
         self._view, self._projection = _gl_matrices(spec, self.T_base_cam)
         self._color_cache: tuple[int, np.ndarray] | None = None
-        self._depth_cache: tuple[int, np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        self._depth_cache: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
         #: a fault to simulate: "no depth" makes every capture return an empty depth image
         self.fault: str | None = None
 
@@ -144,9 +144,10 @@ class SimCamera(Device):
             self._color_cache = (revision, color.astype(np.float32))
         return self._color_cache[1]
 
-    def _depth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(truth, edges, flying): the rendered depth, the pixels next to a step over `edge_step`,
-        and the depth those of them that fly return instead (NaN elsewhere; None with none)."""
+    def _depth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(truth, seen, holes): the rendered depth; the depth the sensor reads before its noise
+        (the truth, but where a pixel flies its mix across the step); and the pixels next to a step
+        over `edge_step` that may lose their return (a flying one returns its mix instead)."""
         revision = self.world.revision
         if self._depth_cache is None or self._depth_cache[0] != revision:
             s = self.spec
@@ -155,15 +156,15 @@ class SimCamera(Device):
             depth = FAR * NEAR / (FAR - (FAR - NEAR) * d)
             near, far = ndimage.minimum_filter(depth, 3), ndimage.maximum_filter(depth, 3)
             edges = far - near > s.edge_step
-            flying = None
+            seen, holes = depth, edges
             if s.flying_pixel_rate > 0:
                 # which pixels fly and how they mix is fixed by the scene, as a real sensor's are;
                 # drawn apart from the per-capture noise so the rate leaves that stream as it was
                 rng = np.random.default_rng((self.seed, revision))
                 fly = edges & (rng.random(depth.shape, dtype=np.float32) < s.flying_pixel_rate)
                 mix = near + rng.random(depth.shape, dtype=np.float32) * (far - near)
-                flying = np.where(fly, mix, np.float32(np.nan))
-            self._depth_cache = (revision, depth, edges, flying)
+                seen, holes = np.where(fly, mix, depth), edges & ~fly
+            self._depth_cache = (revision, depth, seen, holes)
         return self._depth_cache[1], self._depth_cache[2], self._depth_cache[3]
 
     @requires_connection
@@ -175,16 +176,13 @@ class SimCamera(Device):
             rgb = np.clip(clean + self.rng.normal(0.0, s.color_noise, clean.shape), 0, 255).astype(np.uint8)
         z = None
         if depth:
-            truth, edges, flying = self._depth()
+            truth, seen, holes = self._depth()
             shape = truth.shape
-            seen = truth if flying is None else np.where(np.isnan(flying), truth, flying)
             sigma = seen**2 * np.float32(s.subpixel / (s.fx * s.baseline))
             z = seen + self.rng.standard_normal(shape, dtype=np.float32) * sigma
             z = np.round(z / DEPTH_UNIT) * DEPTH_UNIT
             u = self.rng.random(shape, dtype=np.float32)
-            if flying is not None:
-                edges = edges & np.isnan(flying)  # a flying pixel returns its mix, not a hole
-            lost = (edges & (u < s.edge_hole_rate)) | (self.rng.random(shape, dtype=np.float32) < s.dropout_rate)
+            lost = (holes & (u < s.edge_hole_rate)) | (self.rng.random(shape, dtype=np.float32) < s.dropout_rate)
             z[lost | (truth < s.min_depth) | (truth > s.max_depth)] = 0.0
             if self.fault == "no depth":
                 z[:] = 0.0

@@ -81,16 +81,21 @@ def test_both_cameras_calibrate_on_the_marker_within_3_mm_and_half_a_degree(rig)
         assert np.degrees(np.arccos(min(z[2], 1.0))) < 0.1
 
 
-def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, printed):
-    world, _, perception = rig
-    with pytest.raises(NoObjectFound, match="no object found in the staging area"):
-        perception.perceive()
+def _duck_in_the_container_and_l_1_staged(world: SimWorld, printed: Catalog) -> None:
+    """duck_1 upright at ws (70, 150) mm as "c:duck", l_1 staged as "s:l_1" (seed 5), settled."""
     duck = printed["duck_1"]
     T_ws = np.eye(4)
     T_ws[:3, 3] = [0.07, 0.15, -duck.mesh.vertices[:, 2].min() + 0.001]
     world.add_object("c:duck", duck, world.T_base_ws @ T_ws)
     stage_object(world, "s:l_1", printed["l_1"], np.random.default_rng(5))
     world.step(120)
+
+
+def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, printed):
+    world, _, perception = rig
+    with pytest.raises(NoObjectFound, match="no object found in the staging area"):
+        perception.perceive()
+    _duck_in_the_container_and_l_1_staged(world, printed)
     try:
         percept = perception.perceive()
         target = percept.target
@@ -99,7 +104,9 @@ def test_perceive_identifies_the_staged_object_and_sees_the_container(rig, print
         assert np.linalg.norm(target.T_base_obj[:3, 3] - truth[:3, 3]) < 0.005
         assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 5.0
         # C_k: the duck's visible surface, in ws, close to where the duck truly is
-        surface = transform_points(np.linalg.inv(world.T_base_ws) @ world.object_pose("c:duck"), duck.cloud)
+        surface = transform_points(
+            np.linalg.inv(world.T_base_ws) @ world.object_pose("c:duck"), printed["duck_1"].cloud
+        )
         near, _ = chamfer(percept.observed, surface)
         assert len(percept.observed) > 300 and near < 0.003
         # the sides nobody sees are filled in below what was seen, never above it
@@ -120,12 +127,7 @@ def test_flying_pixels_across_edges_are_settled_before_they_reach_the_container_
     world = SimWorld(config, seed=0)
     try:
         cams = sim_cameras(world, config, seed=0)
-        duck = printed["duck_1"]
-        T_ws = np.eye(4)
-        T_ws[:3, 3] = [0.07, 0.15, -duck.mesh.vertices[:, 2].min() + 0.001]
-        world.add_object("c:duck", duck, world.T_base_ws @ T_ws)
-        stage_object(world, "s:l_1", printed["l_1"], np.random.default_rng(5))
-        world.step(120)
+        _duck_in_the_container_and_l_1_staged(world, printed)
         lo, hi = robot_perception.container_box(config)
         seen = merge_views([(c.T_base_cam, depth_to_points(c.true_depth(), c.K)) for c in cams])
         truth = cKDTree(crop_box(transform_points(np.linalg.inv(world.T_base_ws), seen), lo, hi))
