@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from core.catalog import Catalog
@@ -27,7 +26,7 @@ from core.config import DensepackConfig
 from core.geometry import transform_points
 from core.perception.clouds import chamfer, crop_box, depth_to_points, merge_views, voxel_down
 from core.perception.errors import PerceptionError
-from core.perception.metrics import pose_error, symmetries
+from core.perception.metrics import SYMMETRY_TOLERANCE, mesh_samples, pose_error, symmetries
 from robot.episode import stage_object
 from robot.perception import CameraPerception, container_box
 from robot.sim.rig import sim_cameras
@@ -38,9 +37,6 @@ CONTAINER_SPOTS = ((0.04, 0.05), (0.11, 0.15), (0.05, 0.25))
 #: (m) a point of the container as seen farther than this (a heightmap cell) from what perfect
 #: cameras see there is stray: in mid-air, the planner steers round it as if it were a part
 STRAY_DISTANCE = 0.005
-#: tolerance (m) for deciding that a turn maps an object's surface onto itself, on this many samples
-SYMMETRY_TOLERANCE = 0.0003
-SYMMETRY_SAMPLES = 6000
 
 BARS = {
     "extrinsics_mm": 3.0,
@@ -101,10 +97,7 @@ def run_perception_bench(
                 log(f"{set_name:<8} calibration {name:<6} {mm:5.2f} mm {deg:5.2f} deg")
             _fill_container(world, catalog, rng)
             truth_view = _true_container_view(world, cameras, config)
-            dense = {
-                o.id: trimesh.sample.sample_surface(o.mesh, SYMMETRY_SAMPLES, seed=0)[0]
-                for o in catalog.objects.values()
-            }
+            dense = {o.id: mesh_samples(o.mesh) for o in catalog.objects.values()}
             syms = {i: symmetries(p, SYMMETRY_TOLERANCE) for i, p in dense.items()}
             ids = list(catalog.objects)
             for t in range(n):

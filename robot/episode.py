@@ -18,7 +18,7 @@ from core.catalog import Catalog, CatalogObject, load_catalog
 from core.choices import Ablation, Planner
 from core.config import DensepackConfig
 from core.episode import BodyCache, EpisodeResult, Placement, check_choices, make_placement, plan_one, summarise
-from core.geometry import tilt_between, transform_points
+from core.geometry import transform_points
 from core.metrics import outside_extent
 from core.perception.errors import (
     CalibrationError,
@@ -30,6 +30,7 @@ from core.perception.errors import (
     StagingCrowded,
     UnrecognisedObject,
 )
+from core.perception.metrics import Symmetry, mesh_symmetry, tilt_up_to_symmetry
 from core.planner import PlanResult
 from core.push import PushOutcome, pushed
 from core.scene import ContainerState, PlanningBody, build_container_state
@@ -93,33 +94,43 @@ class Judge:
 
     world: SimWorld
     config: DensepackConfig
+    _symmetry: dict[str, Symmetry] = field(default_factory=dict)
+
+    def tilt(self, key: str, T_a: np.ndarray, T_b: np.ndarray) -> float:
+        """How far (rad) object `key` at pose T_b is turned over from T_a, any turn about the
+        world's z aside and up to the part's symmetries: the YCB orange, rolled in place, read as
+        toppled 68-108 deg (`tilt_up_to_symmetry`)."""
+        obj = self.world.objects[key].obj
+        if obj.id not in self._symmetry:
+            self._symmetry[obj.id] = mesh_symmetry(obj.mesh)
+        return tilt_up_to_symmetry(T_a[:3, :3], T_b[:3, :3], self._symmetry[obj.id])
 
     def disturbed(self, before: dict[str, np.ndarray]) -> list[str]:
         """Placed objects whose centroid moved more than the distance or that tilted more than the
-        angle since `before` (key -> T_base_obj); yaw alone is not a disturbance. The centroid,
-        not the mesh frame's origin, which may lie off the part (the YCB banana's, 135 mm: a 5 deg
-        turn in place moved it 11.8 mm)."""
+        angle since `before` (key -> T_base_obj); yaw alone is not a disturbance, nor a roll that
+        maps the part onto itself (`tilt`). The centroid, not the mesh frame's origin, which may
+        lie off the part (the YCB banana's, 135 mm: a 5 deg turn in place moved it 11.8 mm)."""
         ex = self.config.execution
         out = []
         for key, T0 in before.items():
             T = self.world.object_pose(key)
             centroid = np.asarray(self.world.objects[key].obj.mesh.centroid, float)
             moved = np.linalg.norm(transform_points(T, centroid[None]) - transform_points(T0, centroid[None]))
-            tilt = tilt_between(T0, T)
+            tilt = self.tilt(key, T0, T)
             if moved > ex.disturbance_distance or tilt > ex.disturbance_angle:
                 out.append(f"{key} ({moved * 1000:.0f} mm, {np.degrees(tilt):.0f} deg)")
         return out
 
     def fell_over(self, key: str, T_ws_planned: np.ndarray) -> str | None:
-        """How far object `key` turned over from its planned orientation (`tilt_between`) when that
-        is more than the disturbance angle; None when it rests as planned.
+        """How far object `key` turned over from its planned orientation (`tilt`) when that is
+        more than the disturbance angle; None when it rests as planned.
 
         A released object that falls over (an L sliding off a curved back onto its side) but
         disturbs nothing and stays inside is placed in the paper's terms: its end-to-end success
         counts "an aborted insertion, dropped grasp, or toppled neighbor". It is recorded
         (`Placement.fell_over`) and counted apart (`end_to_end_upright`)."""
         T = self.world.object_pose_ws(key)
-        tilt = tilt_between(T_ws_planned, T)
+        tilt = self.tilt(key, T_ws_planned, T)
         if tilt <= self.config.execution.disturbance_angle:
             return None
         return f"{key} toppled after release ({np.degrees(tilt):.0f} deg off its planned orientation)"

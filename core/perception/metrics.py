@@ -5,12 +5,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 from scipy.spatial import cKDTree
 
-from core.geometry import transform_points
+from core.geometry import tilt_between, transform_points
 
 #: a discrete symmetry turns the object at least this far
 MIN_DISCRETE_TURN = np.radians(20.0)
+#: tolerance (m) for deciding that a turn maps a mesh's surface onto itself, on this many samples
+#: (a catalog object's own cloud, 800-2600 points, is too sparse: it found a mug four-fold)
+SYMMETRY_TOLERANCE = 0.0003
+SYMMETRY_SAMPLES = 6000
 
 
 def _rot(axis: int, a: float) -> np.ndarray:
@@ -52,6 +57,30 @@ def symmetries(points: np.ndarray, tolerance: float, step: float = np.radians(5.
     # a discrete symmetry is a distinct turn; a few degrees either side of none is not one
     distinct = tuple(_rot(2, t) for t in turns if min(t, 2 * np.pi - t) >= MIN_DISCRETE_TURN)
     return Symmetry("discrete", distinct) if distinct else Symmetry("none")
+
+
+def mesh_samples(mesh: trimesh.Trimesh) -> np.ndarray:
+    """The dense surface samples (SYMMETRY_SAMPLES, 3) that symmetries and pose errors are judged on."""
+    return trimesh.sample.sample_surface(mesh, SYMMETRY_SAMPLES, seed=0)[0]
+
+
+def mesh_symmetry(mesh: trimesh.Trimesh) -> Symmetry:
+    """`symmetries` of a mesh, on its dense samples."""
+    return symmetries(mesh_samples(mesh), SYMMETRY_TOLERANCE)
+
+
+def tilt_up_to_symmetry(R_a: np.ndarray, R_b: np.ndarray, symmetry: Symmetry) -> float:
+    """How far (rad) orientation R_b is turned over from R_a (the angle between world up as each
+    sees it in the object's frame, as geometry.tilt_between), the least over the turns that map
+    the object onto itself: a sphere never turns over, and a body of revolution only as far as
+    its axis tilts (an orange rolled 90 deg, or a can on its side rolled about its axis, rests as
+    planned)."""
+    up_a, up_b = np.asarray(R_a)[2, :3], np.asarray(R_b)[2, :3]
+    if symmetry.kind == "sphere":
+        return 0.0
+    if symmetry.kind == "revolution":
+        return abs(float(np.arccos(np.clip(up_a[2], -1.0, 1.0)) - np.arccos(np.clip(up_b[2], -1.0, 1.0))))
+    return min(tilt_between(R_a, np.asarray(R_b) @ S) for S in (np.eye(3), *symmetry.turns))  # R_b S: the same shape
 
 
 def pose_error(

@@ -8,7 +8,7 @@ import trimesh
 from scipy.spatial.distance import pdist
 from scipy.spatial.transform import Rotation
 
-from core.geometry import transform_points
+from core.geometry import tilt_between, transform_points
 from core.perception.calibration import (
     LevellingError,
     camera_extrinsics,
@@ -42,7 +42,7 @@ from core.perception.identify import (
     refine_pose,
     visible_points,
 )
-from core.perception.metrics import pose_error, symmetries
+from core.perception.metrics import Symmetry, pose_error, symmetries, tilt_up_to_symmetry
 from core.perception.tracking import TRACK_DISTANCE, View, track, track_placed
 from tests.synthetic import K, marker_image, pose
 
@@ -541,6 +541,24 @@ def test_symmetries_of_a_box_a_cylinder_a_sphere_and_an_l():
     assert symmetries(samples(trimesh.creation.icosphere(4, 0.04)), 0.0003).kind == "sphere"
     ell = trimesh.util.concatenate([_box((0.09, 0.02, 0.04)), _box((0.02, 0.06, 0.04), (-0.035, 0.02, 0))])
     assert symmetries(samples(ell), 0.0003).kind == "none"
+
+
+def test_turning_over_is_judged_up_to_the_shape_s_symmetries():
+    from scipy.spatial.transform import Rotation
+
+    def rot(axis, degrees):
+        return Rotation.from_euler(axis, degrees, degrees=True).as_matrix()
+
+    box = symmetries(trimesh.sample.sample_surface(_box((0.09, 0.05, 0.04)), 6000, seed=0)[0], 0.0003)
+    lying = rot("x", 90)  # the box on its side: its mesh z horizontal
+    flipped = lying @ rot("z", 180)  # turned over onto the same face: the same shape
+    assert np.degrees(tilt_between(lying, flipped)) == pytest.approx(180.0)
+    assert tilt_up_to_symmetry(lying, flipped, box) == pytest.approx(0.0, abs=1e-6)
+    assert np.degrees(tilt_up_to_symmetry(lying, rot("y", 25) @ lying, box)) == pytest.approx(25.0)
+    can, ball = Symmetry("revolution"), Symmetry("sphere")
+    assert tilt_up_to_symmetry(lying, lying @ rot("z", 70), can) == pytest.approx(0.0, abs=1e-6)  # rolled
+    assert np.degrees(tilt_up_to_symmetry(np.eye(3), lying, can)) == pytest.approx(90.0)  # stood, now lying
+    assert tilt_up_to_symmetry(np.eye(3), rot("x", 120) @ rot("y", 40), ball) == 0.0
 
 
 def test_pose_error_forgives_a_symmetric_turn_but_not_a_real_one():

@@ -384,3 +384,35 @@ def test_a_placed_part_turned_in_place_is_no_disturbance_wherever_its_mesh_frame
         assert judge.disturbed(shoved) == ["b (12 mm, 0 deg)"]
     finally:
         world.close()
+
+
+def test_a_roll_that_maps_a_part_onto_itself_is_no_tilt_but_its_axis_tipping_is(ycb, sim_config):
+    # in the YCB physics bench the orange, rolled in place, read as toppled 68-108 deg; a can lying
+    # on its side read a roll about its own axis as the same angle of tilt
+    world = SimWorld(sim_config, seed=0)
+    try:
+        judge = Judge(world, sim_config)
+        orange, can = ycb["orange"], ycb["tomato_soup_can"]
+        T_orange = np.eye(4)
+        T_orange[:3, 3] = world.T_base_ws[:3, 3] + [0.04, 0.05, 0.04]
+        world.add_object("o", orange, T_orange)
+        T_can = _turned(np.eye(4), "x", 90.0, np.zeros(3))  # its axis (mesh z) along the world's y
+        T_can[:3, 3] = world.T_base_ws[:3, 3] + [0.1, 0.2, 0.04]
+        world.add_object("c", can, T_can)
+        T_orange, T_can = world.object_pose("o"), world.object_pose("c")
+        centre = {
+            k: transform_points(T, o.mesh.centroid[None])[0] for k, T, o in (("o", T_orange, orange), ("c", T_can, can))
+        }
+        rolled = {"o": _turned(T_orange, "x", 90.0, centre["o"]), "c": _turned(T_can, "y", 60.0, centre["c"])}
+        assert np.degrees(tilt_between(rolled["o"], T_orange)) == pytest.approx(90.0)  # what was judged before
+        assert np.degrees(tilt_between(rolled["c"], T_can)) == pytest.approx(60.0)
+        assert judge.disturbed(rolled) == []
+        tipped = {"c": _turned(T_can, "x", 30.0, centre["c"])}  # its axis rises 30 deg
+        assert judge.disturbed(tipped) == ["c (0 mm, 30 deg)"]
+        ws = np.linalg.inv(world.T_base_ws)
+        assert judge.fell_over("o", ws @ rolled["o"]) is None
+        standing = ws @ T_can
+        standing[:3, :3] = np.eye(3)  # planned upright, found lying
+        assert judge.fell_over("c", standing) == "c toppled after release (90 deg off its planned orientation)"
+    finally:
+        world.close()
