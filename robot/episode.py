@@ -35,7 +35,15 @@ from core.planner import PlanResult
 from core.push import PushOutcome, pushed
 from core.scene import ContainerState, PlanningBody, build_container_state
 from robot.base import CameraFault, DeviceError, MotionStopped, UnreachablePoseError
-from robot.loop import PlanOutcome, SceneView, StationFault, plan_detail, plan_failure, relocate_detail
+from robot.loop import (
+    PlanOutcome,
+    SceneView,
+    StationFault,
+    plan_detail,
+    plan_failure,
+    relocate_detail,
+    untracked_detail,
+)
 from robot.perception import CameraPerception, Percept, Perception
 from robot.sim.drivers import SimArm, SimForceTorqueSensor, SimGripper
 from robot.sim.rig import sim_perception
@@ -293,6 +301,8 @@ class PhysicsEpisode:
             return PERCEPTION_FAILURES[type(err)]
         seen = a.percept.target
         a.perceived_id, a.perception_seconds = seen.object_id, a.percept.seconds
+        if a.percept.untracked:
+            a.notes.append(untracked_detail(a.percept.untracked))
         if obj.id not in seen.same_shape:
             self._discard(a.key)
             a.detail = f"staged {obj.id!r}, perception saw {seen.object_id!r} (Chamfer {seen.chamfer * 1000:.1f} mm)"

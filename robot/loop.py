@@ -92,6 +92,14 @@ def relocate_detail(err: Exception) -> str:
     return f"could not re-locate the released object ({err}); its expected pose is kept"
 
 
+def untracked_detail(object_ids: tuple[str, ...]) -> str:
+    """What a record says when the cameras did not find placed objects again before its plan."""
+    return (
+        f"the cameras did not find placed {', '.join(object_ids)} again: "
+        "C_k holds what they see of it, not its sides they do not see"
+    )
+
+
 class PlacementLoop(Protocol):
     def perceive(self, k: int) -> str | None:
         """Perceive for object k; a recorded failure's category (nothing placed), or None."""

@@ -49,7 +49,14 @@ from core.perception.clouds import (
     settle_flying_pixels,
     voxel_down,
 )
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, ObjectOutOfView, StagingCrowded
+from core.perception.errors import (
+    CalibrationError,
+    CameraMoved,
+    NoObjectFound,
+    ObjectNotLocated,
+    ObjectOutOfView,
+    StagingCrowded,
+)
 from core.perception.identify import Identification, ModelCloud, identify, model_library
 from core.perception.tracking import View, second_look, track, track_placed
 from robot.base import Camera, CameraFault
@@ -82,6 +89,9 @@ class Percept:
     seconds: float
     timings: dict[str, float] = field(default_factory=dict)
     observed: np.ndarray | None = None  # (M, 3) ws: the container as seen, before the sides are filled
+    #: catalog ids of placed objects no registration on this view agrees with: C_k holds what the
+    #: cameras see of them, but not their model where no camera sees
+    untracked: tuple[str, ...] = ()
 
 
 class Perception(Protocol):
@@ -93,7 +103,8 @@ class Perception(Protocol):
         ...
 
     def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
-        """T_base_obj of a known object near a close guess (one just released)."""
+        """T_base_obj of a known object near a close guess (one just released); raises
+        ObjectNotLocated when the view shows no such object there, or CameraFault."""
         ...
 
     def remember(self, obj: CatalogObject, T_base_obj: np.ndarray) -> None:
@@ -136,6 +147,7 @@ class CameraPerception:
         self.images: dict[str, tuple[np.ndarray, tuple[int, int]]] = {}  # K and (height, width) of its depth
         self.T_base_marker = marker_frame(config.perception.marker.position, config.perception.marker.yaw)
         self.placed: list[tuple[ModelCloud, np.ndarray]] = []  # in the container: shape, T_ws_obj as last located
+        self.placed_ids: list[str] = []  # their catalog ids, in the same order
 
     def calibrate(self) -> dict[str, np.ndarray]:
         """T_base_cam of every camera from the marker, levelled on the table its depth shows
@@ -253,9 +265,10 @@ class CameraPerception:
 
     def locate(self, obj: CatalogObject, T_base_guess: np.ndarray) -> np.ndarray:
         """The released object's pose on a fresh view: the guess or its ICP re-fit, whichever agrees
-        better with the view, else the wider search (core/perception/tracking). When nothing agrees
-        (too little of it is seen), the guess stands: nothing better is known. Where nothing agrees
-        on the whole view, it is tracked again on what the objects placed before it leave unexplained."""
+        better with the view, else the wider search (core/perception/tracking). Where nothing agrees
+        on the whole view, it is tracked again on what the objects placed before it leave
+        unexplained; where nothing agrees there either, ObjectNotLocated (the caller keeps its
+        guess, and says so: it may be hidden, or gone)."""
         cloud, _, above = self._table(merge_views(self._views()))
         view = self._view(cloud, self._observed(above))
         model, guess = self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_guess
@@ -268,26 +281,32 @@ class CameraPerception:
             neighbours = [points for points in neighbours if view.trusts(points)]
             if neighbours:
                 T = second_look(view.without(np.concatenate(neighbours)), model, guess, iterations)
-        return T_base_guess if T is None else rounded(self.T_base_ws @ T)
+        if T is None:
+            centre = transform_points(guess, model.points).mean(axis=0)  # not the mesh origin: may lie off it
+            raise ObjectNotLocated(obj.id, (float(centre[0]), float(centre[1]), float(centre[2])))
+        return rounded(self.T_base_ws @ T)
 
     def _model(self, obj: CatalogObject) -> ModelCloud:
         return next(m for m in self.models if obj.id in m.ids)
 
     def remember(self, obj: CatalogObject, T_base_obj: np.ndarray) -> None:
         self.placed.append((self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_obj))
+        self.placed_ids.append(obj.id)
 
-    def _hidden_placed(self, view: View) -> np.ndarray:
+    def _hidden_placed(self, view: View) -> tuple[np.ndarray, tuple[str, ...]]:
         """(N, 3) ws: the placed objects' model surfaces in the columns no camera sees at all, each
-        re-located on this view first. One that no registration agrees with is left out: it
-        moved or cannot be told, and a wrong fill would be worse than none."""
-        parts = []
+        re-located on this view first; and the ids of those no registration agrees with, which
+        are left out: each moved or cannot be told, and a wrong fill would be worse than none."""
+        parts, untracked = [], []
         found = track_placed(view, self.placed, self.config.perception.icp_iterations)
         for n, ((model, _), T) in enumerate(zip(self.placed, found, strict=True)):
-            if T is not None:
-                T = rounded(T)
-                self.placed[n] = (model, T)
-                parts.append(view.unseen(transform_points(T, model.points)))
-        return np.concatenate(parts) if parts else np.zeros((0, 3))
+            if T is None:
+                untracked.append(self.placed_ids[n])
+                continue
+            T = rounded(T)
+            self.placed[n] = (model, T)
+            parts.append(view.unseen(transform_points(T, model.points)))
+        return (np.concatenate(parts) if parts else np.zeros((0, 3))), tuple(untracked)
 
     def _table(self, cloud: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(cloud, plane, above) base: the merged cloud cropped to a box around the container and
@@ -330,10 +349,12 @@ class CameraPerception:
         cloud, plane, above = self._table(cloud)
         t2 = time.perf_counter()
         observed = container = self._observed(above)
+        untracked: tuple[str, ...] = ()
         tracked = time.perf_counter()
         if p.remember_placed and self.placed:  # the column tops are wanted only to track placed objects
             clo, chi = container_box(self.config)
-            hidden = crop_box(self._hidden_placed(self._view(cloud, observed)), clo, chi)
+            hidden, untracked = self._hidden_placed(self._view(cloud, observed))
+            hidden = crop_box(hidden, clo, chi)
             container = np.concatenate([observed, voxel_down(hidden, p.voxel)])
         tracked = time.perf_counter() - tracked
         if p.fill_sides:
@@ -382,4 +403,4 @@ class CameraPerception:
             "identify": t4 - t3,
         }
         target.T_base_obj = rounded(target.T_base_obj)
-        return Percept(container, target, t4 - t0, timings, observed)
+        return Percept(container, target, t4 - t0, timings, observed, untracked)

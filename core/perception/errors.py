@@ -84,6 +84,19 @@ class ObjectOutOfView(PerceptionError):
         self.cameras = cameras
 
 
+class ObjectNotLocated(PerceptionError):
+    """No registration of a released object agrees with a fresh view near where it was let go:
+    too little of it shows, or it is not there (it bounced or rolled away)."""
+
+    def __init__(self, object_id: str, ws_position: tuple[float, float, float]) -> None:
+        mm = ", ".join(f"{v * 1000:.0f}" for v in ws_position)
+        super().__init__(
+            f"the cameras do not find {object_id!r} near where it was let go (ws {mm} mm): "
+            "too little of it shows, or it moved away"
+        )
+        self.object_id = object_id
+
+
 class UnrecognisedObject(PerceptionError):
     """The staged object matches no catalog object well enough."""
 

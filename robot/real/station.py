@@ -50,7 +50,15 @@ from robot.base import (
     MotionStopped,
     UnreachablePoseError,
 )
-from robot.loop import PlanOutcome, SceneView, StationFault, plan_detail, plan_failure, relocate_detail
+from robot.loop import (
+    PlanOutcome,
+    SceneView,
+    StationFault,
+    plan_detail,
+    plan_failure,
+    relocate_detail,
+    untracked_detail,
+)
 from robot.perception import CameraPerception, Percept
 from robot.skills import (
     NO_CONTACT,
@@ -241,6 +249,7 @@ class RealStation:
         self._descent: DescentResult | None = None
         self._pushes: list[PushOutcome] = []
         self._released = False  # the object is down in the container
+        self._seen = True  # the cameras found it where `_located` last looked (else the belief stands)
         self._detail = ""
         self._t0 = 0.0
         self._perceive_s = 0.0
@@ -274,9 +283,11 @@ class RealStation:
             self._detail, self._perceive_s = str(err), time.perf_counter() - t0
             raise self._left_in_staging(k, "unrecognised object", str(err), "the object") from None
         self._perceive_s = time.perf_counter() - t0
+        if self._percept.untracked:
+            self._add_detail(untracked_detail(self._percept.untracked))
         seen = self._percept.target
         if obj.id not in seen.same_shape:
-            self._detail = f"the order wants {obj.id!r}, the staging area holds {seen.object_id!r}"
+            self._add_detail(f"the order wants {obj.id!r}, the staging area holds {seen.object_id!r}")
             if any(o.id in seen.same_shape for o in self.objects[k + 1 :]):
                 # a part of this order put down out of turn: swapped, nothing is lost (recorded and
                 # gone on past, object k was failed while it lay on the bench)
@@ -324,7 +335,7 @@ class RealStation:
         self._body = objective.body
         failure = plan_failure(self._plan)
         if failure is not None:
-            self._detail = plan_detail(self._plan, reach.why)
+            self._add_detail(plan_detail(self._plan, reach.why))
         return PlanOutcome(failure is None, self._plan.summary(), failure)
 
     def execute(self, k: int, phase: str) -> str | None:
@@ -342,7 +353,7 @@ class RealStation:
         grasp = self._reach.grasp(self._plan.T_ws_obj)
         picked = pick(self.station, T_seen @ grasp, obj.grasp.width)
         if not picked.holding:
-            self._detail = "the hand closed on nothing"
+            self._add_detail("the hand closed on nothing")
             self._back_off()
             return "grasp failure"
         self._grasp = grasp
@@ -354,7 +365,9 @@ class RealStation:
         mass = self.objects[k].mass
         carried = move_above(self.station, self._goal, self._reach.hang, mass)
         if carried.stopped_by_guard:
-            self._detail = f"the wrist force guard stopped the carry (over {carry_threshold(self.station, mass):.1f} N)"
+            self._add_detail(
+                f"the wrist force guard stopped the carry (over {carry_threshold(self.station, mass):.1f} N)"
+            )
             self._back_off()
             return "approach collision"
         assert self._plan is not None
@@ -392,13 +405,16 @@ class RealStation:
         except (PerceptionError, CameraFault) as err:
             # the object is already down: its record is kept on the belief, and a camera still
             # dead faults the station at the next perceive step
-            self._detail = relocate_detail(err)
+            self._add_detail(relocate_detail(err))  # once: the push and the verdict both look
+            self._seen = False
             return believed
+        self._seen = True
         return np.linalg.inv(self.T_base_ws) @ T_base
 
     def _add_detail(self, text: str) -> None:
-        """Add `text` to the placement record's detail, after what it says already."""
-        self._detail = f"{self._detail}; {text}" if self._detail else text
+        """Add `text` to the placement record's detail, after what it says already (once)."""
+        if text not in self._detail:
+            self._detail = f"{self._detail}; {text}" if self._detail else text
 
     def verify(self, k: int, failure: str | None) -> dict[str, Any]:
         obj = self.objects[k]
@@ -409,7 +425,7 @@ class RealStation:
             # an object let go is in the container, even when a later step failed
             if failure is None and self._descent.above_plan > self.config.execution.insertion_abort_margin:
                 failure = "insertion abort"
-                self._detail = f"descent stopped {self._descent.above_plan * 1000:.0f} mm above the plan"
+                self._add_detail(f"descent stopped {self._descent.above_plan * 1000:.0f} mm above the plan")
             elif failure is None and not self._descent.contact:
                 failure = "insertion abort"
                 self._add_detail(NO_CONTACT)
@@ -417,7 +433,9 @@ class RealStation:
             spans = outside_extent(transform_points(T_final, obj.cloud), self.config.container)
             if spans is not None:  # as the summary counts it: out (the cameras see it outside, or too high)
                 failure = failure or "post-release disturbance"
-                self._add_detail(f"{obj.id} ended outside the container ({spans} mm, as seen)")
+                self._add_detail(
+                    f"{obj.id} ended outside the container ({spans} mm, {'as seen' if self._seen else 'as expected'})"
+                )
             self.final.append((obj.id, T_final))
             self.perception.remember(obj, self.T_base_ws @ T_final)
             ws_z = self.T_base_ws[2, 3]

@@ -23,7 +23,14 @@ from core.perception.clouds import (
     other_objects,
     voxel_down,
 )
-from core.perception.errors import CalibrationError, CameraMoved, NoObjectFound, ObjectsTouching, StagingCrowded
+from core.perception.errors import (
+    CalibrationError,
+    CameraMoved,
+    NoObjectFound,
+    ObjectNotLocated,
+    ObjectsTouching,
+    StagingCrowded,
+)
 from robot import perception as robot_perception
 from robot.base import Camera, CameraFault
 from robot.episode import PhysicsEpisode, stage_object
@@ -461,6 +468,7 @@ def test_what_no_camera_sees_of_a_placed_object_is_filled_in_from_its_model_and_
         perception.remember(ycb["tomato_soup_can"], world.T_base_ws @ ghost_can)
         percept = perception.perceive()
         assert _columns_missed(surface, percept.container_cloud) == (columns, 0)
+        assert percept.untracked == ("tomato_soup_can",)  # said, for the record: not found again
         (_, located), _ = perception.placed  # from half a banana: within a few mm
         assert np.linalg.norm(located[:3, 3] - truth[:3, 3]) < 0.003
         assert np.degrees(rotation_angle(located[:3, :3], truth[:3, :3])) < 2.0
@@ -468,12 +476,13 @@ def test_what_no_camera_sees_of_a_placed_object_is_filled_in_from_its_model_and_
         (_, kept), _ = perception.placed
         assert np.linalg.norm(kept[:3, 3] - truth[:3, 3]) < 0.003
         assert np.degrees(rotation_angle(kept[:3, :3], truth[:3, :3])) < 2.0
-        # a released object is located by the same rule; where nothing agrees, the guess stands
+        # a released object is located by the same rule; where nothing agrees, that is an error the
+        # stations record (they keep the guess): a part that bounced out was recorded placed "as seen"
         T_base = perception.locate(ycb["banana"], world.T_base_ws @ truth @ off)
         assert np.linalg.norm(T_base[:3, 3] - world.object_pose("0:banana")[:3, 3]) < 0.003
-        assert np.array_equal(
-            perception.locate(ycb["tomato_soup_can"], world.T_base_ws @ ghost_can), world.T_base_ws @ ghost_can
-        )
+        let_go = r"'tomato_soup_can' near where it was let go \(ws 36, 76, 52 mm\)"
+        with pytest.raises(ObjectNotLocated, match=let_go):
+            perception.locate(ycb["tomato_soup_can"], world.T_base_ws @ ghost_can)
         # a remembered object that the cameras see is not there stays out of C_k: every column empty
         ghost = transform_points(ghost_can, ycb["tomato_soup_can"].cloud)
         footprint = {tuple(c) for c in np.floor(ghost[:, :2] / 0.005)}

@@ -3,6 +3,7 @@ what an operator puts in the staging area, and turns what needs a person into st
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import socket
 import time
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from core.config import NetFTConfig
+from core.perception.errors import ObjectNotLocated
 from robot.base import CameraFault, DeviceError, MotionResult
 from robot.episode import stage_object
 from robot.loop import PHASES, StationFault
@@ -233,6 +235,28 @@ def test_a_reflex_faults_the_station_and_resume_recovers_the_arm(cell, printed, 
     record = station.verify(0, None)
     assert record["placed"] and record["failure"] is None
     assert "could not re-locate the released object (camera 'd455' gave no frame" in record["detail"]
+
+
+def test_a_released_part_the_cameras_do_not_find_keeps_its_expected_pose_and_the_record_says_so_once(
+    cell, printed, monkeypatch
+):
+    # locate returned its guess as if seen: a part that bounced out was recorded placed "as seen"
+    world, station = cell
+    _support_planned(world, station, printed)
+    seen = station.perception.perceive
+    monkeypatch.setattr(station.perception, "perceive", lambda: dataclasses.replace(seen(), untracked=("vase_1",)))
+    assert station.perceive(0) is None and station.plan(0, 0, lambda p: None).feasible
+
+    def gone(obj, T_base_guess):
+        raise ObjectNotLocated(obj.id, (0.05, 0.1, 0.02))
+
+    monkeypatch.setattr(station.perception, "locate", gone)
+    for phase in PHASES:  # the push looks for it, and the verdict looks again
+        assert station.execute(0, phase) is None, station._detail
+    record = station.verify(0, None)
+    assert record["placed"] and record["failure"] is None
+    assert record["detail"].count("could not re-locate the released object (the cameras do not find 'support'") == 1
+    assert "the cameras did not find placed vase_1 again" in record["detail"]
 
 
 @pytest.mark.slow
