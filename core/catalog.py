@@ -76,6 +76,13 @@ class GraspEntry(BaseModel):
     width: StrictFloat = Field(gt=0)
 
 
+#: an object this many times the container's longest room is no real part for it: a unit slip
+UNIT_SLIP = 2.0
+#: the other units meshes come in: the factor from one of them to metres, and its name
+UNITS = ((0.001, "millimetres"), (0.01, "centimetres"), (0.0254, "inches"))
+#: metres: an object smaller than this after a scale other than 1 may have been given the wrong one
+SMALL_AFTER_SCALE = 0.02
+
 #: kg the Panda carries at its flange; the hand and the F/T sensor count against it too, which the
 #: catalog does not know, so an object alone above it is surely a unit slip (grams)
 ARM_PAYLOAD = 3.0
@@ -91,6 +98,18 @@ class ObjectEntry(BaseModel):
     # a friction grip holds nothing without friction
     friction: float = Field(gt=0, strict=True)
     grasp: GraspEntry | None = None
+
+    @field_validator("id", mode="before")
+    @classmethod
+    def _text(cls, value: object) -> object:
+        # SKUs and barcodes are numbers: YAML reads 0123 as 83 and `off` as false, so the id that
+        # would be shown is not the one written
+        if isinstance(value, bool | int | float):
+            kind = "a boolean" if isinstance(value, bool) else "a number"
+            raise ValueError(
+                f"reads as {kind} in YAML ({value!r}), not as text: quote the id as you wrote it (id: '0123')"
+            )
+        return value
 
     @field_validator("id")
     @classmethod
@@ -273,6 +292,13 @@ def _load_object(entry: ObjectEntry, root: Path, where: str, rules: _Rules) -> C
         )
     try:
         return _measured_object(entry, mesh_path, mesh, where, rules)
+    except CatalogError as err:
+        if entry.scale != 1.0 and extents.max() < SMALL_AFTER_SCALE:  # e.g. a centimetre mesh given 0.001
+            raise CatalogError(
+                f"{err} ({' x '.join(f'{e * 1000:.1f}' for e in extents)} mm after `scale: {entry.scale:g}`: "
+                "is that the mesh's unit?)"
+            ) from None
+        raise
     except QhullError as err:  # a hull of points that span no volume (slivers the extent test missed)
         raise CatalogError(f"{where}: mesh {mesh_path} is degenerate: {str(err).splitlines()[0]}") from None
 
@@ -281,7 +307,7 @@ def _measured_object(
     entry: ObjectEntry, mesh_path: Path, mesh: trimesh.Trimesh, where: str, rules: _Rules
 ) -> CatalogObject:
     hand = rules.hand
-    _check_fits(mesh, rules.container, rules.wall_room, where)
+    _check_fits(mesh, entry.scale, rules.container, rules.wall_room, where)
     bodies = int(mesh.body_count)
     if bodies > 1:
         warnings.warn(
@@ -320,7 +346,7 @@ def _measured_object(
     return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud)
 
 
-def _check_fits(mesh: trimesh.Trimesh, container: ContainerConfig, wall_room: float, where: str) -> None:
+def _check_fits(mesh: trimesh.Trimesh, scale: float, container: ContainerConfig, wall_room: float, where: str) -> None:
     """The object's oriented box must fit the room the planner leaves it: the container less
     `wall_room` from each wall, below the height limit (a 300 mm rail fits the 304.8 mm container
     but no pose `wall_room` from both ends)."""
@@ -333,12 +359,24 @@ def _check_fits(mesh: trimesh.Trimesh, container: ContainerConfig, wall_room: fl
             if wall_room > 0
             else ""
         )
-        # ten times the container: a mesh in millimetres (or inches) read as metres
-        units = " (is the mesh in millimetres? add `scale: 0.001`)" if extents.max() > 10 * max(box) else ""
+        units = _unit_hint(extents, scale, box) if extents.max() > UNIT_SLIP * max(box) else ""
         raise CatalogError(
             f"{where}: object ({' x '.join(f'{e * 1000:.0f}' for e in extents)} mm) is larger than "
             f"the container{room}: {' x '.join(f'{b * 1000:.0f}' for b in box)} mm{units}"
         )
+
+
+def _unit_hint(extents: np.ndarray, scale: float, box: tuple[float, float, float]) -> str:
+    """For an object far larger than the container: the sizes it would have if its mesh were in
+    one of the usual other units, those that fit (the user knows which is right)."""
+    sizes = []
+    for factor, unit in UNITS:
+        scaled = extents * factor
+        if np.all(scaled <= np.sort(box) + 1e-9):
+            sizes.append(
+                f"`scale: {scale * factor:g}` ({unit}) makes it {' x '.join(f'{e * 1000:.0f}' for e in scaled)} mm"
+            )
+    return f" (is the mesh in other units? {'; '.join(sizes)})" if sizes else ""
 
 
 def _check_grasp(cloud: np.ndarray, grasp: Grasp, hand: FinRayGripper, where: str) -> None:

@@ -418,11 +418,50 @@ class TestWhatAUserGetsWrong:
             {"mm.stl": box(50, 40, 30)},
         )
         with pytest.raises(
-            CatalogError, match=r"larger than the container.*\(is the mesh in millimetres\? add `scale: 0\.001`\)"
+            CatalogError,
+            match=r"larger than the container.*\(is the mesh in other units\? `scale: 0\.001` \(millimetres\) makes it "
+            r"30 x 40 x 50 mm\)$",
         ):
             load_catalog(path)
         path.write_text(path.read_text() + "    scale: 0.001\n")
         assert load_catalog(path)["mm"].extents == pytest.approx([0.05, 0.04, 0.03])
+
+    def test_a_mesh_in_centimetres_or_inches_is_told_each_size_it_could_be(self, tmp_path):
+        # only millimetres were hinted, and only past ten times the container: a centimetre box
+        # given 0.001 became a 6 mm object refused for its grasp, an inch box got no hint at all
+        entry = {"id": "cm", "mesh": "meshes/b.stl", "mass": 0.1, "friction": 0.5}
+        path = write_catalog(tmp_path, [entry], {"b.stl": box(6, 5, 4)})  # 6 x 5 x 4 cm, read as metres
+        with pytest.raises(CatalogError, match=r"`scale: 0\.01` \(centimetres\) makes it 40 x 50 x 60 mm") as err:
+            load_catalog(path)
+        assert "`scale: 0.001` (millimetres) makes it 4 x 5 x 6 mm" in str(err.value)
+        path.write_text(path.read_text() + "    scale: 0.001\n")
+        with pytest.raises(
+            CatalogError, match=r"\(6\.0 x 5\.0 x 4\.0 mm after `scale: 0\.001`: is that the mesh's unit\?\)"
+        ):
+            load_catalog(path)
+        (tmp_path / "in").mkdir()
+        inches = write_catalog(tmp_path / "in", [entry], {"b.stl": box(2.0, 2.5, 3.0)})  # 51 x 64 x 76 mm
+        with pytest.raises(CatalogError, match=r"`scale: 0\.0254` \(inches\) makes it 51 x 64 x 76 mm"):
+            load_catalog(inches)
+
+    @pytest.mark.parametrize(
+        ("written", "shown"), [("4006381333931", "4006381333931"), ("0123", "83"), ("off", "False")]
+    )
+    def test_an_id_yaml_reads_as_a_number_or_a_boolean_is_refused_with_the_quoting_that_keeps_it(
+        self, tmp_path, written, shown
+    ):
+        path = write_catalog(
+            tmp_path,
+            [{"id": "x", "mesh": "meshes/c.stl", "scale": 0.001, "mass": 0.1, "friction": 0.5}],
+            {"c.stl": box(50, 50, 50)},
+        )
+        path.write_text(path.read_text().replace("id: x", f"id: {written}"))
+        with pytest.raises(
+            CatalogError, match=rf"'id': .*reads as a (number|boolean) in YAML \({shown}\), not as text: quote"
+        ):
+            load_catalog(path)
+        path.write_text(path.read_text().replace(f"id: {written}", f"id: '{written}'"))
+        assert list(load_catalog(path).objects) == [written]
 
     def test_faces_wound_inward_are_turned_out_with_a_warning_and_the_true_volume(self, tmp_path):
         # a fifth of a closed sphere's faces reversed: it read 67 of its 112 cm^3, silently, and
