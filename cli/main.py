@@ -489,7 +489,6 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument(
         "--catalog", help="catalog.yaml the orders pick from (default: server.catalog, else the printed-like set)"
     )
-    srv.add_argument("--config", default=argparse.SUPPRESS, help="YAML config (also accepted before `serve`)")
     srv.set_defaults(func=cmd_serve)
 
     db = sub.add_parser("db", help="the order database (server.db_url, DENSEPACK_DB_URL or var/densepack.db)")
@@ -588,7 +587,22 @@ def build_parser() -> argparse.ArgumentParser:
     console.add_argument("--max-seconds", type=_positive_float, default=90.0, help="stop the load after this long")
     console.add_argument("--json", help="write the figures here")
     console.set_defaults(func=cmd_bench_console)
+    _config_after_the_command(p)
     return p
+
+
+def _config_after_the_command(parser: argparse.ArgumentParser) -> None:
+    """Every command takes `--config` after its name as well as before (`pack --config my.yaml`
+    was refused as an unrecognised argument); given nowhere, the top level's default stands."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for command in dict.fromkeys(action.choices.values()):  # an alias would repeat one
+                has_subcommands = any(isinstance(a, argparse._SubParsersAction) for a in command._actions)
+                if not has_subcommands:
+                    command.add_argument(
+                        "--config", default=argparse.SUPPRESS, help="YAML config (also accepted before the command)"
+                    )
+                _config_after_the_command(command)
 
 
 class OutputError(ValueError):

@@ -7,11 +7,12 @@ frozen `DensepackConfig` and raises `ConfigError` naming the offending key.
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -762,14 +763,59 @@ class ConfigError(ValueError):
     """A configuration file that cannot be used; the message names the key."""
 
 
+#: characters of a bad value a message quotes (a catalog passed as a config quoted all of it)
+QUOTED_INPUT = 80
+
+
+def _section_model(annotation: Any) -> type[BaseModel] | None:
+    """The config section a field's annotation holds (through list[...], X | None, Annotated)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in get_args(annotation):
+        found = _section_model(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _keys_at(loc: tuple[Any, ...]) -> list[str]:
+    """The keys the config section at `loc` takes; [] where `loc` is no section."""
+    model: type[BaseModel] | None = DensepackConfig
+    for part in loc:
+        if isinstance(part, int):  # an item of a list of sections (sim.cameras): the item's type
+            continue
+        field = model.model_fields.get(part) if model is not None else None
+        if field is None:
+            return []
+        model = _section_model(field.annotation)
+    return list(model.model_fields) if model is not None else []
+
+
+def _unknown_key(loc: tuple[Any, ...]) -> str:
+    """What to say of a key the section at loc[:-1] does not take."""
+    if loc == ("objects",):
+        return "a config has no 'objects:': this file is a catalog (give it with --catalog)"
+    keys = _keys_at(loc[:-1])
+    close = difflib.get_close_matches(str(loc[-1]), keys, n=1, cutoff=0.45)
+    if close:
+        return f"unknown key; did you mean '{close[0]}'?"
+    return f"unknown key; this section takes {', '.join(keys)}" if keys else "unknown key"
+
+
 def _format_errors(source: str | Callable[[tuple[Any, ...]], str], err: ValidationError) -> str:
     """One line per error; `source` names the file, or says which file a key's value came from."""
     lines = []
     for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "<root>"
-        where = source(tuple(e["loc"])) if callable(source) else source
+        loc = tuple(e["loc"])
+        key = ".".join(str(p) for p in loc) or "<root>"
+        where = source(loc) if callable(source) else source
+        if e["type"] == "extra_forbidden":
+            lines.append(f"{where}: config key '{key}': {_unknown_key(loc)}")
+            continue
         # a section's own rule names its keys: the whole section as input only buries the message
-        got = "" if isinstance(e.get("input"), dict) else f" (got {e.get('input')!r})"
+        quoted = repr(e.get("input"))
+        quoted = quoted if len(quoted) <= QUOTED_INPUT else quoted[: QUOTED_INPUT - 3] + "..."
+        got = "" if isinstance(e.get("input"), dict) else f" (got {quoted})"
         lines.append(f"{where}: config key '{key}': {e['msg']}{got}")
     return "\n".join(lines)
 
@@ -815,6 +861,10 @@ def _sets(data: Any, loc: tuple[Any, ...]) -> bool:
     return True
 
 
+#: a SQLAlchemy SQLite URL with a relative file path (sqlite:///var/x.db; four slashes: absolute)
+RELATIVE_SQLITE = re.compile(r"^(sqlite(?:\+\w+)?:///)([^/].*)$")
+
+
 def _files_beside(data: dict[str, Any], folder: Path) -> dict[str, Any]:
     """`data` with its relative file paths made absolute from `folder` (the config file's)."""
 
@@ -830,6 +880,12 @@ def _files_beside(data: dict[str, Any], folder: Path) -> dict[str, Any]:
 
     data = copy.deepcopy(data)
     at(data.get("server"), "catalog")
+    server = data.get("server")
+    if isinstance(server, dict) and isinstance(server.get("db_url"), str):
+        # a relative SQLite file: from the config's folder too, not from wherever serve was started
+        match = RELATIVE_SQLITE.match(server["db_url"])
+        if match and not match.group(2).startswith(":memory:"):
+            server["db_url"] = match.group(1) + beside(match.group(2))
     at(data.get("sim"), "cache_dir")
     hardware = data.get("hardware")
     for camera in hardware.get("cameras") or [] if isinstance(hardware, dict) else []:
@@ -841,9 +897,9 @@ def load_config(path: str | Path | None = None) -> DensepackConfig:
     """Read and validate a YAML config; `None` reads `config/default.yaml`. Another file is laid
     over `config/default.yaml`: what it does not set comes from there (a user's edits of the
     defaults reach `config/panda.yaml` and their own files); an error names the file the key's
-    value came from. A relative file path in it (server.catalog, sim.cache_dir, a camera's
-    playback) is taken from the config file's folder, as a catalog's mesh paths are from the
-    catalog's."""
+    value came from. A relative file path in it (server.catalog, a SQLite server.db_url,
+    sim.cache_dir, a camera's playback) is taken from the config file's folder, as a catalog's
+    mesh paths are from the catalog's."""
     path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     data = _files_beside(_read_mapping(path), path.parent)
     if path.resolve() == DEFAULT_CONFIG_PATH or not DEFAULT_CONFIG_PATH.is_file():

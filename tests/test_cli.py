@@ -15,6 +15,20 @@ def test_pack_unknown_id_lists_the_known_ones(capsys):
     assert "teapot" in err and "support, vase_1, vase_2, duck_1" in err
 
 
+def test_every_command_takes_config_after_its_name_as_well(tmp_path, capsys):
+    # `pack --config my.yaml` was refused: "unrecognized arguments: --config"
+    bad = tmp_path / "my.yaml"
+    bad.write_text("cma:\n  popsize: 8\n")
+    for argv in (
+        ["pack", "--config", str(bad), "--order", "support"],
+        ["catalog", "show", "--config", str(bad), "core/objects/ycb/catalog.yaml"],
+        ["db", "prune", "--older-than", "1", "--config", str(bad)],
+        ["bench", "planner", "--config", str(bad)],
+    ):
+        assert main(argv) == 2, argv
+        assert "config key 'cma.popsize': unknown key; did you mean 'population'?" in capsys.readouterr().err, argv
+
+
 def test_pack_writes_json_and_png(tmp_path, capsys, printed, config):
     out_json, out_png = tmp_path / "run.json", tmp_path / "run.png"
     rc = main(["pack", "--order", "support,l_1", "--planner", "hm-low", "--json", str(out_json), "--png", str(out_png)])

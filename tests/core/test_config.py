@@ -126,6 +126,28 @@ def test_unknown_key_is_refused():
         config_from_dict({"cma": {"populaton": 64}})
 
 
+def test_an_unknown_key_is_answered_with_the_nearest_key_or_the_section_s_keys_and_a_catalog_is_named():
+    # "Extra inputs are not permitted (got 8)" named neither the key meant nor what the section takes
+    with pytest.raises(ConfigError, match=r"config key 'cma\.popsize': unknown key; did you mean 'population'\?$"):
+        config_from_dict({"cma": {"popsize": 8}})
+    with pytest.raises(
+        ConfigError, match=r"'sim\.cameras\.0\.flyingpixels': unknown key; did you mean 'flying_pixel_rate'"
+    ):
+        config_from_dict({"sim": {"cameras": [{"name": "a", "flyingpixels": 0.5}]}})
+    with pytest.raises(ConfigError, match=r"'heightmap\.zzz': unknown key; this section takes cell, "):
+        config_from_dict({"heightmap": {"zzz": 1}})
+    catalog = {"objects": [{"id": f"part_{n}", "mesh": "m.stl", "mass": 0.1, "friction": 0.5} for n in range(20)]}
+    with pytest.raises(ConfigError) as err:
+        config_from_dict(catalog)
+    assert (
+        str(err.value)
+        == "<dict>: config key 'objects': a config has no 'objects:': this file is a catalog (give it with --catalog)"
+    )
+    with pytest.raises(ConfigError) as err:
+        config_from_dict({"cma": {"population": ["x"] * 100}})  # a long bad value is quoted, not dumped
+    assert "(got ['x', 'x'," in str(err.value) and len(str(err.value)) < 200
+
+
 def test_missing_file_and_bad_yaml(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "nope.yaml")
@@ -246,3 +268,22 @@ def test_relative_file_paths_in_a_config_are_taken_from_its_folder(tmp_path, mon
     assert config.sim.cache_dir == str(tmp_path / "cache")
     assert [c.playback for c in config.hardware.cameras] == [str(folder / "left.bag"), "/data/right.bag"]
     assert load_config().server.catalog is None  # the defaults name no file
+
+
+@pytest.mark.parametrize(
+    ("written", "read"),
+    [
+        ("sqlite:///orders.db", "sqlite:///{folder}/orders.db"),
+        ("sqlite+pysqlite:///../orders.db", "sqlite+pysqlite:///{tmp}/orders.db"),
+        ("sqlite:////srv/orders.db", "sqlite:////srv/orders.db"),
+        ("sqlite:///:memory:", "sqlite:///:memory:"),
+        ("postgresql://db.example/orders", "postgresql://db.example/orders"),
+    ],
+)
+def test_a_relative_sqlite_database_in_a_config_is_taken_from_its_folder(tmp_path, monkeypatch, written, read):
+    # `serve` from two folders used two databases
+    folder = tmp_path / "site"
+    folder.mkdir()
+    (folder / "my.yaml").write_text(f"server:\n  db_url: '{written}'\n")
+    monkeypatch.chdir(tmp_path)
+    assert load_config(folder / "my.yaml").server.db_url == read.format(folder=folder, tmp=tmp_path)
