@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import random
 import subprocess
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
@@ -20,7 +19,7 @@ from pathlib import Path
 
 from core.catalog import Catalog
 from core.config import DensepackConfig
-from core.sequencing import SEQUENCES, largest_first
+from core.sequencing import sequence_order
 
 REPO = Path(__file__).resolve().parents[1]
 OBJECTS = REPO / "core" / "objects"
@@ -235,18 +234,6 @@ def code_version() -> str:
             return "unknown"
 
 
-def user_order(catalog: Catalog, sequence: str) -> tuple[str, ...]:
-    """A sequence on a user's catalog (any set but the shipped one): Optimized is the paper's
-    largest-first rule over all its objects, Random 1 and Random 2 are fixed shuffles (seeds 1, 2)."""
-    ordered = [o.id for o in largest_first(list(catalog.objects.values()))]
-    shuffle_seed = {"random1": 1, "random2": 2}.get(sequence)
-    if shuffle_seed is None:
-        return tuple(ordered)
-    shuffled = list(ordered)
-    random.Random(shuffle_seed).shuffle(shuffled)
-    return tuple(shuffled)
-
-
 def plan_trials(
     config: DensepackConfig,
     catalogs: dict[str, Catalog],
@@ -263,10 +250,7 @@ def plan_trials(
         catalog = catalogs.get(c.catalog)
         if catalog is None:
             continue
-        shipped = SEQUENCES[c.sequence]
-        # the shipped order for the shipped set; any other set (even one holding those ids and
-        # more) is packed whole in its own order, as the README says
-        order = shipped if set(shipped) == set(catalog.objects) else user_order(catalog, c.sequence)
+        order = sequence_order(catalog, c.sequence)
         meshes = [o.mesh_path for o in catalog.objects.values()]
         columns.append((c, portable(catalog.path), order, config_digest(config, catalog.path, meshes)))
     return [

@@ -17,7 +17,7 @@ from core.catalog import CatalogError, CatalogWarning, catalog_summary, load_cat
 from core.choices import ABLATIONS, PLANNERS
 from core.config import ConfigError, DensepackConfig, load_config
 from core.geometry import transform_points
-from core.sequencing import SEQUENCES
+from core.sequencing import SEQUENCES, sequence_order
 
 OBJECTS = Path(__file__).resolve().parents[1] / "core" / "objects"
 PRINTED = OBJECTS / "printed" / "catalog.yaml"
@@ -189,12 +189,14 @@ def cmd_pack(args: argparse.Namespace) -> int:
         raise UsageError(f"{given} only act(s) with --mode sim (a kinematic episode has no cameras or window)")
     catalog = _catalog(args, config, [args.sequence] if args.sequence else [])
     try:  # an empty item ("support,,l_1") is refused as the other lists' are: a typo that drops an id
-        order = list(SEQUENCES[args.sequence]) if args.sequence else _list_items(args.order, "object id")
+        # a sequence on your own catalog is its own order over all of it, as in `bench paper`
+        order = list(sequence_order(catalog, args.sequence)) if args.sequence else _list_items(args.order, "object id")
     except argparse.ArgumentTypeError as err:
         raise UsageError(f"--order: {err}") from None
     if not order:
         raise UsageError("--order names no object (give catalog ids, e.g. --order support,l_1)")
-    _check_order(catalog, order)
+    # which catalog was asked: pack reads --catalog, not server.catalog
+    _check_order(catalog, order, f"{catalog.path}{'' if args.catalog else ' (the default; yours: --catalog)'}: ")
 
     def show(p) -> None:
         status = "placed" if p.placed else f"FAILED ({p.failure})"

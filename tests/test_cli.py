@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from cli.main import main
+from core.sequencing import user_order
 
 
 def test_pack_unknown_id_lists_the_known_ones(capsys):
@@ -27,6 +28,18 @@ def test_every_command_takes_config_after_its_name_as_well(tmp_path, capsys):
     ):
         assert main(argv) == 2, argv
         assert "config key 'cma.popsize': unknown key; did you mean 'population'?" in capsys.readouterr().err, argv
+
+
+def test_a_sequence_on_your_own_catalog_packs_all_of_it_in_its_own_order(tmp_path, capsys, ycb):
+    # `pack --catalog mine.yaml --sequence optimized` asked the printed set's ids of it and failed
+    out = tmp_path / "run.json"
+    catalog = "core/objects/ycb/catalog.yaml"
+    assert main(["pack", "--catalog", catalog, "--sequence", "random1", "--planner", "hm-low", "--json", str(out)]) == 0
+    packed = [p["object_id"] for p in json.loads(out.read_text())["placements"]]
+    assert packed == list(user_order(ycb, "random1")) and sorted(packed) == sorted(ycb.ids)
+    capsys.readouterr()
+    assert main(["pack", "--catalog", catalog, "--order", "mug,teapot"]) == 2
+    assert f"{catalog}: unknown object id(s) teapot; known ids: mug" in capsys.readouterr().err
 
 
 def test_pack_writes_json_and_png(tmp_path, capsys, printed, config):

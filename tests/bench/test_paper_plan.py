@@ -6,10 +6,10 @@ import dataclasses
 import json
 
 from bench.paper import paper_trials
-from bench.paper_plan import PAPER, user_order
+from bench.paper_plan import PAPER
 from bench.paper_store import PLACEMENTS, TRIALS, TrialStore
 from core.catalog import load_catalog
-from core.sequencing import SEQUENCES, sequencing_score
+from core.sequencing import SEQUENCES, sequencing_score, user_order
 
 
 class TestPlan:
