@@ -17,6 +17,8 @@ perception:
     length: 0.16                  # m, the black square's side as printed
     position: [0.72, 0.13, 0.0005]  # m, base: its centre (z: the sheet's surface); measure it
     yaw: 0.0                      # rad about base z
+  flying_pixel_step: 0.01         # m: a D4xx mixes depth across edges into points in mid-air; settle them
+                                  # (default.yaml: off in the sim, whose cameras mix none unless told to)
 
 hardware:
   panda:

@@ -35,9 +35,9 @@ from core.perception.calibration import (
 )
 from core.perception.clouds import (
     above_plane,
-    average_depth,
     clusters,
     crop_box,
+    depth_over_captures,
     depth_to_points,
     edge_distance,
     extrude_to_floor,
@@ -233,11 +233,11 @@ class CameraPerception:
         return points_cam[~inside]
 
     def _depth(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
-        """(depth, K): the average of `perception.captures` depth frames and their intrinsics;
+        """(depth, K): `perception.captures` depth frames as one (`depth_over_captures`) and their intrinsics;
         CameraFault when too little of the image has depth."""
         p = self.config.perception
         frames = list(cam.captures(p.captures, color=False))
-        depth = average_depth(np.stack([f.depth for f in frames if f.depth is not None]), p.min_valid_fraction)
+        depth = depth_over_captures(np.stack([f.depth for f in frames if f.depth is not None]), p.min_valid_fraction)
         coverage = float(np.mean(depth > 0))
         if coverage < p.min_depth_coverage:
             raise CameraFault(f"camera {cam.name!r} returned no depth ({coverage:.0%} of its pixels)")
@@ -250,7 +250,7 @@ class CameraPerception:
         return depth_to_points(settle_flying_pixels(depth, step) if step > 0 else depth, K)
 
     def _depth_points(self, cam: Camera) -> np.ndarray:
-        """(N, 3) camera frame: the averaged depth (`_depth`), back-projected (`_points`)."""
+        """(N, 3) camera frame: the captures' depth (`_depth`), back-projected (`_points`)."""
         return self._points(*self._depth(cam))
 
     def _views(self) -> list[tuple[np.ndarray, np.ndarray]]:

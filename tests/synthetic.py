@@ -7,7 +7,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from core.geometry import transform_points
-from core.perception.calibration import marker_corners_3d
+from core.perception.calibration import marker_corners_3d, marker_dictionary
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
 
@@ -19,11 +19,13 @@ def pose(rotvec, t) -> np.ndarray:
     return T
 
 
-def marker_image(T_cam_marker: np.ndarray, length: float, marker_id: int = 7, K: np.ndarray = K) -> np.ndarray:
+def marker_image(
+    T_cam_marker: np.ndarray, length: float, marker_id: int = 7, K: np.ndarray = K, dictionary: str = "DICT_4X4_50"
+) -> np.ndarray:
     """A grey table with the printed marker seen by pinhole camera K at T_cam_marker (exact
     homography), 640 x 480."""
     side = 600
-    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), marker_id, side)
+    marker = cv2.aruco.generateImageMarker(marker_dictionary(dictionary), marker_id, side)
     corners = transform_points(T_cam_marker, marker_corners_3d(length))
     pixels = (corners @ K.T)[:, :2] / corners[:, 2:]
     src = np.array([[0, 0], [side, 0], [side, side], [0, side]], np.float32) - 0.5

@@ -22,20 +22,41 @@ def marker_dictionary(name: str) -> cv2.aruco.Dictionary:
     return cv2.aruco.getPredefinedDictionary(value)
 
 
-def detect_marker(color: np.ndarray, dictionary: str, marker_id: int) -> np.ndarray | None:
-    """(4, 2) corner pixels of marker `marker_id` (top-left, top-right, bottom-right, bottom-left
-    as printed), sub-pixel refined; None when it is not in the image."""
+#: the dictionaries a marker not found is looked for in, to say which one it is (printed from
+#: another dictionary than the config names, it reads as "not visible" with the marker in view)
+OTHER_DICTIONARIES = ("DICT_4X4_50", "DICT_5X5_50", "DICT_6X6_50", "DICT_7X7_50", "DICT_ARUCO_ORIGINAL")
+
+
+def _markers(color: np.ndarray, dictionary: str) -> list[tuple[int, np.ndarray]]:
+    """(id, (4, 2) corner pixels) of each marker of `dictionary` in the image, sub-pixel refined."""
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     detector = cv2.aruco.ArucoDetector(marker_dictionary(dictionary), params)
     gray = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY) if color.ndim == 3 else color
     corners, ids, _ = detector.detectMarkers(gray)
     if ids is None:
-        return None
-    for c, i in zip(corners, ids.ravel(), strict=True):
-        if int(i) == marker_id:
-            return np.asarray(c, np.float64).reshape(4, 2)
-    return None
+        return []
+    return [(int(i), np.asarray(c, np.float64).reshape(4, 2)) for c, i in zip(corners, ids.ravel(), strict=True)]
+
+
+def detect_marker(color: np.ndarray, dictionary: str, marker_id: int) -> np.ndarray | None:
+    """(4, 2) corner pixels of marker `marker_id` (top-left, top-right, bottom-right, bottom-left
+    as printed), sub-pixel refined; None when it is not in the image."""
+    return next((c for i, c in _markers(color, dictionary) if i == marker_id), None)
+
+
+def markers_in_view(color: np.ndarray, dictionary: str) -> str:
+    """What markers the image shows instead, in words (for a marker not found): others of the
+    dictionary, else those of another dictionary; "" when it shows none."""
+    ids = sorted({i for i, _ in _markers(color, dictionary)})
+    if ids:
+        return f"it sees {dictionary} {', '.join(f'#{i}' for i in ids)}: is perception.marker.id right?"
+    for other in OTHER_DICTIONARIES:
+        if other != dictionary:
+            ids = sorted({i for i, _ in _markers(color, other)})
+            if ids:
+                return f"it sees {other} {', '.join(f'#{i}' for i in ids)}: is perception.marker.dictionary right?"
+    return ""
 
 
 def marker_frame(position: Sequence[float], yaw: float) -> np.ndarray:
@@ -91,13 +112,19 @@ def camera_extrinsics(
 
     Every capture that shows the marker gives T_cam_marker; their SE(3) mean is inverted. Raises
     CalibrationError naming the camera when no capture shows it."""
-    estimates, seen = [], 0
+    estimates, seen, last = [], 0, None
     for seen, color in enumerate(colors, start=1):  # noqa: B007 - counts the captures
         corners = detect_marker(color, dictionary, marker_id)
         if corners is not None:
             estimates.append(marker_pose(corners, K, length, dist))
+        last = color
     if not estimates:
-        raise CalibrationError(camera, f"marker {dictionary} #{marker_id} not visible in any of {seen} captures")
+        instead = markers_in_view(last, dictionary) if last is not None else ""
+        raise CalibrationError(
+            camera,
+            f"marker {dictionary} #{marker_id} not visible in any of {seen} captures"
+            + (f"; {instead}" if instead else ""),
+        )
     return T_base_marker @ np.linalg.inv(mean_pose(estimates))
 
 

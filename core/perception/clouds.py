@@ -1,4 +1,4 @@
-"""Depth to clouds: averaging, back-projection, table removal (RANSAC), crops, clusters (DBSCAN)."""
+"""Depth to clouds: one depth over captures, back-projection, table removal (RANSAC), crops, clusters (DBSCAN)."""
 
 from __future__ import annotations
 
@@ -9,17 +9,37 @@ from scipy.spatial.distance import pdist
 
 from core.geometry import transform_points
 
+#: (m) returns of one pixel spread wider than this are two surfaces (or noise far past a D4xx's),
+#: not one surface's noise
+FLICKER_STEP = 0.01
 
-def average_depth(frames: np.ndarray, min_valid_fraction: float) -> np.ndarray:
-    """(H, W) mean over the captures (n, H, W) of the returns each pixel got; 0 where fewer than
+
+def depth_over_captures(frames: np.ndarray, min_valid_fraction: float) -> np.ndarray:
+    """(H, W) depth of each pixel over the captures (n, H, W): the mean of the returns it got,
+    where they agree within `FLICKER_STEP`; their median where they do not; 0 where fewer than
     `min_valid_fraction` of the captures returned depth (holes and dropouts are dropped, not
-    averaged in). No return is 0, or NaN or inf (as ROS 32FC1 images mark holes)."""
+    counted in). No return is 0, or NaN or inf (as ROS 32FC1 images mark holes). A pixel on a
+    silhouette flips between the part and what lies behind it from one capture to the next, and
+    the mean of the two is a depth no capture saw, a point in mid-air; the median is one of them,
+    and where the two middle returns of an even count are two surfaces, the nearer, which reads
+    a column no lower than it is. The mean elsewhere: on one surface's noise it is the steadier."""
     frames = np.asarray(frames, np.float32)
     valid = np.isfinite(frames) & (frames > 0)
     count = valid.sum(axis=0)
     mean = np.where(valid, frames, 0.0).sum(axis=0) / np.maximum(count, 1)
-    mean[count < min_valid_fraction * len(frames)] = 0.0
-    return mean
+    ordered = np.sort(np.where(valid, frames, np.inf), axis=0)  # the returns first, in order
+    last = np.maximum(count - 1, 0)[None]
+
+    def at(index: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(ordered, index, axis=0)[0]
+
+    lo, hi = at(last // 2), at((count // 2)[None])
+    with np.errstate(invalid="ignore"):  # inf - inf where no capture returned: zeroed below
+        spread = at(last) - ordered[0]
+        median = np.where(hi - lo > FLICKER_STEP, lo, (lo + hi) / 2)
+    depth = np.where(spread > FLICKER_STEP, median, mean)
+    depth[(count < min_valid_fraction * len(frames)) | (count == 0)] = 0.0
+    return depth.astype(np.float32)
 
 
 #: image directions a flying pixel is told along: row, column and both diagonals

@@ -20,8 +20,8 @@ from core.perception.calibration import (
 )
 from core.perception.clouds import (
     above_plane,
-    average_depth,
     clusters,
+    depth_over_captures,
     depth_to_points,
     edge_distance,
     fit_plane,
@@ -88,6 +88,23 @@ def test_a_marker_that_no_capture_shows_is_a_calibration_error_naming_the_camera
         camera_extrinsics("left", [blank, other], K, np.eye(4), dictionary="DICT_4X4_50", marker_id=7, length=0.16)
 
 
+def test_a_marker_of_another_id_or_dictionary_in_view_is_named_with_the_setting_to_check():
+    # "not visible" with the marker plainly in view, printed as #3 or from the 5x5 dictionary
+    T = pose([2.4, 0.3, 0.2], [0.0, 0.0, 0.75])
+    blank = np.full((480, 640, 3), 140, np.uint8)
+    for image, said in [
+        (marker_image(T, 0.16, marker_id=3), "; it sees DICT_4X4_50 #3: is perception.marker.id right?"),
+        (
+            marker_image(T, 0.16, dictionary="DICT_5X5_50"),
+            "; it sees DICT_5X5_50 #7: is perception.marker.dictionary right?",
+        ),
+        (blank, ""),
+    ]:
+        with pytest.raises(CalibrationError) as err:
+            camera_extrinsics("left", [image], K, np.eye(4), dictionary="DICT_4X4_50", marker_id=7, length=0.16)
+        assert str(err.value).endswith(f"#7 not visible in any of 1 captures{said}")
+
+
 def test_a_camera_tilted_off_by_the_marker_is_levelled_on_the_table_and_keeps_its_heading():
     # a camera a metre from the marker, its marker calibration 0.4 deg off in tilt and 0.1 deg in
     # heading: one side of a 30 cm container floor reads 2 mm high. The table it sees in depth
@@ -123,23 +140,35 @@ def test_a_camera_tilted_off_by_the_marker_is_levelled_on_the_table_and_keeps_it
     assert kept[2, 3] - truth[2, 3] > 0.001  # without it, the height stays the marker's
 
 
-def test_depth_averaging_keeps_steady_pixels_and_drops_flickering_ones():
+def test_the_depth_over_captures_keeps_steady_pixels_and_drops_those_mostly_lost():
     frames = np.full((10, 2, 2), 0.5, np.float32)
     frames[:, 0, 0] += np.linspace(-0.01, 0.01, 10)  # noisy but always there
     frames[:3, 0, 1] = 0.0  # lost in 3 of 10: kept, from the 7 returns
     frames[:6, 1, 0] = 0.0  # lost in 6 of 10: dropped
-    avg = average_depth(frames, 0.5)
+    avg = depth_over_captures(frames, 0.5)
     assert avg[0, 0] == pytest.approx(0.5, abs=1e-6)
     assert avg[0, 1] == pytest.approx(0.5) and avg[1, 0] == 0.0 and avg[1, 1] == pytest.approx(0.5)
 
 
-def test_depth_averaging_takes_nan_and_inf_as_no_return():
+def test_a_pixel_flipping_between_two_surfaces_takes_one_of_them_never_their_mean():
+    # a silhouette pixel of a real D4xx returns the part in some captures and the floor behind it
+    # in others: their mean (0.64 m here) is a point in mid-air, which the planner steers round
+    frames = np.full((10, 1, 3), 0.6, np.float32)
+    frames[6:, 0, 0] = 0.7  # the part 6 times, the floor 4
+    frames[5:, 0, 1] = 0.7  # an even split: the nearer, which reads no column lower than it is
+    frames[:, 0, 2] += np.linspace(-0.004, 0.004, 10, dtype=np.float32)  # noise on one surface
+    depth = depth_over_captures(frames, 0.5)
+    assert depth[0, 0] == pytest.approx(0.6) and depth[0, 1] == pytest.approx(0.6)
+    assert depth[0, 2] == pytest.approx(0.6, abs=1e-6)
+
+
+def test_the_depth_over_captures_takes_nan_and_inf_as_no_return():
     # a ROS 32FC1 image marks its holes NaN: a pixel that lost some captures keeps the others
     frames = np.full((10, 2, 2), 0.5, np.float32)
     frames[:3, 0, 0] = np.nan
     frames[:2, 0, 1] = np.inf
     frames[:6, 1, 0] = np.nan  # lost in 6 of 10: dropped
-    avg = average_depth(frames, 0.5)
+    avg = depth_over_captures(frames, 0.5)
     assert np.isfinite(avg).all()
     assert avg[0, 0] == pytest.approx(0.5) and avg[0, 1] == pytest.approx(0.5)
     assert avg[1, 0] == 0.0 and avg[1, 1] == pytest.approx(0.5)

@@ -213,13 +213,14 @@ def test_two_objects_pressed_together_are_objects_touching_not_an_unrecognised_o
 
 def test_a_mug_whose_handle_one_camera_sees_apart_is_one_object(ycb, sim_config):
     # one camera (the d415): its view of this mug's handle is cut off the body by the body's own
-    # shadow, 382 points 8 mm off 2436, a second object-sized cluster; it is the mug's, not another object
+    # shadow, 366 points off 2377, a second object-sized cluster; it is the mug's, not another object
+    # (staged as rng 7 put it, the handle came apart only under the plain mean of the captures)
     config = _with(sim_config, sim=sim_config.sim.model_copy(update={"cameras": sim_config.sim.cameras[:1]}))
     world = SimWorld(config, seed=0)
     try:
         perception = CameraPerception(sim_cameras(world, config, 0), ycb, config, world.T_base_ws, seed=0)
         perception.calibrate()
-        stage_object(world, "s:mug", ycb["mug"], np.random.default_rng(7))
+        stage_object(world, "s:mug", ycb["mug"], np.random.default_rng(0))
         p = config.perception
         above = perception._table(merge_views(perception._views()))[2]
         lo, hi = robot_perception.staging_box(config)
