@@ -47,6 +47,7 @@ from core.perception.clouds import (
     other_objects,
     rounded,
     settle_flying_pixels,
+    stray_pieces,
     voxel_down,
 )
 from core.perception.errors import (
@@ -61,6 +62,9 @@ from core.perception.identify import Identification, ModelCloud, identify, model
 from core.perception.tracking import View, second_look, track, track_placed
 from robot.base import Camera, CameraFault
 
+#: a cluster taken for a piece of the staged object lies on its identified model within this
+#: many times perception.unrecognised_chamfer, or it is another object beside it
+PIECE_TOLERANCE = 2.0
 #: the table plane is fitted on a cloud thinned to this voxel (metres): plenty for a plane
 PLANE_VOXEL = 0.01
 #: the table a calibrated camera sees is looked for this close to its height (below a 28 mm part's
@@ -370,7 +374,9 @@ class CameraPerception:
             raise StagingCrowded(
                 [len(c) for c in crowd], [(float(c[:, 0].mean()), float(c[:, 1].mean())) for c in crowd]
             )
-        cluster = found[0]
+        # its pieces too: a mug's body alone registers at any yaw, and one camera saw its handle
+        # apart (registered on the body, the model's handle lay 27 mm off the one seen)
+        cluster = np.concatenate(found)
         cut = [
             c.name
             for c in self.cameras
@@ -403,4 +409,12 @@ class CameraPerception:
             "identify": t4 - t3,
         }
         target.T_base_obj = rounded(target.T_base_obj)
+        shape = next(m for m in self.models if target.object_id in m.ids)
+        surface = transform_points(target.T_base_obj, shape.points)
+        stray = stray_pieces(found[1:], surface, PIECE_TOLERANCE * p.unrecognised_chamfer)
+        if stray:  # beside the part but not of it: which is meant is clear, but the pick may meet it
+            crowd = [found[0], *stray]
+            raise StagingCrowded(
+                [len(c) for c in crowd], [(float(c[:, 0].mean()), float(c[:, 1].mean())) for c in crowd]
+            )
         return Percept(container, target, t4 - t0, timings, observed, untracked)

@@ -205,6 +205,18 @@ def other_objects(found: list[np.ndarray], fraction: float, gap: float) -> list[
     return [c for c in found[1:] if len(c) >= fraction * len(found[0]) or largest.query(c)[0].min() > gap]
 
 
+def stray_pieces(pieces: list[np.ndarray], surface: np.ndarray, distance: float) -> list[np.ndarray]:
+    """Those of `pieces` (clusters `other_objects` took for parts of the staged object) that do
+    not lie on its identified surface (`surface`: its model's points at its pose, in the pieces'
+    frame): the median distance of their points to it is over `distance` (m). A separate small
+    item a few cm beside the part (a nut, a roll of tape) passed as a piece of it, and the
+    fingers may meet it in the pick."""
+    if not pieces:
+        return []
+    tree = cKDTree(surface)
+    return [c for c in pieces if float(np.median(tree.query(c)[0])) > distance]
+
+
 def edge_distance(points: np.ndarray, T_base_cam: np.ndarray, K: np.ndarray, shape: tuple[int, int]) -> float:
     """Pixels from the image's edge to the nearest of `points` (base) as the camera (T_base_cam,
     intrinsics K, image (height, width)) sees them; negative for a point outside its image or

@@ -30,6 +30,7 @@ from core.perception.clouds import (
     register_depth,
     settle_flying_pixels,
     span,
+    stray_pieces,
 )
 from core.perception.errors import CalibrationError, ObjectsTouching, UnrecognisedObject
 from core.perception.identify import (
@@ -338,6 +339,24 @@ def test_a_second_object_in_the_staging_area_is_told_from_a_piece_of_the_first()
     apart = _surface_patch([0.12, 0.0, 0.0], [0.131, 0.02, 0.05], 380, rng)
     assert len(other_objects(clusters(np.vstack([body, apart]), 0.008, 10), fraction=0.25, gap=0.03)) == 1
     assert other_objects([body], fraction=0.25, gap=0.03) == []
+
+
+def test_a_piece_that_does_not_lie_on_the_identified_shape_is_another_object_beside_it():
+    # a 20 mm item 20 mm beside the part passed as a piece of it (400 of 2800 points, under the
+    # gap), and the fingers may meet it; a piece of the part lies on its model, the item does not
+    rng = np.random.default_rng(5)
+    part = _surface_patch([0.0, 0.0, 0.0], [0.15, 0.076, 0.028], 2800, rng)
+    lug = _surface_patch([0.16, 0.0, 0.0], [0.17, 0.02, 0.028], 300, rng)  # the part's, seen apart
+    model = np.r_[part, lug]
+    lug = lug[::2] + [0, 0.0015, 0]  # as seen: fewer points, a little off
+    nut = _surface_patch([0.162, 0.0, 0.05], [0.182, 0.02, 0.07], 400, rng)
+    for piece, n in ((lug, 2), (nut, 2), (np.r_[lug, nut], 3)):
+        found = clusters(np.vstack([part, piece]), 0.008, 10)
+        assert len(found) == n and other_objects(found, fraction=0.25, gap=0.03) == []
+    assert stray_pieces([lug], model, 0.008) == []
+    (stray,) = stray_pieces([lug, nut], model, 0.008)
+    assert stray is nut
+    assert stray_pieces([], model, 0.008) == []
 
 
 def _box(extents, centre=(0, 0, 0)) -> trimesh.Trimesh:

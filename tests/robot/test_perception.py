@@ -228,7 +228,11 @@ def test_a_mug_whose_handle_one_camera_sees_apart_is_one_object(ycb, sim_config)
         found = [c for c in clusters(staged, p.dbscan_eps, p.dbscan_min_points) if len(c) >= p.min_cluster_points]
         assert len(found) == 2 and 0.1 < len(found[1]) / len(found[0]) < 0.2
         assert other_objects(found, p.crowded_fraction, p.crowded_gap) == []
-        assert perception.perceive().target.object_id == "mug"
+        target = perception.perceive().target
+        assert target.object_id == "mug"
+        # registered with its handle: on the body alone the model's handle lay 27 mm off the one seen
+        truth = world.object_pose("s:mug")
+        assert np.degrees(rotation_angle(target.T_base_obj[:3, :3], truth[:3, :3])) < 3.0
     finally:
         world.close()
 
