@@ -12,10 +12,11 @@ import math
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from core.perception.calibration import marker_dictionary  # the marker a config names must be one OpenCV has
 
@@ -26,9 +27,42 @@ NonNegative = Annotated[float, Field(ge=0)]
 Count = Annotated[int, Field(ge=1)]
 
 
+def _scalars(annotation: Any) -> set[Any]:
+    """The types a field's annotation allows, through X | None (the annotation itself otherwise)."""
+    if get_origin(annotation) in (Union, UnionType):
+        return {a for a in get_args(annotation) if a is not type(None)}
+    return {annotation}
+
+
+def _lax(value: Any, kinds: set[Any]) -> str | None:
+    """What is wrong with `value` for a field of those kinds, where pydantic's lax mode would read
+    it as something else (`true` as 1, "0.1" as 0.1, "no" as false); None when nothing is."""
+    if kinds <= {int, float} and isinstance(value, bool | str):
+        return "a number, unquoted (YAML reads true, false, yes and no as booleans)"
+    if kinds == {bool} and not isinstance(value, bool):
+        return "true or false, unquoted"
+    return None
+
+
 class _Model(BaseModel):
     # inf and nan are never a setting: `.inf` for a cell size crashed deep in the planner
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _as_written(cls, value: Any, info: ValidationInfo) -> Any:
+        # a catalog refuses `restarts: true` and a quoted number, and so does a config now: lax
+        # mode read `true` as 1 and `stability_required: "no"` as false, silently
+        assert info.field_name is not None  # a field's validator
+        annotation = cls.model_fields[info.field_name].annotation
+        if get_origin(annotation) is tuple and isinstance(value, list | tuple):
+            kinds = {a for a in get_args(annotation) if a is not Ellipsis}
+            wrong = next((_lax(v, kinds) for v in value if _lax(v, kinds)), None)
+        else:
+            wrong = _lax(value, _scalars(annotation))
+        if wrong:
+            raise ValueError(f"should be {wrong}")
+        return value
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):

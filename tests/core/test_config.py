@@ -1,3 +1,5 @@
+import re
+
 import pytest
 import torch
 
@@ -146,6 +148,24 @@ def test_an_unknown_key_is_answered_with_the_nearest_key_or_the_section_s_keys_a
     with pytest.raises(ConfigError) as err:
         config_from_dict({"cma": {"population": ["x"] * 100}})  # a long bad value is quoted, not dumped
     assert "(got ['x', 'x'," in str(err.value) and len(str(err.value)) < 200
+
+
+@pytest.mark.parametrize(
+    ("section", "wrong", "said"),
+    [
+        ({"cma": {"restarts": True}}, "cma.restarts", "should be a number, unquoted"),
+        ({"objective": {"weights": {"volume": True}}}, "objective.weights.volume", "should be a number"),
+        ({"container": {"height_limit": "0.1"}}, "container.height_limit", "should be a number, unquoted"),
+        ({"layout": {"staging_center": [0.45, "0.38"]}}, "layout.staging_center", "should be a number"),
+        ({"objective": {"stability_required": "no"}}, "objective.stability_required", "should be true or false"),
+        ({"push": {"enabled": 1}}, "push.enabled", "should be true or false"),
+    ],
+)
+def test_a_boolean_or_a_quoted_value_for_a_number_or_a_flag_is_refused_as_the_catalog_refuses_it(section, wrong, said):
+    # lax mode loaded each silently: `restarts: true` as 1, "0.1" as 0.1, "no" as false
+    with pytest.raises(ConfigError, match=rf"config key '{re.escape(wrong)}': Value error, {said}"):
+        config_from_dict(section)
+    assert config_from_dict({"cma": {"restarts": 2}, "container": {"height_limit": 0.1}}).cma.restarts == 2
 
 
 def test_missing_file_and_bad_yaml(tmp_path):
