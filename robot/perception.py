@@ -164,7 +164,7 @@ class CameraPerception:
                 cam.name, colors, K, self.T_base_marker, dictionary=m.dictionary, marker_id=m.id, length=m.length
             )
             depth, K_depth = self._depth(cam)
-            check_depth_scale(cam.name, depth, K_depth, T, self.T_base_marker[:3, 3])
+            check_depth_scale(cam.name, depth, K_depth, T, self.T_base_marker[:3, 3], m.length)
             points = self._points(depth, K_depth)
             if p.level_on_table:
                 try:

@@ -140,27 +140,51 @@ class LevellingError(ValueError):
     """The table a camera's depth shows cannot level its marker calibration."""
 
 
-def check_depth_scale(
-    camera: str, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, marker: np.ndarray
-) -> None:
-    """CalibrationError when the depth image (metres) at the marker centre (base) disagrees with
-    the distance the marker's image gives (T_base_cam): depth in millimetres, or a wrong depth
-    scale, would otherwise calibrate and then see no table, or a container a thousand times away."""
-    p = transform_points(np.linalg.inv(T_base_cam), np.asarray(marker, float)[None])[0]
+#: directions around the marker the table's depth is read in when the marker returns none
+RING_SAMPLES = 16
+
+
+def _depth_near(depth: np.ndarray, K: np.ndarray, p: np.ndarray) -> float | None:
+    """The median depth (0: none) of the 7 x 7 pixels about camera point p's image; None where
+    it has none, or p is behind the camera."""
     if p[2] <= 0:
-        return  # behind the camera: the marker solve already failed, or the pose is wrong in a way this cannot tell
+        return None
     u, v = np.round((K @ p)[:2] / p[2]).astype(int)
     h, w = depth.shape
     window = depth[max(v - 3, 0) : min(v + 4, h), max(u - 3, 0) : min(u + 4, w)]
     seen = window[window > 0]
-    if seen.size == 0:
-        return  # no depth on the marker (a glossy print): levelling judges the depth
-    reads = float(np.median(seen))
-    ratio = reads / float(p[2])
+    return float(np.median(seen)) if seen.size else None
+
+
+def check_depth_scale(
+    camera: str, depth: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray, marker: np.ndarray, length: float = 0.0
+) -> None:
+    """CalibrationError when the depth image (metres) at the marker centre (base) disagrees with
+    the distance the marker's image gives (T_base_cam): depth in millimetres, or a wrong depth
+    scale, would otherwise calibrate and then see no table, or a container a thousand times away.
+    Where the marker returns no depth (a glossy or laminated print), the table around it is read
+    instead, `length` (the marker's side) from its centre: beyond its white border."""
+    T_cam_base = np.linalg.inv(T_base_cam)
+    centre = np.asarray(marker, float)
+    p = transform_points(T_cam_base, centre[None])[0]
+    if p[2] <= 0:
+        return  # behind the camera: the marker solve already failed, or the pose is wrong in a way this cannot tell
+    where, reads, expected = "at the marker", _depth_near(depth, K, p), float(p[2])
+    ratio = None if reads is None else reads / expected
+    if reads is None and length > 0:
+        angles = np.arange(RING_SAMPLES) * (2 * np.pi / RING_SAMPLES)
+        ring = centre + length * np.c_[np.cos(angles), np.sin(angles), np.zeros(RING_SAMPLES)]
+        pairs = [(r, q[2]) for q in transform_points(T_cam_base, ring) if (r := _depth_near(depth, K, q)) is not None]
+        if pairs:
+            where = "on the table beside the marker"
+            reads, expected = float(np.median([r for r, _ in pairs])), float(np.median([e for _, e in pairs]))
+            ratio = float(np.median([r / e for r, e in pairs]))
+    if reads is None or ratio is None:
+        return  # no depth on the marker or around it: levelling judges the depth
     if not 1 / DEPTH_SCALE_TOLERANCE < ratio < DEPTH_SCALE_TOLERANCE:
         raise CalibrationError(
             camera,
-            f"its depth at the marker reads {reads:.4g} m, but the marker's image puts it {p[2]:.3f} m "
+            f"its depth {where} reads {reads:.4g} m, but the marker's image puts it {expected:.3f} m "
             f"away ({ratio:.4g} times): depth frames must be in metres (a raw z16 or 16UC1 image is in "
             "millimetres; or the depth scale is wrong)",
         )

@@ -230,6 +230,28 @@ def test_depth_that_disagrees_with_the_marker_distance_names_the_units():
         check_depth_scale("d415", depth * 1000, K, T_base_cam, marker)
 
 
+def test_depth_in_millimetres_is_caught_on_the_table_where_a_glossy_marker_returns_no_depth():
+    # the check returned unseen where the marker had no depth, and levelling then blamed the
+    # marker's z ("no table plane within 20 mm ... is the marker's z right")
+    T_base_cam = pose([-2.3, 0.0, 0.0], [0.48, -0.65, 0.65])
+    marker = np.array([0.66, 0.0, 0.0])
+    T_cam_base = np.linalg.inv(T_base_cam)
+    v, u = np.mgrid[0:480, 0:640]
+    rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+    origin, normal = T_cam_base[:3, 3], T_cam_base[:3, 2]  # the table z = 0 in the camera frame
+    z = ((normal @ origin) / (normal @ rays)).reshape(480, 640)  # each pixel's depth on the table
+    depth = z.astype(np.float32)
+    centre = K @ transform_points(T_cam_base, marker[None])[0]
+    cu, cv = centre[:2] / centre[2]
+    depth[(np.abs(u - cu) < 40) & (np.abs(v - cv) < 40)] = 0.0  # the marker's print: no return
+    check_depth_scale("d415", depth, K, T_base_cam, marker, 0.16)  # metres: agrees
+    check_depth_scale("d415", depth * 1000, K, T_base_cam, marker)  # without its length: unseen, as before
+    with pytest.raises(
+        CalibrationError, match=r"its depth on the table beside the marker reads 917\.\d m, .*\(99\d\.\d times\)"
+    ):
+        check_depth_scale("d415", depth * 1000, K, T_base_cam, marker, 0.16)
+
+
 def test_back_projection_inverts_the_pinhole_projection():
     rng = np.random.default_rng(1)
     depth = np.zeros((480, 640), np.float32)
