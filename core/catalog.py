@@ -371,11 +371,10 @@ def _unit_hint(extents: np.ndarray, scale: float, box: tuple[float, float, float
     one of the usual other units, those that fit (the user knows which is right)."""
     sizes = []
     for factor, unit in UNITS:
-        scaled = extents * factor
+        scaled = extents / scale * factor  # from the mesh's own numbers: `scale` may be the slip
         if np.all(scaled <= np.sort(box) + 1e-9):
-            sizes.append(
-                f"`scale: {scale * factor:g}` ({unit}) makes it {' x '.join(f'{e * 1000:.0f}' for e in scaled)} mm"
-            )
+            mm = " x ".join(f"{e * 1000:.0f}" for e in scaled)
+            sizes.append(f"`scale: {factor:g}` ({unit}) makes it {mm} mm")
     return f" (is the mesh in other units? {'; '.join(sizes)})" if sizes else ""
 
 

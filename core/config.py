@@ -27,10 +27,16 @@ NonNegative = Annotated[float, Field(ge=0)]
 Count = Annotated[int, Field(ge=1)]
 
 
+def _bare(annotation: Any) -> Any:
+    """The type inside Annotated[...] (pydantic strips it from a field's own type only)."""
+    return get_args(annotation)[0] if get_origin(annotation) is Annotated else annotation
+
+
 def _scalars(annotation: Any) -> set[Any]:
-    """The types a field's annotation allows, through X | None (the annotation itself otherwise)."""
+    """The types a field's annotation allows, through X | None and Annotated."""
+    annotation = _bare(annotation)
     if get_origin(annotation) in (Union, UnionType):
-        return {a for a in get_args(annotation) if a is not type(None)}
+        return {_bare(a) for a in get_args(annotation) if a is not type(None)}
     return {annotation}
 
 
@@ -56,7 +62,7 @@ class _Model(BaseModel):
         assert info.field_name is not None  # a field's validator
         annotation = cls.model_fields[info.field_name].annotation
         if get_origin(annotation) is tuple and isinstance(value, list | tuple):
-            kinds = {a for a in get_args(annotation) if a is not Ellipsis}
+            kinds = {_bare(a) for a in get_args(annotation) if a is not Ellipsis}
             wrong = next((_lax(v, kinds) for v in value if _lax(v, kinds)), None)
         else:
             wrong = _lax(value, _scalars(annotation))

@@ -151,6 +151,8 @@ def _depth_near(depth: np.ndarray, K: np.ndarray, p: np.ndarray) -> float | None
         return None
     u, v = np.round((K @ p)[:2] / p[2]).astype(int)
     h, w = depth.shape
+    if not (0 <= u < w and 0 <= v < h):  # off the image (a negative slice end reads its far side)
+        return None
     window = depth[max(v - 3, 0) : min(v + 4, h), max(u - 3, 0) : min(u + 4, w)]
     seen = window[window > 0]
     return float(np.median(seen)) if seen.size else None

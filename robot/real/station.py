@@ -287,15 +287,16 @@ class RealStation:
             self._add_detail(untracked_detail(self._percept.untracked))
         seen = self._percept.target
         if obj.id not in seen.same_shape:
-            self._add_detail(f"the order wants {obj.id!r}, the staging area holds {seen.object_id!r}")
+            wrong = f"the order wants {obj.id!r}, the staging area holds {seen.object_id!r}"
+            self._add_detail(wrong)  # the record keeps the untracked note too; the operator is told this
             if any(o.id in seen.same_shape for o in self.objects[k + 1 :]):
                 # a part of this order put down out of turn: swapped, nothing is lost (recorded and
                 # gone on past, object k was failed while it lay on the bench)
                 raise StationFault(
-                    f"misidentified: {self._detail}, which comes later in this order; put {obj.id!r} there "
-                    "instead, then resume"
+                    f"misidentified: {wrong}, which comes later in this order; put {obj.id!r} there instead, "
+                    "then resume"
                 )
-            raise self._left_in_staging(k, "misidentified", f"misidentified: {self._detail}", repr(seen.object_id))
+            raise self._left_in_staging(k, "misidentified", f"misidentified: {wrong}", repr(seen.object_id))
         self._state = build_container_state(self._percept.container_cloud, self.config, device=self.config.cma.device)
         return None
 

@@ -439,6 +439,9 @@ class TestWhatAUserGetsWrong:
             CatalogError, match=r"\(6\.0 x 5\.0 x 4\.0 mm after `scale: 0\.001`: is that the mesh's unit\?\)"
         ):
             load_catalog(path)
+        path.write_text(path.read_text().replace("scale: 0.001", "scale: 100"))  # a slip the other way
+        with pytest.raises(CatalogError, match=r"`scale: 0\.01` \(centimetres\) makes it 40 x 50 x 60 mm"):
+            load_catalog(path)
         (tmp_path / "in").mkdir()
         inches = write_catalog(tmp_path / "in", [entry], {"b.stl": box(2.0, 2.5, 3.0)})  # 51 x 64 x 76 mm
         with pytest.raises(CatalogError, match=r"`scale: 0\.0254` \(inches\) makes it 51 x 64 x 76 mm"):

@@ -159,6 +159,10 @@ def test_an_unknown_key_is_answered_with_the_nearest_key_or_the_section_s_keys_a
         ({"layout": {"staging_center": [0.45, "0.38"]}}, "layout.staging_center", "should be a number"),
         ({"objective": {"stability_required": "no"}}, "objective.stability_required", "should be true or false"),
         ({"push": {"enabled": 1}}, "push.enabled", "should be true or false"),
+        # inside Annotated, which pydantic strips from a field's own type only (helper-54)
+        ({"cma": {"scan_grid": [True, 24, 8]}}, "cma.scan_grid", "should be a number"),
+        ({"container": {"inner": ["0.1524", 0.3048, 0.1016]}}, "container.inner", "should be a number"),
+        ({"server": {"viewer_port": True}}, "server.viewer_port", "should be a number"),
     ],
 )
 def test_a_boolean_or_a_quoted_value_for_a_number_or_a_flag_is_refused_as_the_catalog_refuses_it(section, wrong, said):

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from core.geometry import tilt_between, transform_points
 from core.perception.calibration import (
     LevellingError,
+    _depth_near,
     camera_extrinsics,
     check_depth_scale,
     detect_marker,
@@ -245,6 +246,9 @@ def test_depth_in_millimetres_is_caught_on_the_table_where_a_glossy_marker_retur
     cu, cv = centre[:2] / centre[2]
     depth[(np.abs(u - cu) < 40) & (np.abs(v - cv) < 40)] = 0.0  # the marker's print: no return
     check_depth_scale("d415", depth, K, T_base_cam, marker, 0.16)  # metres: agrees
+    # a ring sample off the image reads nothing (a negative slice end read the image's far side)
+    assert _depth_near(depth, K, np.array([-1.0, 0.0, 1.0])) is None  # u = -280
+    assert _depth_near(depth, K, np.array([0.0, 0.0, 1.0])) == pytest.approx(depth[240, 320], rel=0.01)
     check_depth_scale("d415", depth * 1000, K, T_base_cam, marker)  # without its length: unseen, as before
     with pytest.raises(
         CalibrationError, match=r"its depth on the table beside the marker reads 917\.\d m, .*\(99\d\.\d times\)"

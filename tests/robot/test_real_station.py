@@ -124,10 +124,14 @@ def test_two_objects_in_the_staging_area_hold_the_order_until_one_is_taken_away(
     assert wanted in station._percept.target.same_shape
 
 
-def test_an_object_perception_failed_on_is_recorded_and_the_order_holds_to_take_it_away(cell, printed):
+def test_an_object_perception_failed_on_is_recorded_and_the_order_holds_to_take_it_away(cell, printed, monkeypatch):
     # it stayed in the staging area: the next perceive saw it again and failed the next object too
     world, station = cell
     station.begin(["duck_1", "support"])
+    with pytest.raises(StationFault, match="nothing in the staging area"):
+        station.perceive(0)  # connected and calibrated now
+    seen = station.perception.perceive  # and a placed part not found again: said in the record only
+    monkeypatch.setattr(station.perception, "perceive", lambda: dataclasses.replace(seen(), untracked=("vase_1",)))
     stage_object(world, "l_1", printed["l_1"], np.random.default_rng(1))
     with pytest.raises(
         StationFault,
@@ -137,6 +141,7 @@ def test_an_object_perception_failed_on_is_recorded_and_the_order_holds_to_take_
         station.perceive(0)
     assert held.value.record is not None and held.value.record["failure"] == "misidentified"
     assert held.value.record["perceived_id"] == "l_1" and len(station.placements) == 1
+    assert held.value.record["detail"].startswith("the cameras did not find placed vase_1 again")
 
 
 def test_a_part_of_the_order_staged_out_of_turn_is_swapped_not_recorded(cell, printed):
