@@ -63,7 +63,7 @@ class _Model(BaseModel):
         annotation = cls.model_fields[info.field_name].annotation
         if get_origin(annotation) is tuple and isinstance(value, list | tuple):
             kinds = {_bare(a) for a in get_args(annotation) if a is not Ellipsis}
-            wrong = next((_lax(v, kinds) for v in value if _lax(v, kinds)), None)
+            wrong = next(filter(None, (_lax(v, kinds) for v in value)), None)
         else:
             wrong = _lax(value, _scalars(annotation))
         if wrong:

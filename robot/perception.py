@@ -131,6 +131,11 @@ def container_box(config: DensepackConfig) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def _crowded(crowd: list[np.ndarray]) -> StagingCrowded:
+    """StagingCrowded for these clusters (base), the staged object's first."""
+    return StagingCrowded([len(c) for c in crowd], [(float(c[:, 0].mean()), float(c[:, 1].mean())) for c in crowd])
+
+
 class CameraPerception:
     name = "cameras"
 
@@ -275,7 +280,7 @@ class CameraPerception:
         guess, and says so: it may be hidden, or gone)."""
         cloud, _, above = self._table(merge_views(self._views()))
         view = self._view(cloud, self._observed(above))
-        model, guess = self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_guess
+        model, guess = self._model(obj.id), np.linalg.inv(self.T_base_ws) @ T_base_guess
         iterations = self.config.perception.icp_iterations
         T = track(view, model, guess, iterations)
         if T is None:
@@ -290,11 +295,11 @@ class CameraPerception:
             raise ObjectNotLocated(obj.id, (float(centre[0]), float(centre[1]), float(centre[2])))
         return rounded(self.T_base_ws @ T)
 
-    def _model(self, obj: CatalogObject) -> ModelCloud:
-        return next(m for m in self.models if obj.id in m.ids)
+    def _model(self, object_id: str) -> ModelCloud:
+        return next(m for m in self.models if object_id in m.ids)
 
     def remember(self, obj: CatalogObject, T_base_obj: np.ndarray) -> None:
-        self.placed.append((self._model(obj), np.linalg.inv(self.T_base_ws) @ T_base_obj))
+        self.placed.append((self._model(obj.id), np.linalg.inv(self.T_base_ws) @ T_base_obj))
         self.placed_ids.append(obj.id)
 
     def _hidden_placed(self, view: View) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -370,10 +375,7 @@ class CameraPerception:
             raise NoObjectFound(f"no object found in the staging area ({len(staged)} points above the table there)")
         others = other_objects(found, p.crowded_fraction, p.crowded_gap)
         if others:  # the largest is not necessarily the one meant; a pick would take it regardless
-            crowd = [found[0], *others]
-            raise StagingCrowded(
-                [len(c) for c in crowd], [(float(c[:, 0].mean()), float(c[:, 1].mean())) for c in crowd]
-            )
+            raise _crowded([found[0], *others])
         # its pieces too: a mug's body alone registers at any yaw, and one camera saw its handle
         # apart (registered on the body, the model's handle lay 27 mm off the one seen)
         cluster = np.concatenate(found)
@@ -409,12 +411,8 @@ class CameraPerception:
             "identify": t4 - t3,
         }
         target.T_base_obj = rounded(target.T_base_obj)
-        shape = next(m for m in self.models if target.object_id in m.ids)
-        surface = transform_points(target.T_base_obj, shape.points)
+        surface = transform_points(target.T_base_obj, self._model(target.object_id).points)
         stray = stray_pieces(found[1:], surface, PIECE_TOLERANCE * p.unrecognised_chamfer)
         if stray:  # beside the part but not of it: which is meant is clear, but the pick may meet it
-            crowd = [found[0], *stray]
-            raise StagingCrowded(
-                [len(c) for c in crowd], [(float(c[:, 0].mean()), float(c[:, 1].mean())) for c in crowd]
-            )
+            raise _crowded([found[0], *stray])
         return Percept(container, target, t4 - t0, timings, observed, untracked)

@@ -48,14 +48,11 @@ def detect_marker(color: np.ndarray, dictionary: str, marker_id: int) -> np.ndar
 def markers_in_view(color: np.ndarray, dictionary: str) -> str:
     """What markers the image shows instead, in words (for a marker not found): others of the
     dictionary, else those of another dictionary; "" when it shows none."""
-    ids = sorted({i for i, _ in _markers(color, dictionary)})
-    if ids:
-        return f"it sees {dictionary} {', '.join(f'#{i}' for i in ids)}: is perception.marker.id right?"
-    for other in OTHER_DICTIONARIES:
-        if other != dictionary:
-            ids = sorted({i for i, _ in _markers(color, other)})
-            if ids:
-                return f"it sees {other} {', '.join(f'#{i}' for i in ids)}: is perception.marker.dictionary right?"
+    for other in (dictionary, *(d for d in OTHER_DICTIONARIES if d != dictionary)):
+        ids = sorted({i for i, _ in _markers(color, other)})
+        if ids:
+            setting = "id" if other == dictionary else "dictionary"
+            return f"it sees {other} {', '.join(f'#{i}' for i in ids)}: is perception.marker.{setting} right?"
     return ""
 
 
