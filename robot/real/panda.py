@@ -90,8 +90,11 @@ PLANNER_FAILURE = "Motion planner failed with error code "
 #: again from a standstill does not repeat; the others (-100 invalid input, -102 position
 #: limits, ...) fail the same way every time
 NUMERICAL_FAILURES = (-110, -111)
-#: how long a planner failure's standstill may take to settle into the robot's idle mode
-SETTLE_S = 1.0
+#: how long a planner failure's standstill may take to settle into the robot's idle mode: at most,
+#: not a wait (a Panda's brakes take milliseconds). franky-sim's position hold settles a motion
+#: cut off at 1 rad/s in 0.5 s alone, up to 1.1 s beside three busy processes and 1.6 s beside six
+#: on two cores; at 1 s, CI failed the retry with the joints still at 0.078 rad/s (stop 51)
+SETTLE_S = 3.0
 #: joint speed, rad/s, below which the arm counts as still
 STILL_DQ = 0.01
 
