@@ -48,7 +48,7 @@ objective:
     stability: 50.0                 # not in the paper: centroid outside its support region tips over in physics
   wall_clearance: 0.005             # planned poses keep 5 mm from the walls (perception/grasp drift); the push closes it
   stability_contact: 0.002          # support points this close to the heightmap below them carry the object
-  stability_margin: 0.005           # the centroid must lie this far inside the support points' xy box
+  stability_margin: 0.005           # the centroid must lie this far inside the support points (8 directions)
   stability_required: true          # a hard rule, like collision and bounds
   stability_support: hull           # the hull vertices may carry the object (surface: surface samples too; see README)
   stability_fallback: true          # nothing passes the rule: replan without it (paper objective); measured, such late L's settle level in pybullet

@@ -191,7 +191,8 @@ class ObjectiveConfig(_Model):
     #: metres of summed penetration/overflow that score 1.0 before weighting
     feasibility_unit: Positive = 0.001
     #: stability (beyond the paper): support points within this of the heightmap below them carry
-    #: the object; its centroid must lie this far inside their xy box; `stability_required`
+    #: the object; along each of 8 directions one must reach this far beyond the centroid (the
+    #: octagon around their hull, see objective.support_shortfall); `stability_required`
     #: makes it a hard rule like collision and bounds
     stability_contact: Positive = 0.002
     stability_margin: NonNegative = 0.005

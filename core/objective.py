@@ -87,7 +87,9 @@ def support_shortfall(
 ) -> torch.Tensor:
     """(B,) metres the centroids (B, 3) fall short of lying `stability_margin` inside those of the
     support `points` (B, 3, V coordinate planes) that rest on `heightmap`, summed over the
-    directions (K, 2) (see Objective._unsupported)."""
+    directions (K, 2) (see Objective._unsupported). It reads the polygon around the touching
+    points' hull, not the hull: measured to the hull's sides the planner packed no better
+    (docs/benchmarks.md, "The stability rule against physics")."""
     o = config.objective
     if directions is None:
         directions = stability_directions(points.device)
