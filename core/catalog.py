@@ -555,6 +555,7 @@ def catalog_summary(catalog: Catalog) -> list[dict[str, Any]]:
                 "extents_mm": [round(float(e) * 1000, 1) for e in obj.extents],
                 "volume_cm3": round(obj.volume * 1e6, 1),
                 "mass_kg": obj.mass,
+                "friction": obj.friction,
                 "grasp": "generated" if obj.grasp.generated else "given",
                 "grasp_xyz_mm": [round(float(v) * 1000, 1) for v in t],
                 "jaw_width_mm": round(obj.grasp.width * 1000, 1),

@@ -98,9 +98,10 @@ class OrderOut(BaseModel):
 
 class CatalogItem(BaseModel):
     id: str
-    volume_cm3: float
-    mass: float
-    extents_mm: list[float]
+    volume_cm3: float = Field(description="the mesh's volume, to 0.1 cm3")
+    mass: float = Field(description="kg, as the catalog gives it")
+    friction: float = Field(description="as the catalog gives it")
+    extents_mm: list[float] = Field(description="axis-aligned size in the object's frame, to 0.1 mm")
     grasp_generated: bool
 
 
@@ -412,8 +413,9 @@ def _catalog_item(catalog: Catalog, object_id: str) -> CatalogItem:
     lo, hi = o.bounds
     return CatalogItem(
         id=o.id,
-        volume_cm3=o.volume * 1e6,
+        volume_cm3=round(o.volume * 1e6, 1),
         mass=o.mass,
-        extents_mm=[float(v) * 1000 for v in hi - lo],
+        friction=o.friction,
+        extents_mm=[round(float(v) * 1000, 1) for v in hi - lo],
         grasp_generated=o.grasp.generated,
     )

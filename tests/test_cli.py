@@ -206,6 +206,9 @@ def test_catalog_show(capsys):
     assert main(["catalog", "show", "core/objects/ycb/catalog.yaml"]) == 0
     out = capsys.readouterr().out
     assert "tomato_soup_can" in out and "generated" in out and "% of the container" in out
+    # the mug's row: 118 g and friction 0.6, as its catalog entry gives them
+    mug = next(line for line in out.splitlines() if line.startswith("mug "))
+    assert mug.split()[7:9] == ["118", "0.60"], mug
 
 
 def test_pack_says_which_placements_were_planned_without_the_stability_rule(tmp_path, capsys):

@@ -167,7 +167,13 @@ def test_the_token_guards_everything_but_health(served):
     assert bare.get("/api/orders", headers={"Authorization": "bearer s3cret"}).status_code == 200
     for wrong in ("Bearer S3CRET", "Basic s3cret", "s3cret", "Bearer"):
         assert bare.get("/api/orders", headers={"Authorization": wrong}).status_code == 401, wrong
-    assert client.get("/api/catalog").json()[0]["id"] == "support"
+    support = client.get("/api/catalog").json()[0]
+    assert support["id"] == "support" and support["friction"] == 0.6  # as printed/catalog.yaml gives it
+    # rounded to 0.1 mm, as `catalog show` prints it (the float of metres x 1000 read 75.99999755...)
+    assert (
+        all(round(v, 1) == v for v in support["extents_mm"])
+        and round(support["volume_cm3"], 1) == support["volume_cm3"]
+    )
     # the console's static files are public; what they fetch is not
     page = bare.get("/")
     assert page.status_code == 200 and "<title>densepack console</title>" in page.text
