@@ -27,19 +27,18 @@ def depth_over_captures(frames: np.ndarray, min_valid_fraction: float) -> np.nda
     valid = np.isfinite(frames) & (frames > 0)
     count = valid.sum(axis=0)
     mean = np.where(valid, frames, 0.0).sum(axis=0) / np.maximum(count, 1)
-    ordered = np.sort(np.where(valid, frames, np.inf), axis=0)  # the returns first, in order
-    last = np.maximum(count - 1, 0)[None]
-
-    def at(index: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(ordered, index, axis=0)[0]
-
-    lo, hi = at(last // 2), at((count // 2)[None])
-    with np.errstate(invalid="ignore"):  # inf - inf where no capture returned: zeroed below
-        spread = at(last) - ordered[0]
-        median = np.where(hi - lo > FLICKER_STEP, lo, (lo + hi) / 2)
-    depth = np.where(spread > FLICKER_STEP, median, mean)
+    spread = np.where(valid, frames, -np.inf).max(axis=0) - np.where(valid, frames, np.inf).min(axis=0)
+    depth = mean.astype(np.float32)
+    # the median only where the returns disagree (a silhouette's few pixels): sorting every
+    # pixel's returns took six times the mean's time
+    flicker = (count > 0) & (spread > FLICKER_STEP)
+    if flicker.any():
+        ordered = np.sort(np.where(valid[:, flicker], frames[:, flicker], np.inf), axis=0)  # returns first
+        n, pixel = count[flicker], np.arange(int(flicker.sum()))
+        lo, hi = ordered[(n - 1) // 2, pixel], ordered[n // 2, pixel]
+        depth[flicker] = np.where(hi - lo > FLICKER_STEP, lo, (lo + hi) / 2)
     depth[(count < min_valid_fraction * len(frames)) | (count == 0)] = 0.0
-    return depth.astype(np.float32)
+    return depth
 
 
 #: image directions a flying pixel is told along: row, column and both diagonals
