@@ -262,7 +262,7 @@ def cmd_catalog_show(args: argparse.Namespace) -> int:
     # mass and friction too: they are what pybullet reads, and a catalog's author checks them here
     print(
         f"{'id':<18} {'extents (mm)':<22} {'volume cm3':>10} {'mass g':>7} {'friction':>8} {'grasp':>10} "
-        f"{'tcp xyz (mm)':<24} {'jaw mm':>7}"
+        f"{'tcp xyz (mm)':<24} {'jaw mm':>7} {'tilt deg':>8}"
     )
     rows = catalog_summary(catalog)
     for r in rows:
@@ -270,7 +270,7 @@ def cmd_catalog_show(args: argparse.Namespace) -> int:
         xyz = ", ".join(f"{v:.1f}" for v in r["grasp_xyz_mm"])
         print(
             f"{r['id']:<18} {ext:<22} {r['volume_cm3']:>10.1f} {1000 * r['mass_kg']:>7.0f} {r['friction']:>8.2f} "
-            f"{r['grasp']:>10} {xyz:<24} {r['jaw_width_mm']:>7.1f}"
+            f"{r['grasp']:>10} {xyz:<24} {r['jaw_width_mm']:>7.1f} {r['grasp_tilt_deg']:>8.1f}"
         )
     W, D, H = config.container.inner
     total = sum(o.volume for o in catalog.objects.values())

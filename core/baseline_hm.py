@@ -16,12 +16,13 @@ from itertools import chain
 import numpy as np
 import torch
 from numpy.lib.stride_tricks import sliding_window_view
+from scipy.spatial.transform import Rotation
 
 from core.config import DensepackConfig, HMGrid
 from core.heightmap import heightmap_from_points
 from core.objective import Objective
 from core.planner import Accept, PlanResult, finish, first_accepted
-from core.scene import ContainerState
+from core.scene import ContainerState, upright_rotvecs
 
 
 def object_heightmaps(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,20 +58,27 @@ def hm_candidates(
     config: DensepackConfig,
     grid: HMGrid,
     search_point: np.ndarray | None = None,
+    approach: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (yaw, grid offset) inside the container, scored by HM.
 
     cloud: (N, 3) object cloud in its frame; search_point: the object-frame point the search
-    vectors' x, y place (`PlanningBody.search_point`; None: the origin). -> x: (K, 5) search
-    vectors (x, y, 0, 0, yaw), z: (K,) HM heights, score: (K,).
+    vectors' x, y place (`PlanningBody.search_point`; None: the origin); approach: the gripper's
+    approach in the object frame (None: straight down its -z), held vertical at every yaw
+    (`upright_rotvecs`). -> x: (K, 5) search vectors (x, y, rotation vector), z: (K,) HM
+    heights, score: (K,).
     """
     W, D, _ = config.container.inner
     h = heightmap_from_points(state.cloud, (W, D), grid.cell)
     nx, ny = h.shape
     base = h.sum()
+    psis = np.arange(grid.yaws) * (2 * np.pi / grid.yaws)
+    turns = upright_rotvecs(np.array([0.0, 0.0, -1.0]) if approach is None else approach, psis)
+    point = np.zeros(3) if search_point is None else search_point
     xs, zs, scores = [], [], []
-    for psi in np.arange(grid.yaws) * (2 * np.pi / grid.yaws):
-        pts = _yaw(cloud, psi)
+    for psi, turn in zip(psis, turns, strict=True):
+        R = Rotation.from_rotvec(turn).as_matrix()
+        pts = _yaw(cloud, psi) if not turn[:2].any() else cloud @ R.T
         Hb, Ht, lo = object_heightmaps(pts, grid.cell)
         fa, fb = Hb.shape
         if fa > nx or fb > ny:
@@ -88,8 +96,8 @@ def hm_candidates(
         inside &= Z + pts[:, 2].max() <= config.container.height_limit
         k = inside.ravel()
         n = int(k.sum())
-        sx, sy = _yaw(np.zeros((1, 3)) if search_point is None else search_point[None], psi)[0, :2]
-        xs.append(np.c_[ox.ravel()[k] + sx, oy.ravel()[k] + sy, np.zeros((n, 2)), np.full(n, psi)])
+        sx, sy = (_yaw(point[None], psi)[0] if not turn[:2].any() else R @ point)[:2]
+        xs.append(np.c_[ox.ravel()[k] + sx, oy.ravel()[k] + sy, np.tile(turn, (n, 1))])
         zs.append(Z.ravel()[k])
         scores.append(score.ravel()[k])
     if not xs:
@@ -122,7 +130,7 @@ def plan_hm(
     """HM's best candidate that passes the composite-body hard filter (and `accept`, where given:
     the next ones that pass the filter are its fallbacks, as in `first_accepted`)."""
     t0 = time.perf_counter()
-    x, z, score = hm_candidates(cloud, state, config, grid, objective.body.search_point)
+    x, z, score = hm_candidates(cloud, state, config, grid, objective.body.search_point, objective.body.approach)
     order = np.argsort(score, kind="stable")
     batches = _passed_batches(objective, x, z, order, config.hm.filter_batch)
     checked = 0

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import trimesh
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, ValidationError, field_validator
-from scipy.spatial import QhullError
+from scipy.spatial import Delaunay, QhullError
 from scipy.spatial.transform import Rotation
 
 from core.config import ContainerConfig, DensepackConfig, load_config, read_yaml
@@ -54,6 +54,9 @@ TIP_TOLERANCE = 0.003
 
 #: m/s^2, for an object's weight
 GRAVITY = 9.81
+
+#: (m) hull points this close to the lowest carry an object set down as its mesh frame stands
+REST_CONTACT = 0.002
 
 
 class CatalogError(ValueError):
@@ -498,12 +501,53 @@ def _fallback_volume(mesh: trimesh.Trimesh) -> float:
     return volume if volume > 0.3 * hull else hull
 
 
+def rest_rotation(mesh: trimesh.Trimesh) -> np.ndarray:
+    """(3, 3) rotation from the mesh frame to the stable resting pose nearest it: the identity
+    when the mesh frame stands (its centre of mass over the hull of its lowest points), else the
+    least tilt onto one of trimesh's stable poses. The YCB banana's frame lies flat on its arc,
+    its centre of mass 1.1 mm outside it: it rolls 12 deg as soon as it is let go."""
+    hull = np.asarray(mesh.convex_hull.vertices)
+    com = np.asarray(mesh.center_mass if mesh.is_watertight else hull.mean(axis=0))
+    low = hull[hull[:, 2] <= hull[:, 2].min() + REST_CONTACT, :2]
+    if _inside_planar_hull(com[:2], low):
+        return np.eye(3)
+    transforms, _ = mesh.compute_stable_poses(n_samples=1)
+    if not len(transforms):
+        return np.eye(3)
+    ups = np.asarray(transforms)[:, 2, :3]  # world up in the mesh frame, per stable pose
+    up = ups[int(np.argmax(ups[:, 2]))]
+    return np.asarray(Rotation.align_vectors([[0.0, 0.0, 1.0]], [up])[0].as_matrix())
+
+
+def _inside_planar_hull(point: np.ndarray, points: np.ndarray) -> bool:
+    """Whether `point` (2,) lies in the convex hull of `points` (N, 2), or within a millimetre of
+    the points when they span no area (a sphere's single lowest vertex)."""
+    if len(points) >= 3:
+        try:
+            return bool(Delaunay(points).find_simplex(point) >= 0)
+        except QhullError:
+            pass
+    return bool(np.linalg.norm(points - point, axis=1).min() <= 0.001)
+
+
 def generate_grasp(mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper, where: str) -> Grasp:
-    """A top-down antipodal grasp through the centroid, across the narrowest horizontal extent.
+    """A top-down antipodal grasp through the centroid, across the narrowest horizontal extent,
+    of the object as it rests (`rest_rotation`): set down with the approach vertical, it stays.
 
     The fingers span from the palm to the tips; the jaw width is the object's extent along the
     jaw axis over that whole span, within the finger's width of the grasp line.
     """
+    R_rest = rest_rotation(mesh)
+    if not np.allclose(R_rest, np.eye(3)):
+        T_rest = pose_matrix(R_rest, np.zeros(3))
+        rested = mesh.copy().apply_transform(T_rest)
+        grasp = top_down_grasp(rested, cloud @ R_rest.T, hand, where)
+        return Grasp(np.linalg.inv(T_rest) @ grasp.T_obj_tcp, grasp.width, generated=True)
+    return top_down_grasp(mesh, cloud, hand, where)
+
+
+def top_down_grasp(mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper, where: str) -> Grasp:
+    """`generate_grasp` in the frame the mesh is given in."""
     c = hand.config
     center = np.asarray(mesh.center_mass if mesh.is_watertight else cloud.mean(axis=0))
     zmin, zmax = cloud[:, 2].min(), cloud[:, 2].max()
@@ -558,6 +602,8 @@ def catalog_summary(catalog: Catalog) -> list[dict[str, Any]]:
                 "friction": obj.friction,
                 "grasp": "generated" if obj.grasp.generated else "given",
                 "grasp_xyz_mm": [round(float(v) * 1000, 1) for v in t],
+                # the approach off the mesh's -z: a grasp generated as the part rests (`rest_rotation`)
+                "grasp_tilt_deg": round(float(np.degrees(np.arccos(np.clip(-obj.grasp.T_obj_tcp[2, 2], -1, 1)))), 1),
                 "jaw_width_mm": round(obj.grasp.width * 1000, 1),
                 "watertight": obj.watertight,
             }

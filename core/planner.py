@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 from core.config import DensepackConfig
 from core.geometry import matrix_to_xyz_rpy
 from core.objective import Objective
+from core.scene import upright_rotvecs
 
 #: progress callback: (generation, best score so far, mean sigma over running restarts)
 Progress = Callable[[int, float, float], None]
@@ -148,24 +149,35 @@ def scan_starts(objective: Objective, config: DensepackConfig) -> tuple[list[np.
     )
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     U = np.zeros((len(grid), 5))
-    U[:, [0, 1, 4]] = grid
+    U[:, :2] = grid[:, :2]
+    U[:, 2:] = _upright_u(objective, grid[:, 2], scale)
     batch = cfg.population * cfg.restarts
     scores = []
     with torch.inference_mode():
         for i in range(0, len(U), batch):
             X = torch.as_tensor(centre + U[i : i + batch] * scale, dtype=torch.float32)
             scores.append(objective.evaluate(X).total.cpu().numpy())
-    chosen: list[np.ndarray] = []
+    chosen: list[int] = []
     for i in np.argsort(np.concatenate(scores), kind="stable"):
-        u = U[i]
-        if all(
-            np.abs(u[:2] - c[:2]).max() > _SCAN_SEPARATION_XY or _yaw_apart(u[4], c[4]) > _SCAN_SEPARATION_YAW
-            for c in chosen
-        ):
-            chosen.append(u)
+        if all(_scan_apart(grid[i], grid[j]) for j in chosen):
+            chosen.append(int(i))
             if len(chosen) == cfg.restarts:
                 break
-    return chosen, len(U)
+    return [U[i] for i in chosen], len(U)
+
+
+def _scan_apart(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two scan grid points (x, y, yaw in u) are distinct starts."""
+    return bool(np.abs(a[:2] - b[:2]).max() > _SCAN_SEPARATION_XY or _yaw_apart(a[2], b[2]) > _SCAN_SEPARATION_YAW)
+
+
+def _upright_u(objective: Objective, yaw_u: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """(K, 3) normalised rotation of the upright poses (`upright_rotvecs`) at yaws u (one turn is
+    2); exactly (0, 0, yaw u) for a top-down grasp, as before there were others."""
+    approach = objective.body.approach
+    if np.allclose(approach, [0.0, 0.0, -1.0], atol=1e-9):
+        return np.c_[np.zeros((len(yaw_u), 2)), yaw_u]
+    return upright_rotvecs(approach, yaw_u * math.pi) / scale[2:]
 
 
 def _yaw_apart(a: float, b: float) -> float:
@@ -174,13 +186,15 @@ def _yaw_apart(a: float, b: float) -> float:
     return min(d, 2.0 - d)
 
 
-def _random_starts(config: DensepackConfig, seed: int) -> list[np.ndarray]:
-    """The paper's start: a random upright mean per restart."""
+def _random_starts(objective: Objective, config: DensepackConfig, seed: int) -> list[np.ndarray]:
+    """The paper's start: a random upright mean per restart (`upright_rotvecs`)."""
     rng = np.random.default_rng(seed)
-    return [
-        np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0, 0.0, rng.uniform(-1, 1)])
-        for _ in range(config.cma.restarts)
-    ]
+    _, scale = search_scale(config)
+    starts = []
+    for _ in range(config.cma.restarts):
+        x, y, yaw = rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)
+        starts.append(np.r_[x, y, _upright_u(objective, np.array([yaw]), scale)[0]])
+    return starts
 
 
 def _restart_seed(seed: int, r: int) -> int:
@@ -291,7 +305,8 @@ def plan_cma(
             starts, scanned = scan_starts(objective, config)
             rounds.append(_run_round(objective, config, s, progress, done, starts, cfg.scan_sigma0))
         else:
-            rounds.append(_run_round(objective, config, s, progress, done, _random_starts(config, s), cfg.sigma0))
+            starts = _random_starts(objective, config, s)
+            rounds.append(_run_round(objective, config, s, progress, done, starts, cfg.sigma0))
         if rounds[-1].feasible_x is not None:
             break
     best = min(rounds, key=lambda r: r.best_f)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
 
 from core.catalog import CatalogObject
 from core.config import DensepackConfig
@@ -74,6 +75,20 @@ INSERTION_SPACING_FACTOR = 2.0
 #: ... and those the stability rule reads beside the hull, this many: close enough that a
 #: contact inside a face (an L's flat underside on a duck's head) is seen
 SUPPORT_SPACING_FACTOR = 3.0
+
+
+def upright_rotvecs(approach: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(K, 3) rotation vectors of the planner's upright poses: the gripper's approach (object
+    frame) held straight down, turned about the vertical by each of `yaws` (K,). For a top-down
+    grasp (approach -z, as every grasp generated for a mesh that stands as given) they are the
+    pure yaws (0, 0, yaw); a grasp generated for the pose a part rests in (the YCB banana's, 12
+    deg off its mesh's z) tilts them to that pose, where the part stays when let go."""
+    yaws = np.asarray(yaws, dtype=float)
+    down = np.array([0.0, 0.0, -1.0])
+    if np.allclose(approach, down, atol=1e-9):
+        return np.c_[np.zeros((len(yaws), 2)), yaws]
+    level = Rotation.align_vectors([down], [approach])[0]
+    return np.asarray((Rotation.from_euler("z", yaws[:, None]) * level).as_rotvec())
 
 
 def voxel_subsample(points: np.ndarray, size: float) -> np.ndarray:

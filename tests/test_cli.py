@@ -209,6 +209,9 @@ def test_catalog_show(capsys):
     # the mug's row: 118 g and friction 0.6, as its catalog entry gives them
     mug = next(line for line in out.splitlines() if line.startswith("mug "))
     assert mug.split()[7:9] == ["118", "0.60"], mug
+    # the banana's grasp comes down as it rests on its arc, 12 deg off its mesh's z; the mug's straight
+    banana = next(line for line in out.splitlines() if line.startswith("banana "))
+    assert float(banana.split()[-1]) == pytest.approx(12.3, abs=1.0) and mug.split()[-1] == "0.0"
 
 
 def test_pack_says_which_placements_were_planned_without_the_stability_rule(tmp_path, capsys):

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from core.baseline_hm import hm_candidates, object_heightmaps, plan_hm
 from core.geometry import transform_points
@@ -108,3 +109,21 @@ def test_hm_places_a_box_whose_mesh_origin_lies_off_it_where_it_places_the_centr
     assert off_origin_support["support"].mesh.bounds[0][0] > 0.2
     assert placed["off"][0] == pytest.approx(placed["centred"][0], rel=1e-4)
     assert placed["off"][1] == pytest.approx(placed["centred"][1], abs=1e-5)
+
+
+def test_hm_sets_a_part_grasped_as_it_rests_down_in_that_rest(ycb, config):
+    # the YCB banana's grasp comes down 12 deg off its mesh's -z (it rests rolled on its arc):
+    # HM's yaws turn it about the vertical with that approach held straight down
+    obj = ycb["banana"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    objective = Objective(build_body(obj, config), state, config)
+    x, z, _ = hm_candidates(
+        obj.cloud, state, config, config.hm.high, objective.body.search_point, obj.grasp.T_obj_tcp[:3, 2]
+    )
+    R = Rotation.from_rotvec(x[:, 2:]).as_matrix()
+    assert np.abs(R @ obj.grasp.T_obj_tcp[:3, 2] - [0, 0, -1]).max() < 1e-9
+    assert len(np.unique(np.round(x[:, 2:], 9), axis=0)) >= 4  # at every yaw where it fits
+    lowest = np.einsum("kij,nj->kni", R, obj.cloud)[:, :, 2].min(axis=1) + z
+    assert lowest == pytest.approx(np.zeros(len(z)), abs=1e-6)  # each on the floor
+    res = plan_hm(objective, obj.id, obj.cloud, state, config, config.hm.high, "hm-high")
+    assert res.feasible and np.degrees(res.tilt) < 1e-3

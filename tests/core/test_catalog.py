@@ -3,6 +3,7 @@ import warnings
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import Delaunay
 
 from core.catalog import CatalogError, CatalogWarning, load_catalog
 from core.config import load_config
@@ -85,6 +86,45 @@ class TestGeneratedGrasp:
         jaw = g.T_obj_tcp[:3, 1]
         assert abs(jaw @ np.array([-np.sin(np.radians(30)), np.cos(np.radians(30)), 0])) == pytest.approx(1, abs=0.01)
         assert g.T_obj_tcp[:2, 3] == pytest.approx([0.02, -0.01], abs=0.002)
+
+    def test_an_object_its_mesh_frame_tips_over_is_grasped_from_above_as_it_rests(self, tmp_path):
+        # a 100 x 40 x 30 box turned 20 degrees about x in its mesh frame: set down so, it falls
+        # back onto its 100 x 40 face; its grasp must come down along that face's normal
+        m = box(0.10, 0.04, 0.03)
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.radians(20), (1, 0, 0)))
+        cat = load_catalog(
+            write_catalog(tmp_path, [{"id": "b", "mesh": "meshes/b.stl", "mass": 0.1, "friction": 0.5}], {"b.stl": m})
+        )
+        g = cat["b"].grasp
+        face_down = -np.array([0.0, -np.sin(np.radians(20)), np.cos(np.radians(20))])
+        assert g.T_obj_tcp[:3, 2] @ face_down == pytest.approx(1, abs=1e-3)
+        assert g.width == pytest.approx(0.04, abs=0.002)  # still across the narrowest extent
+        # the upright box of the test above keeps its exactly vertical grasp
+        (tmp_path / "up").mkdir()
+        upright = load_catalog(
+            write_catalog(
+                tmp_path / "up",
+                [{"id": "b", "mesh": "meshes/b.stl", "mass": 0.1, "friction": 0.5}],
+                {"b.stl": box(0.10, 0.04, 0.03)},
+            )
+        )
+        assert upright["b"].grasp.T_obj_tcp[:3, 2] == pytest.approx([0, 0, -1], abs=1e-9)
+
+    def test_the_ycb_banana_is_grasped_as_it_rests_on_its_arc(self, ycb):
+        # its mesh frame lies flat with the centre of mass 1.1 mm outside the arc it rests on
+        # (it rolls about 12 deg when let go); in the pose its grasp holds vertical, it stands
+        banana = ycb["banana"]
+        approach = banana.grasp.T_obj_tcp[:3, 2]
+        assert np.degrees(np.arccos(-approach[2])) == pytest.approx(12.3, abs=1.0)
+        hull = np.asarray(banana.mesh.convex_hull.vertices)
+        down = hull @ approach  # heights below the tcp, along the approach
+        low = hull[down >= down.max() - 0.002]
+        e1 = np.cross(approach, [1.0, 0, 0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(approach, e1)
+        plane = np.c_[low @ e1, low @ e2]
+        com = np.asarray(banana.mesh.center_mass)
+        assert Delaunay(plane).find_simplex([com @ e1, com @ e2]) >= 0
 
     def test_given_grasp_is_kept(self, tmp_path):
         entry = {

@@ -1,9 +1,14 @@
+from dataclasses import replace
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from core.catalog import top_down_grasp
 from core.geometry import transform_points
+from core.gripper import FinRayGripper
 from core.objective import TERMS, Evaluation, Objective
 from core.planner import MAX_OFFERED, finish, first_accepted, plan_cma, scan_starts, search_scale
 from core.scene import build_body, build_container_state
@@ -19,6 +24,7 @@ class ToyObjective:
         self.target = torch.tensor(target, dtype=torch.float32)
         self.scale = torch.tensor(search_scale(config)[1], dtype=torch.float32)
         self.calls = []
+        self.body = SimpleNamespace(approach=np.array([0.0, 0.0, -1.0]))  # a grasp from straight above
 
     def evaluate(self, x, z=None):
         self.calls.append(len(x))
@@ -90,8 +96,10 @@ def _placing_the_origin_at(objective, pose):
 
 
 def test_a_chosen_tilted_pose_rests_on_its_lowest_point(ycb, config):
-    # the banana tilted as the YCB run chose it: the search's hull subset misses its lowest point
+    # the banana tilted as a YCB run chose it: the search's hull subset misses its lowest point;
+    # held as it was then, from straight above its mesh frame (since, it is grasped as it rests)
     obj = ycb["banana"]
+    obj = replace(obj, grasp=top_down_grasp(obj.mesh, obj.cloud, FinRayGripper(config.gripper), "banana"))
     state = build_container_state(np.zeros((0, 3)), config)
     objective = Objective(build_body(obj, config), state, config)
     x = _placing_the_origin_at(objective, [0.059, 0.3048, 0.0494, -0.0741, -1.2861])
@@ -173,6 +181,20 @@ class OneGoodYaw(ToyObjective):
         f = 1e3 * (u[:, :2] ** 2).sum(1) + off.abs()
         zero = torch.zeros(len(x))
         return Evaluation(f, dict.fromkeys(TERMS, f), zero, zero, zero, zero)
+
+
+def test_a_part_grasped_as_it_rests_starts_and_ends_in_that_rest(ycb, config):
+    # the YCB banana's grasp comes down 12 deg off its mesh's -z: its upright is its rest pose
+    obj = ycb["banana"]
+    state = build_container_state(np.zeros((0, 3)), config)
+    objective = Objective(build_body(obj, config), state, config)
+    starts, _ = scan_starts(objective, config)
+    centre, scale = search_scale(config)
+    for u in starts:
+        R = Rotation.from_rotvec(centre[2:] + u[2:] * scale[2:]).as_matrix()
+        assert R @ obj.grasp.T_obj_tcp[:3, 2] == pytest.approx([0, 0, -1], abs=1e-6)
+    res = plan_cma(objective, obj.id, config, seed=0)
+    assert res.feasible and np.degrees(res.tilt) < 3
 
 
 def test_scan_starts_see_that_yaw_wraps_around(config):

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from core.catalog import Catalog, top_down_grasp
 from core.geometry import tilt_between, transform_points
+from core.gripper import FinRayGripper
 from core.sequencing import SEQUENCES
 from robot.episode import Judge, PhysicsEpisode
 from robot.loop import StationFault
@@ -327,7 +331,11 @@ def test_a_part_that_falls_over_after_release_is_recorded_apart_from_failures(pr
 def test_a_pushed_object_is_remembered_where_the_cameras_see_it_not_where_the_push_would_put_it(ycb, sim_config):
     # YCB seed 0: the push along y runs 37 mm behind the banana, which rolls 8 deg instead of
     # sliding; remembered 37 mm along, its model filled the wall's shadow 15 mm from where it lay
-    # and the pudding box was planned onto it
+    # and the pudding box was planned onto it. The banana held as it was then: from straight above
+    # its mesh frame, level, where it rolls (its generated grasp now holds it as it rests)
+    banana = ycb["banana"]
+    grasp = top_down_grasp(banana.mesh, banana.cloud, FinRayGripper(sim_config.gripper), "banana")
+    ycb = Catalog(ycb.path, {**ycb.objects, "banana": replace(banana, grasp=grasp)})
     with PhysicsEpisode(ycb, sim_config, seed=0) as episode:
         result = run_order(episode, ["mug", "tomato_soup_can", "banana"])
         banana = result.placements[2]
