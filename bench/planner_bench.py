@@ -18,7 +18,7 @@ from typing import Any
 from core.catalog import Catalog
 from core.config import DensepackConfig
 from core.episode import BodyCache, run_episode
-from core.sequencing import SEQUENCES
+from core.sequencing import sequence_order
 from robot.sim.cache import write_atomic
 
 CONFIGS: tuple[tuple[str, str, str], ...] = (
@@ -85,7 +85,7 @@ def run_planner_bench(
             runs = [
                 run_episode(
                     catalog,
-                    list(SEQUENCES[seq]),
+                    list(sequence_order(catalog, seq)),
                     cfg,
                     planner=planner,
                     ablation=ablation,

@@ -19,7 +19,7 @@ from typing import Any
 
 from core.catalog import Catalog
 from core.config import DensepackConfig
-from core.sequencing import SEQUENCES
+from core.sequencing import sequence_order
 from robot.sim.cache import write_atomic
 from server.headless import run_physics_episode
 
@@ -43,7 +43,9 @@ def run_sim_bench(
     for ablation in ablations:
         for seed in seeds:
             t0 = time.perf_counter()
-            result = run_physics_episode(catalog, list(SEQUENCES[sequence]), config, ablation=ablation, seed=seed)  # type: ignore[arg-type]
+            result = run_physics_episode(
+                catalog, list(sequence_order(catalog, sequence)), config, ablation=ablation, seed=seed
+            )  # type: ignore[arg-type]
             s = result.summary
             planning = [p.planner_seconds + p.scene_seconds for p in result.placements]
             run = {

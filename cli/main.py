@@ -163,11 +163,6 @@ def _check_order(catalog, order: Iterable[str], where: str = "") -> None:
         raise CatalogChoiceError(f"{where}{problem}")
 
 
-def _check_sequences(catalog, sequences: Iterable[str]) -> None:
-    for seq in sequences:
-        _check_order(catalog, SEQUENCES[seq], f"sequence {seq}: ")
-
-
 def _with_perception(config: DensepackConfig, source: str | None) -> DensepackConfig:
     """`--perception cameras|oracle` overrides `perception.source` of the config."""
     if source is None:
@@ -287,7 +282,6 @@ def cmd_bench_planner(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     catalog = _catalog(args, config, args.sequences)
-    _check_sequences(catalog, args.sequences)
     extra = ((OTHER_Z, args.other_z), (OTHER_START, args.other_start), (PAPER_CMA, args.paper_cma))
     configs = (*CONFIGS, *(row for row, wanted in extra if wanted))
     print(HEADER)
@@ -300,7 +294,6 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
 
     config = _with_perception(load_config(args.config), args.perception)
     catalog = _catalog(args, config, [args.sequence])
-    _check_sequences(catalog, [args.sequence])
     print(HEADER)
     run_sim_bench(
         catalog,
@@ -520,7 +513,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks")
     bench_sub = bench.add_subparsers(dest="bench_command", required=True)
     planner = bench_sub.add_parser("planner", help="planners and ablations on the paper's sequences")
-    planner.add_argument("--catalog")
+    planner.add_argument(
+        "--catalog",
+        help="catalog.yaml (default: the sequences' shipped set; yours is packed whole, in each sequence's own order)",
+    )
     planner.add_argument(
         "--sequences",
         type=_names_from(SEQUENCES, "sequence"),
@@ -542,7 +538,10 @@ def build_parser() -> argparse.ArgumentParser:
     planner.add_argument("--json", help="write the rows here")
     planner.set_defaults(func=cmd_bench_planner)
     sim = bench_sub.add_parser("sim", help="episodes in physics: A0 against A2 (no push), per-placement seconds")
-    sim.add_argument("--catalog")
+    sim.add_argument(
+        "--catalog",
+        help="catalog.yaml (default: the sequence's shipped set; yours is packed whole, in the sequence's own order)",
+    )
     sim.add_argument("--sequence", default="optimized", choices=sorted(SEQUENCES))
     sim.add_argument("--ablations", type=_names_from(ABLATIONS, "ablation"), default=("A0", "A2"))
     sim.add_argument("--seeds", type=_seed_list, default=(0, 1, 2, 3, 4))

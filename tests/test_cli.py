@@ -142,9 +142,26 @@ def test_benchmarks_load_the_catalog_their_sequences_name(capsys, config):
     assert "mug" in _catalog(Namespace(catalog=None), config, ["ycb"]).ids  # YCB's own set, as pack does
     assert main(["bench", "planner", "--sequences", "optimized,ycb", "--seeds", "0"]) == 2
     assert "sequences optimized, ycb need two catalogs" in capsys.readouterr().err
-    # a user's catalog without a sequence's ids is refused before any episode, naming the sequence
-    assert main(["bench", "sim", "--catalog", "core/objects/printed/catalog.yaml", "--sequence", "ycb"]) == 2
-    assert capsys.readouterr().err.startswith("error: sequence ycb: unknown object id(s) ")
+
+
+def test_the_planner_benchmark_packs_a_users_catalog_whole_in_the_sequences_order(tmp_path, capsys):
+    # as `pack` and `bench paper` do: three boxes none of whose ids is the printed set's, which
+    # were refused before ("sequence optimized: unknown object id(s) ...")
+    from trimesh.creation import box
+
+    (tmp_path / "meshes").mkdir()
+    entries = []
+    for name, size in (("crate", (0.09, 0.06, 0.05)), ("brick", (0.07, 0.05, 0.04)), ("cube", (0.05, 0.05, 0.05))):
+        box(size).apply_translation((0, 0, size[2] / 2)).export(tmp_path / "meshes" / f"{name}.stl")
+        entries.append(f"  - {{id: {name}, mesh: meshes/{name}.stl, mass: 0.1, friction: 0.5}}")
+    (tmp_path / "catalog.yaml").write_text("objects:\n" + "\n".join(entries) + "\n")
+    out = tmp_path / "bench.json"
+    args = ["bench", "planner", "--catalog", str(tmp_path / "catalog.yaml"), "--sequences", "random1"]
+    assert main([*args, "--seeds", "0", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert len(rows) >= 6 and all(r["objects_total"] == 3 and r["placements"] == 3 for r in rows)
+    cma = next(r for r in rows if r["planner"] == "cma" and r["ablation"] == "A0")
+    assert cma["utilization"] == pytest.approx(1.0)  # three small boxes fit the container
 
 
 def test_bench_paper_refuses_an_out_it_cannot_use(tmp_path, capsys):

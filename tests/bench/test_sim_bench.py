@@ -72,10 +72,10 @@ def test_the_episodes_done_are_on_disk_when_a_later_one_is_interrupted(printed, 
     import json
 
     import bench.sim_bench
-    from core.sequencing import SEQUENCES
+    from core.catalog import Catalog
 
     oracle = sim_config.model_copy(update={"perception": sim_config.perception.model_copy(update={"source": "oracle"})})
-    monkeypatch.setitem(SEQUENCES, "optimized", ("support",))
+    support = Catalog(printed.path, {"support": printed["support"]})  # a set of one: Optimized packs it alone
     episode = bench.sim_bench.run_physics_episode
 
     def interrupted_at_seed_1(catalog, order, config, *, ablation, seed):
@@ -86,7 +86,7 @@ def test_the_episodes_done_are_on_disk_when_a_later_one_is_interrupted(printed, 
     monkeypatch.setattr(bench.sim_bench, "run_physics_episode", interrupted_at_seed_1)
     out = tmp_path / "sim.json"
     with pytest.raises(KeyboardInterrupt):
-        bench.sim_bench.run_sim_bench(printed, oracle, ablations=("A0",), seeds=(0, 1), json_path=out, log=print)
+        bench.sim_bench.run_sim_bench(support, oracle, ablations=("A0",), seeds=(0, 1), json_path=out, log=print)
     doc = json.loads(out.read_text())
     assert doc["complete"] is False and [r["seed"] for r in doc["runs"]] == [0]
     assert doc["runs"][0]["objects_packed"] == 1 and doc["summary"]["A0"]["seeds"] == [0]
