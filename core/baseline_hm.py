@@ -58,14 +58,14 @@ def hm_candidates(
     config: DensepackConfig,
     grid: HMGrid,
     search_point: np.ndarray | None = None,
-    approach: np.ndarray | None = None,
+    rest: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every (yaw, grid offset) inside the container, scored by HM.
 
     cloud: (N, 3) object cloud in its frame; search_point: the object-frame point the search
-    vectors' x, y place (`PlanningBody.search_point`; None: the origin); approach: the gripper's
-    approach in the object frame (None: straight down its -z), held vertical at every yaw
-    (`upright_rotvecs`). -> x: (K, 5) search vectors (x, y, rotation vector), z: (K,) HM
+    vectors' x, y place (`PlanningBody.search_point`; None: the origin); rest: the mesh frame to
+    the part's rest pose (`PlanningBody.rest`; None: its mesh stands as given), which every yaw
+    turns (`upright_rotvecs`). -> x: (K, 5) search vectors (x, y, rotation vector), z: (K,) HM
     heights, score: (K,).
     """
     W, D, _ = config.container.inner
@@ -73,7 +73,7 @@ def hm_candidates(
     nx, ny = h.shape
     base = h.sum()
     psis = np.arange(grid.yaws) * (2 * np.pi / grid.yaws)
-    turns = upright_rotvecs(np.array([0.0, 0.0, -1.0]) if approach is None else approach, psis)
+    turns = upright_rotvecs(np.eye(3) if rest is None else rest, psis)
     point = np.zeros(3) if search_point is None else search_point
     xs, zs, scores = [], [], []
     for psi, turn in zip(psis, turns, strict=True):
@@ -130,7 +130,7 @@ def plan_hm(
     """HM's best candidate that passes the composite-body hard filter (and `accept`, where given:
     the next ones that pass the filter are its fallbacks, as in `first_accepted`)."""
     t0 = time.perf_counter()
-    x, z, score = hm_candidates(cloud, state, config, grid, objective.body.search_point, objective.body.approach)
+    x, z, score = hm_candidates(cloud, state, config, grid, objective.body.search_point, objective.body.rest)
     order = np.argsort(score, kind="stable")
     batches = _passed_batches(objective, x, z, order, config.hm.filter_batch)
     checked = 0
@@ -148,5 +148,6 @@ def plan_hm(
     k = order[0] if len(order) else None
     if k is None:
         W, D, _ = config.container.inner
-        return finish(objective, object_id, name, np.array([W / 2, D / 2, 0, 0, 0]), time.perf_counter() - t0, 1, 0)
+        centre = np.r_[W / 2, D / 2, upright_rotvecs(objective.body.rest, np.zeros(1))[0]]
+        return finish(objective, object_id, name, centre, time.perf_counter() - t0, 1, 0)
     return finish(objective, object_id, name, x[k], time.perf_counter() - t0, 1, checked, z=float(z[k]))

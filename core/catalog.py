@@ -151,6 +151,9 @@ class CatalogObject:
     volume: float  # m^3
     watertight: bool
     cloud: np.ndarray = field(repr=False)  # (N, 3) surface samples in the object frame
+    #: (3, 3) the mesh frame to the pose the planners call upright (`rest_rotation` for a generated
+    #: grasp; the identity for a given one, set down as its mesh stands)
+    rest: np.ndarray = field(default_factory=lambda: np.eye(3), repr=False)
 
     @property
     def bounds(self) -> np.ndarray:
@@ -329,8 +332,10 @@ def _measured_object(
             stacklevel=3,
         )
     cloud = sample_surface(mesh, rules.spacing)
+    rest = np.eye(3)
     if entry.grasp is None:
-        grasp = generate_grasp(mesh, cloud, hand, where)
+        rest = rest_rotation(mesh, centre_of_mass(mesh, cloud))
+        grasp = generate_grasp(mesh, cloud, hand, where, rest)
     else:
         if entry.grasp.width > hand.config.max_opening:
             raise CatalogError(
@@ -346,7 +351,7 @@ def _measured_object(
     _check_tips(cloud, grasp, hand, rules.cone, where)
     _check_stands(mesh, grasp, rules.container, rules.cone, where)
     _check_hold(entry, hand, rules.pad_friction, where)
-    return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud)
+    return CatalogObject(entry.id, mesh_path, mesh, entry.mass, entry.friction, grasp, volume, watertight, cloud, rest)
 
 
 def _check_fits(mesh: trimesh.Trimesh, scale: float, container: ContainerConfig, wall_room: float, where: str) -> None:
@@ -501,17 +506,24 @@ def _fallback_volume(mesh: trimesh.Trimesh) -> float:
     return volume if volume > 0.3 * hull else hull
 
 
-def rest_rotation(mesh: trimesh.Trimesh) -> np.ndarray:
+def centre_of_mass(mesh: trimesh.Trimesh, cloud: np.ndarray) -> np.ndarray:
+    """(3,) the mesh's centre of mass, or its surface samples' mean where it is not watertight."""
+    return np.asarray(mesh.center_mass if mesh.is_watertight else cloud.mean(axis=0), dtype=float)
+
+
+def rest_rotation(mesh: trimesh.Trimesh, com: np.ndarray) -> np.ndarray:
     """(3, 3) rotation from the mesh frame to the stable resting pose nearest it: the identity
-    when the mesh frame stands (its centre of mass over the hull of its lowest points), else the
-    least tilt onto one of trimesh's stable poses. The YCB banana's frame lies flat on its arc,
-    its centre of mass 1.1 mm outside it: it rolls 12 deg as soon as it is let go."""
+    when the mesh frame stands (the centre of mass `com` over the hull of its lowest points, which
+    span an area), else the least tilt onto one of trimesh's stable poses. The YCB banana's frame
+    lies flat on its arc, its centre of mass 1.1 mm outside it: it rolls 12 deg when let go."""
     hull = np.asarray(mesh.convex_hull.vertices)
-    com = np.asarray(mesh.center_mass if mesh.is_watertight else hull.mean(axis=0))
     low = hull[hull[:, 2] <= hull[:, 2].min() + REST_CONTACT, :2]
-    if _inside_planar_hull(com[:2], low):
+    if _inside_hull(com[:2], low):
         return np.eye(3)
-    transforms, _ = mesh.compute_stable_poses(n_samples=1)
+    # trimesh draws the centre of mass again until it lies inside the hull: never, for one outside
+    if not _inside_hull(com, hull):
+        return np.eye(3)
+    transforms, _ = mesh.compute_stable_poses(center_mass=com, n_samples=1)
     if not len(transforms):
         return np.eye(3)
     ups = np.asarray(transforms)[:, 2, :3]  # world up in the mesh frame, per stable pose
@@ -519,26 +531,28 @@ def rest_rotation(mesh: trimesh.Trimesh) -> np.ndarray:
     return np.asarray(Rotation.align_vectors([[0.0, 0.0, 1.0]], [up])[0].as_matrix())
 
 
-def _inside_planar_hull(point: np.ndarray, points: np.ndarray) -> bool:
-    """Whether `point` (2,) lies in the convex hull of `points` (N, 2), or within a millimetre of
-    the points when they span no area (a sphere's single lowest vertex)."""
-    if len(points) >= 3:
-        try:
-            return bool(Delaunay(points).find_simplex(point) >= 0)
-        except QhullError:
-            pass
-    return bool(np.linalg.norm(points - point, axis=1).min() <= 0.001)
+def _inside_hull(point: np.ndarray, points: np.ndarray) -> bool:
+    """Whether `point` (D,) lies in the convex hull of `points` (N, D); False when they span no
+    volume (in 2-D, no area: a cube on its corner, a cone on its tip)."""
+    if len(points) <= point.shape[0]:
+        return False
+    try:
+        return bool(Delaunay(points).find_simplex(point) >= 0)
+    except QhullError:
+        return False
 
 
-def generate_grasp(mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper, where: str) -> Grasp:
+def generate_grasp(
+    mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper, where: str, rest: np.ndarray | None = None
+) -> Grasp:
     """A top-down antipodal grasp through the centroid, across the narrowest horizontal extent,
     of the object as it rests (`rest_rotation`): set down with the approach vertical, it stays.
 
     The fingers span from the palm to the tips; the jaw width is the object's extent along the
     jaw axis over that whole span, within the finger's width of the grasp line.
     """
-    R_rest = rest_rotation(mesh)
-    if not np.allclose(R_rest, np.eye(3)):
+    R_rest = rest_rotation(mesh, centre_of_mass(mesh, cloud)) if rest is None else rest
+    if not np.array_equal(R_rest, np.eye(3)):
         T_rest = pose_matrix(R_rest, np.zeros(3))
         rested = mesh.copy().apply_transform(T_rest)
         grasp = top_down_grasp(rested, cloud @ R_rest.T, hand, where)
@@ -549,7 +563,7 @@ def generate_grasp(mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper
 def top_down_grasp(mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper, where: str) -> Grasp:
     """`generate_grasp` in the frame the mesh is given in."""
     c = hand.config
-    center = np.asarray(mesh.center_mass if mesh.is_watertight else cloud.mean(axis=0))
+    center = centre_of_mass(mesh, cloud)
     zmin, zmax = cloud[:, 2].min(), cloud[:, 2].max()
     reach = c.finger_length - c.pad_offset  # tcp to palm face
     z_tcp = float(np.clip(center[2], zmax - reach + 0.005, zmax - 0.005))

@@ -173,11 +173,11 @@ def _scan_apart(a: np.ndarray, b: np.ndarray) -> bool:
 
 def _upright_u(objective: Objective, yaw_u: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """(K, 3) normalised rotation of the upright poses (`upright_rotvecs`) at yaws u (one turn is
-    2); exactly (0, 0, yaw u) for a top-down grasp, as before there were others."""
-    approach = objective.body.approach
-    if np.allclose(approach, [0.0, 0.0, -1.0], atol=1e-9):
+    2); exactly (0, 0, yaw u) for a part that stands as its mesh is given, as before there were others."""
+    rest = objective.body.rest
+    if np.array_equal(rest, np.eye(3)):
         return np.c_[np.zeros((len(yaw_u), 2)), yaw_u]
-    return upright_rotvecs(approach, yaw_u * math.pi) / scale[2:]
+    return upright_rotvecs(rest, yaw_u * math.pi) / scale[2:]
 
 
 def _yaw_apart(a: float, b: float) -> float:

@@ -77,18 +77,16 @@ INSERTION_SPACING_FACTOR = 2.0
 SUPPORT_SPACING_FACTOR = 3.0
 
 
-def upright_rotvecs(approach: np.ndarray, yaws: np.ndarray) -> np.ndarray:
-    """(K, 3) rotation vectors of the planner's upright poses: the gripper's approach (object
-    frame) held straight down, turned about the vertical by each of `yaws` (K,). For a top-down
-    grasp (approach -z, as every grasp generated for a mesh that stands as given) they are the
-    pure yaws (0, 0, yaw); a grasp generated for the pose a part rests in (the YCB banana's, 12
-    deg off its mesh's z) tilts them to that pose, where the part stays when let go."""
+def upright_rotvecs(rest: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(K, 3) rotation vectors of the planners' upright poses: the part in its rest pose `rest`
+    (`CatalogObject.rest`, from the mesh frame), turned about the vertical by each of `yaws` (K,).
+    For a part that stands as its mesh is given they are the pure yaws (0, 0, yaw), exactly; the
+    YCB banana's rest is 12 deg off its mesh frame, the pose its generated grasp comes straight
+    down on and where it stays when let go."""
     yaws = np.asarray(yaws, dtype=float)
-    down = np.array([0.0, 0.0, -1.0])
-    if np.allclose(approach, down, atol=1e-9):
+    if np.array_equal(rest, np.eye(3)):
         return np.c_[np.zeros((len(yaws), 2)), yaws]
-    level = Rotation.align_vectors([down], [approach])[0]
-    return np.asarray((Rotation.from_euler("z", yaws[:, None]) * level).as_rotvec())
+    return np.asarray((Rotation.from_euler("z", yaws[:, None]) * Rotation.from_matrix(rest)).as_rotvec())
 
 
 def voxel_subsample(points: np.ndarray, size: float) -> np.ndarray:
@@ -121,6 +119,7 @@ class PlanningBody:
     grip_hull: np.ndarray  # (Nv, 3) corners of the gripper's convex parts in the object frame
     grip_edges: np.ndarray  # (Ne, 2) edges between those corners, as indices
     approach: np.ndarray  # (3,) gripper approach axis (tcp +z) in the object frame
+    rest: np.ndarray  # (3, 3) the mesh frame to the part's upright pose (`upright_rotvecs`)
     surface: np.ndarray  # (Ns, 3) object and finger surface samples for the straight-down insertion check
     #: (Nu, 3) object surface samples that, beside the hull, may carry the object (`support_points`)
     support_samples: np.ndarray
@@ -222,6 +221,7 @@ def build_body(
         grip_hull=gv,
         grip_edges=ge,
         approach=obj.grasp.T_obj_tcp[:3, 2].copy(),
+        rest=obj.rest,
         surface=voxel_subsample(np.r_[cloud, gs], INSERTION_SPACING_FACTOR * g.cloud_spacing),
         support_samples=voxel_subsample(cloud, SUPPORT_SPACING_FACTOR * g.cloud_spacing),
         gap_field=gap,

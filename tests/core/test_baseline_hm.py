@@ -117,9 +117,7 @@ def test_hm_sets_a_part_grasped_as_it_rests_down_in_that_rest(ycb, config):
     obj = ycb["banana"]
     state = build_container_state(np.zeros((0, 3)), config)
     objective = Objective(build_body(obj, config), state, config)
-    x, z, _ = hm_candidates(
-        obj.cloud, state, config, config.hm.high, objective.body.search_point, obj.grasp.T_obj_tcp[:3, 2]
-    )
+    x, z, _ = hm_candidates(obj.cloud, state, config, config.hm.high, objective.body.search_point, obj.rest)
     R = Rotation.from_rotvec(x[:, 2:]).as_matrix()
     assert np.abs(R @ obj.grasp.T_obj_tcp[:3, 2] - [0, 0, -1]).max() < 1e-9
     assert len(np.unique(np.round(x[:, 2:], 9), axis=0)) >= 4  # at every yaw where it fits

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import Delaunay
+from scipy.spatial.transform import Rotation
 
-from core.catalog import CatalogError, CatalogWarning, load_catalog
+from core.catalog import CatalogError, CatalogWarning, load_catalog, rest_rotation
 from core.config import load_config
 
 
@@ -110,6 +111,25 @@ class TestGeneratedGrasp:
         )
         assert upright["b"].grasp.T_obj_tcp[:3, 2] == pytest.approx([0, 0, -1], abs=1e-9)
 
+    def test_a_cube_on_its_corner_is_grasped_as_it_falls_onto_a_face(self, tmp_path):
+        # one lowest vertex spans no area: balanced, but no stand (it read as standing)
+        m = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+        down = Rotation.align_vectors([[0, 0, -1.0]], [np.ones(3) / np.sqrt(3)])[0].as_matrix()
+        m.apply_transform(np.r_[np.c_[down, np.zeros(3)], [[0, 0, 0, 1]]])
+        cat = load_catalog(
+            write_catalog(tmp_path, [{"id": "c", "mesh": "meshes/c.stl", "mass": 0.1, "friction": 0.5}], {"c.stl": m})
+        )
+        approach = cat["c"].grasp.T_obj_tcp[:3, 2]
+        # along one of the cube's face normals, which in its mesh frame are the columns of `down`
+        assert np.abs(down.T @ approach).max() == pytest.approx(1, abs=1e-3)
+        assert np.degrees(np.arccos(-approach[2])) == pytest.approx(54.7, abs=0.5)
+
+    def test_a_centre_of_mass_outside_the_hull_gives_the_mesh_frame_at_once(self):
+        # trimesh's stable poses redraw such a centre until it lies inside: for ever
+        m = trimesh.creation.box(extents=(0.06, 0.04, 0.04))
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.radians(20), (1, 0, 0)))
+        assert np.array_equal(rest_rotation(m, np.array([0.2, 0.0, 0.0])), np.eye(3))
+
     def test_the_ycb_banana_is_grasped_as_it_rests_on_its_arc(self, ycb):
         # its mesh frame lies flat with the centre of mass 1.1 mm outside the arc it rests on
         # (it rolls about 12 deg when let go); in the pose its grasp holds vertical, it stands
@@ -137,6 +157,7 @@ class TestGeneratedGrasp:
         cat = load_catalog(write_catalog(tmp_path, [entry], {"b.stl": box(0.05, 0.05, 0.05)}))
         g = cat["b"].grasp
         assert not g.generated and g.width == 0.05 and g.T_obj_tcp[2, 3] == pytest.approx(0.02)
+        assert np.array_equal(cat["b"].rest, np.eye(3))  # set down as its mesh stands, whatever the grasp
 
 
 class TestConfig:

@@ -24,7 +24,7 @@ class ToyObjective:
         self.target = torch.tensor(target, dtype=torch.float32)
         self.scale = torch.tensor(search_scale(config)[1], dtype=torch.float32)
         self.calls = []
-        self.body = SimpleNamespace(approach=np.array([0.0, 0.0, -1.0]))  # a grasp from straight above
+        self.body = SimpleNamespace(rest=np.eye(3))  # a part that stands as its mesh is given
 
     def evaluate(self, x, z=None):
         self.calls.append(len(x))
