@@ -40,12 +40,11 @@ def run_sim_bench(
     log: Callable[[str], object] = print,
 ) -> dict[str, Any]:
     runs: list[dict[str, Any]] = []
+    order = list(sequence_order(catalog, sequence))  # the paper's on its shipped set, a user's set whole
     for ablation in ablations:
         for seed in seeds:
             t0 = time.perf_counter()
-            result = run_physics_episode(
-                catalog, list(sequence_order(catalog, sequence)), config, ablation=ablation, seed=seed
-            )  # type: ignore[arg-type]
+            result = run_physics_episode(catalog, order, config, ablation=ablation, seed=seed)  # type: ignore[arg-type]
             s = result.summary
             planning = [p.planner_seconds + p.scene_seconds for p in result.placements]
             run = {

@@ -46,10 +46,9 @@ def object_heightmaps(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.n
     return Hb, Ht, lo
 
 
-def _yaw(points: np.ndarray, psi: float) -> np.ndarray:
+def _yaw_matrix(psi: float) -> np.ndarray:
     c, s = np.cos(psi), np.sin(psi)
-    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    return points @ R.T
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
 def hm_candidates(
@@ -73,12 +72,15 @@ def hm_candidates(
     nx, ny = h.shape
     base = h.sum()
     psis = np.arange(grid.yaws) * (2 * np.pi / grid.yaws)
-    turns = upright_rotvecs(np.eye(3) if rest is None else rest, psis)
+    rest = np.eye(3) if rest is None else rest
+    turns = upright_rotvecs(rest, psis)
+    # a part that stands as its mesh is given turns by exact yaw matrices, as before rest poses
+    level = np.array_equal(rest, np.eye(3))
+    rotations = np.stack([_yaw_matrix(psi) for psi in psis]) if level else Rotation.from_rotvec(turns).as_matrix()
     point = np.zeros(3) if search_point is None else search_point
     xs, zs, scores = [], [], []
-    for psi, turn in zip(psis, turns, strict=True):
-        R = Rotation.from_rotvec(turn).as_matrix()
-        pts = _yaw(cloud, psi) if not turn[:2].any() else cloud @ R.T
+    for R, turn in zip(rotations, turns, strict=True):
+        pts = cloud @ R.T
         Hb, Ht, lo = object_heightmaps(pts, grid.cell)
         fa, fb = Hb.shape
         if fa > nx or fb > ny:
@@ -96,7 +98,7 @@ def hm_candidates(
         inside &= Z + pts[:, 2].max() <= config.container.height_limit
         k = inside.ravel()
         n = int(k.sum())
-        sx, sy = (_yaw(point[None], psi)[0] if not turn[:2].any() else R @ point)[:2]
+        sx, sy = (point[None] @ R.T)[0, :2]
         xs.append(np.c_[ox.ravel()[k] + sx, oy.ravel()[k] + sy, np.tile(turn, (n, 1))])
         zs.append(Z.ravel()[k])
         scores.append(score.ravel()[k])

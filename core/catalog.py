@@ -31,7 +31,7 @@ from scipy.spatial import Delaunay, QhullError
 from scipy.spatial.transform import Rotation
 
 from core.config import ContainerConfig, DensepackConfig, load_config, read_yaml
-from core.geometry import pose_matrix, xyz_rpy_to_matrix
+from core.geometry import pose_matrix, tilt_from_down, xyz_rpy_to_matrix
 from core.gripper import FinRayGripper, sample_surface
 
 #: (m) a mesh thinner than this along any axis spans no volume to pack
@@ -543,19 +543,19 @@ def _inside_hull(point: np.ndarray, points: np.ndarray) -> bool:
 
 
 def generate_grasp(
-    mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper, where: str, rest: np.ndarray | None = None
+    mesh: trimesh.Trimesh, cloud: np.ndarray, hand: FinRayGripper, where: str, rest: np.ndarray
 ) -> Grasp:
     """A top-down antipodal grasp through the centroid, across the narrowest horizontal extent,
-    of the object as it rests (`rest_rotation`): set down with the approach vertical, it stays.
+    of the object as it rests (`rest`, from `rest_rotation`): set down with the approach
+    vertical, it stays.
 
     The fingers span from the palm to the tips; the jaw width is the object's extent along the
     jaw axis over that whole span, within the finger's width of the grasp line.
     """
-    R_rest = rest_rotation(mesh, centre_of_mass(mesh, cloud)) if rest is None else rest
-    if not np.array_equal(R_rest, np.eye(3)):
-        T_rest = pose_matrix(R_rest, np.zeros(3))
+    if not np.array_equal(rest, np.eye(3)):
+        T_rest = pose_matrix(rest, np.zeros(3))
         rested = mesh.copy().apply_transform(T_rest)
-        grasp = top_down_grasp(rested, cloud @ R_rest.T, hand, where)
+        grasp = top_down_grasp(rested, cloud @ rest.T, hand, where)
         return Grasp(np.linalg.inv(T_rest) @ grasp.T_obj_tcp, grasp.width, generated=True)
     return top_down_grasp(mesh, cloud, hand, where)
 
@@ -617,7 +617,7 @@ def catalog_summary(catalog: Catalog) -> list[dict[str, Any]]:
                 "grasp": "generated" if obj.grasp.generated else "given",
                 "grasp_xyz_mm": [round(float(v) * 1000, 1) for v in t],
                 # the approach off the mesh's -z: a grasp generated as the part rests (`rest_rotation`)
-                "grasp_tilt_deg": round(float(np.degrees(np.arccos(np.clip(-obj.grasp.T_obj_tcp[2, 2], -1, 1)))), 1),
+                "grasp_tilt_deg": round(float(np.degrees(tilt_from_down(obj.grasp.T_obj_tcp[:3, 2]))), 1),
                 "jaw_width_mm": round(obj.grasp.width * 1000, 1),
                 "watertight": obj.watertight,
             }
