@@ -83,6 +83,12 @@ hm:
   tie_break: 0.01                   # c in score = sum(heightmap) + c * (x + y) / cell, per cell of travel
   filter_batch: 512                 # candidates checked per batch by the composite-body hard filter
 
+lookahead:                          # beyond the paper: choose among the search's best poses by what each leaves for the coming objects
+  objects: 2                        # coming objects a heightmap-only greedy fill tries after each pose (0: off, the paper's greedy choice); deeper forecasts packed YCB worse
+  candidates: 6                     # distinct feasible poses compared, the search's best first
+  cell: 0.010                       # the fill's grid (HM_Low's)
+  yaws: 8
+
 push:
   enabled: true
   step: 0.001                       # geometric push resolution

@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 from core.config import DensepackConfig, HMGrid
 from core.heightmap import heightmap_from_points
 from core.objective import Objective
-from core.planner import Accept, PlanResult, finish, first_accepted
+from core.planner import Accept, PlanResult, distinct_offers, finish, first_accepted
 from core.scene import ContainerState, upright_rotvecs
 
 
@@ -145,7 +145,7 @@ def plan_hm(
             # the fallbacks: the rest of the order that passes the filter, this batch first; the
             # same generator goes on filtering only as far as first_accepted asks
             rest = chain(passed[1:], (j for _, more in batches for j in more))
-            return first_accepted(objective, plan, ((x[j], float(z[j])) for j in rest), accept)
+            return first_accepted(plan, distinct_offers(objective, plan, ((x[j], float(z[j])) for j in rest)), accept)
     # nothing passes: report HM's own best so the failure can be inspected
     k = order[0] if len(order) else None
     if k is None:

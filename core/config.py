@@ -258,6 +258,19 @@ class CMAConfig(_Model):
         return device
 
 
+class LookaheadConfig(_Model):
+    """Beyond the paper (`core.lookahead`): the CMA-ES plan is chosen among the search's best
+    distinct feasible poses by a heightmap-only greedy fill of the objects still to come."""
+
+    #: how many of the coming objects the fill places (0: off, the paper's greedy choice)
+    objects: Annotated[int, Field(ge=0)] = 2
+    #: distinct feasible poses compared, the search's best first
+    candidates: Annotated[int, Field(ge=2)] = 6
+    #: the fill's xy step, metres, and its yaws over one turn (HM_Low's grid)
+    cell: Positive = 0.010
+    yaws: Count = 8
+
+
 class HMGrid(_Model):
     #: xy step, metres
     cell: Positive
@@ -714,6 +727,7 @@ class DensepackConfig(_Model):
     objective: ObjectiveConfig = ObjectiveConfig()
     cma: CMAConfig = CMAConfig()
     hm: HMConfig = HMConfig()
+    lookahead: LookaheadConfig = LookaheadConfig()
     push: PushConfig = PushConfig()
     execution: ExecutionConfig = ExecutionConfig()
     sim: SimConfig = SimConfig()

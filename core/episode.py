@@ -8,7 +8,7 @@ The physics station (robot/) replaces placement and push with real execution.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -21,9 +21,10 @@ from core.catalog import Catalog, CatalogObject
 from core.choices import ABLATIONS, PLANNERS, Ablation, Planner
 from core.config import DensepackConfig
 from core.geometry import matrix_to_xyz_rpy, transform_points
+from core.lookahead import FillShape, fill_shapes, rank_by_lookahead
 from core.metrics import fill_density, inside_container, utilisation
 from core.objective import Objective
-from core.planner import Accept, PlanResult, Progress, plan_cma
+from core.planner import Accept, PlanResult, Progress, Rank, plan_cma
 from core.push import PushOutcome, consolidate
 from core.scene import ContainerState, PlanningBody, body_inputs, build_body, build_container_state
 
@@ -66,6 +67,10 @@ class Placement:
     stability_relaxed: bool = False  # planned without the stability rule (objective.stability_fallback)
     rejected_unreachable: int = 0  # feasible poses the station refused (the arm cannot make them) before this one
     accept_seconds: float = 0.0  # wall seconds of the station's reach checks of the plan (not in planner_seconds)
+    search_rank: int = 0  # the pose's place among the search's distinct feasible poses (0: its best by score)
+    #: m3 of the coming objects the lookahead's fill fitted after the pose (None: no comparison)
+    lookahead_volume: float | None = None
+    lookahead_seconds: float = 0.0  # wall seconds of that comparison (part of planner_seconds)
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> Placement:
@@ -109,6 +114,9 @@ def make_placement(
         stability_relaxed=plan.stability_relaxed,
         rejected_unreachable=plan.rejected,
         accept_seconds=plan.accept_seconds,
+        search_rank=plan.search_rank,
+        lookahead_volume=plan.lookahead_volume,
+        lookahead_seconds=plan.lookahead_seconds,
         **extra,
     )
 
@@ -133,6 +141,7 @@ class BodyCache:
         self.builds = 0
         # the object is kept beside its body: an object of the same id from another catalog is rebuilt
         self._cache: dict[tuple[str, bool, bool], tuple[CatalogObject, PlanningBody]] = {}
+        self._shapes: dict[tuple[str, bool, float, int], tuple[CatalogObject, list[FillShape]]] = {}
 
     def serves(self, config: DensepackConfig) -> bool:
         return body_inputs(config) == body_inputs(self.config) and config.cma.device == self.config.cma.device
@@ -146,6 +155,16 @@ class BodyCache:
         self._cache[key] = (obj, body)
         self.builds += 1
         return body
+
+    def fill_shapes(self, obj: CatalogObject, config: DensepackConfig, *, with_gripper: bool = True) -> list[FillShape]:
+        """The object's shapes on the lookahead grid of `config` (`core.lookahead.fill_shapes`)."""
+        la = config.lookahead
+        key = (obj.id, with_gripper, la.cell, la.yaws)
+        hit = self._shapes.get(key)
+        if hit is None or hit[0] is not obj:
+            hit = (obj, fill_shapes(self.get(obj, with_gripper=with_gripper), obj.cloud, la.cell, la.yaws))
+            self._shapes[key] = hit
+        return hit[1]
 
 
 def without_stability_rule(config: DensepackConfig) -> DensepackConfig:
@@ -171,19 +190,22 @@ def plan_one(
     seed: int = 0,
     progress: Progress | None = None,
     accept: Accept | None = None,
+    coming: Sequence[CatalogObject] = (),
 ) -> tuple[PlanResult, Objective]:
     """Plan one placement against C_k with the chosen planner and ablation; `accept`: the
-    station's check that the arm can carry a feasible pose out (see `first_accepted`).
+    station's check that the arm can carry a feasible pose out (see `first_accepted`); `coming`:
+    the objects still to pack after this one, in order, which CMA-ES's `lookahead` looks at.
 
     With `objective.stability_fallback`, a search that finds no pose passing the stability rule
     is run once more without it (the paper's objective); the plan then says `stability_relaxed`.
     """
-    plan, objective = _plan_once(obj, state, config, bodies, planner, ablation, seed, progress, accept)
+    rank = _lookahead(obj, state, config, bodies, ablation, coming) if planner == "cma" else None
+    plan, objective = _plan_once(obj, state, config, bodies, planner, ablation, seed, progress, accept, rank)
     o = config.objective
     if plan.feasible or not o.stability_fallback or (o.weights.stability == 0 and not o.stability_required):
         return plan, objective
     relaxed = without_stability_rule(config)
-    again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress, accept)
+    again, objective2 = _plan_once(obj, state, relaxed, bodies, planner, ablation, seed, progress, accept, rank)
     # both searches ran: whichever is returned is charged for both
     kept, kept_objective, other = (again, objective2, plan) if again.feasible else (plan, objective, again)
     kept.stability_relaxed = again.feasible
@@ -203,14 +225,36 @@ def _plan_once(
     seed: int,
     progress: Progress | None,
     accept: Accept | None,
+    rank: Rank | None,
 ) -> tuple[PlanResult, Objective]:
     no_gripper = ablation == "A3"
     body = bodies.get(obj, prism=ablation == "A1", with_gripper=not no_gripper)
     objective = Objective(body, state, config, use_orientation=not no_gripper, device=config.cma.device)
     if planner == "cma":
-        return plan_cma(objective, obj.id, config, seed=seed, progress=progress, accept=accept), objective
+        plan = plan_cma(objective, obj.id, config, seed=seed, progress=progress, accept=accept, rank=rank)
+        return plan, objective
     grid = config.hm.low if planner == "hm-low" else config.hm.high
     return plan_hm(objective, obj.id, obj.cloud, state, config, grid, planner, accept), objective
+
+
+def _lookahead(
+    obj: CatalogObject,
+    state: ContainerState,
+    config: DensepackConfig,
+    bodies: BodyCache,
+    ablation: Ablation,
+    coming: Sequence[CatalogObject],
+) -> Rank | None:
+    """The lookahead's ranking of this object's poses (`core.lookahead`), or None when it is off or
+    nothing is to come. The forecast follows the ablation: no fingers for A3, no push for A2; the
+    coming objects keep their true geometry under A1, as they will in the container."""
+    la = config.lookahead
+    if la.objects == 0 or not coming:
+        return None
+    with_gripper = ablation != "A3"
+    shapes = [(o, bodies.fill_shapes(o, config, with_gripper=with_gripper)) for o in coming[: la.objects]]
+    push_body = bodies.get(obj, with_gripper=False) if config.push.enabled and ablation != "A2" else None
+    return lambda plans: rank_by_lookahead(plans, obj, push_body, state, shapes, config)
 
 
 def gripper_collides(
@@ -269,7 +313,10 @@ def run_episode(
         cloud = np.concatenate([transform_points(T, o.cloud) for o, T in placed] or [np.zeros((0, 3))])
         state = build_container_state(cloud, config, device=config.cma.device)
         t1 = time.perf_counter()
-        plan, _ = plan_one(obj, state, config, bodies, planner=planner, ablation=ablation, seed=seed * 1000 + k)
+        coming = objects[k + 1 :]
+        plan, _ = plan_one(
+            obj, state, config, bodies, planner=planner, ablation=ablation, seed=seed * 1000 + k, coming=coming
+        )
         scene_seconds = (t1 - t0) + (time.perf_counter() - t1 - plan.seconds)
         T = plan.T_ws_obj
         failure = None if plan.feasible else "optimizer-infeasible"

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from itertools import chain, islice
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,9 @@ from core.scene import upright_rotvecs
 Progress = Callable[[int, float, float], None]
 #: the station's say on a feasible pose (T_ws_obj, 4 x 4): whether the arm can carry it out
 Accept = Callable[[np.ndarray], bool]
+#: the lookahead's say (`core.lookahead`): the search's best distinct feasible plans, best first,
+#: reordered by what each leaves for the objects still to come
+Rank = Callable[[list["PlanResult"]], list["PlanResult"]]
 
 #: most feasible candidates offered to `Accept` before a plan is given up as unreachable, and how
 #: far apart two must lie to both be offered (metres in x or y, or radians of rotation between them):
@@ -62,6 +66,11 @@ class PlanResult:
     accept_seconds: float = 0.0  # spent in the station's `Accept` checks, not counted in `seconds`
     #: (R, 4, 4) T_ws_obj of each CMA-ES restart's best sample (what the 3D view shows)
     candidates: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    #: this pose's place among the search's distinct feasible poses, by score (0: its best)
+    search_rank: int = 0
+    #: m3 of the coming objects the lookahead's fill fitted after this pose (None: not compared)
+    lookahead_volume: float | None = None
+    lookahead_seconds: float = 0.0  # spent comparing poses by lookahead (counted in `seconds`)
 
     def summary(self) -> dict[str, Any]:
         """What the console shows of a plan: pose, score, per-term breakdown, effort, convergence."""
@@ -81,6 +90,9 @@ class PlanResult:
             "rejected_unreachable": self.rejected,
             "reachable": self.reachable,
             "accept_seconds": self.accept_seconds,
+            "search_rank": self.search_rank,
+            "lookahead_volume": self.lookahead_volume,
+            "lookahead_seconds": self.lookahead_seconds,
         }
 
     @classmethod
@@ -284,6 +296,7 @@ def plan_cma(
     seed: int | None = None,
     progress: Progress | None = None,
     accept: Accept | None = None,
+    rank: Rank | None = None,
 ) -> PlanResult:
     """Best placement from `restarts` parallel CMA-ES instances (the paper's budget).
 
@@ -291,7 +304,9 @@ def plan_cma(
     every retry begin at random means with sigma0, as in the paper. When a round finds no feasible
     pose at all, up to `infeasible_retries` further rounds with fresh seeds are run before giving
     up (0 keeps strictly to the paper). `accept`: see `first_accepted`; the fallbacks are the
-    best feasible samples of the search, in score order.
+    best feasible samples of the search, in score order. `rank`: the best `lookahead.candidates`
+    distinct feasible poses (`distinct_offers`) are taken in its order instead, and its seconds
+    are counted in the plan's.
     """
     cfg = config.cma
     seed = cfg.seed if seed is None else seed
@@ -322,10 +337,21 @@ def plan_cma(
     result = finish(objective, object_id, "cma", x, time.perf_counter() - t0, generations, evaluations, history)
     with torch.inference_mode():
         result.candidates = objective.pose_matrices(torch.as_tensor(np.stack(best.restart_x), dtype=torch.float32))
-    if accept is not None:
-        pool = sorted((c for r in rounds for c in r.pool), key=lambda c: c[0])
-        result = first_accepted(objective, result, ((x, None) for _, x in pool), accept)
-    return result
+    if (accept is None and rank is None) or not result.feasible:
+        return result
+    pool = sorted((c for r in rounds for c in r.pool), key=lambda c: c[0])
+    offers: Iterator[PlanResult] = distinct_offers(objective, result, ((x, None) for _, x in pool))
+    if rank is not None:
+        t1 = time.perf_counter()
+        head = list(islice(offers, config.lookahead.candidates))
+        ranked = rank(head) if len(head) > 1 else head
+        result.lookahead_seconds = time.perf_counter() - t1
+        result.seconds += result.lookahead_seconds
+        if accept is None:
+            return taken_as(result, ranked[0])
+        offers = chain(ranked, offers)
+    assert accept is not None
+    return first_accepted(result, offers, accept)
 
 
 def _distinct(x: np.ndarray, others: list[np.ndarray]) -> bool:
@@ -340,46 +366,56 @@ def _distinct(x: np.ndarray, others: list[np.ndarray]) -> bool:
     return bool(apart.all())
 
 
-def first_accepted(
-    objective: Objective,
-    chosen: PlanResult,
-    fallbacks: Iterable[tuple[np.ndarray, float | None]],
-    accept: Accept,
-) -> PlanResult:
-    """The chosen plan when `accept` takes its pose (the arm reaches it); otherwise the first of
-    `fallbacks` ((x, fixed z or None), best first) that is feasible once re-scored, distinct from
-    every pose offered so far, and taken. After MAX_OFFERED refusals, or with no fallback left, the
-    chosen plan marked unreachable. An infeasible plan is returned as it is. The checks' seconds
-    are kept apart (`accept_seconds`): `seconds` stays the search's, as the paper times it."""
+def distinct_offers(
+    objective: Objective, chosen: PlanResult, fallbacks: Iterable[tuple[np.ndarray, float | None]]
+) -> Iterator[PlanResult]:
+    """The chosen plan, then each of `fallbacks` ((x, fixed z or None), best first) that is feasible
+    once re-scored and distinct from every pose before it (feasible or not), lazily; each with
+    its `search_rank`."""
+    offered: list[np.ndarray] = [chosen.x]
+    yield chosen
+    n = 0
+    for x, z in fallbacks:
+        x = np.asarray(x, np.float64)
+        if not _distinct(x, offered):
+            continue
+        offered.append(x)
+        candidate = finish(objective, chosen.object_id, chosen.planner, x, 0.0, 0, 0, z=z)
+        if candidate.feasible:
+            n += 1
+            candidate.search_rank = n
+            yield candidate
+
+
+def taken_as(chosen: PlanResult, taken: PlanResult) -> PlanResult:
+    """`taken` (one of `distinct_offers`) carrying the search's effort and record from `chosen`."""
+    if taken is not chosen:
+        for name in ("seconds", "generations", "evaluations", "history", "stability_relaxed", "candidates"):
+            setattr(taken, name, getattr(chosen, name))
+        taken.lookahead_seconds = chosen.lookahead_seconds
+    return taken
+
+
+def first_accepted(chosen: PlanResult, offers: Iterable[PlanResult], accept: Accept) -> PlanResult:
+    """The first of `offers` (`distinct_offers`, perhaps reordered) that `accept` takes (the arm
+    reaches it). After MAX_OFFERED refusals, or with no offer left, `chosen` marked unreachable.
+    An infeasible `chosen` is returned as it is. The checks' seconds are kept apart
+    (`accept_seconds`): `seconds` stays the search's, as the paper times it."""
     if not chosen.feasible:
         return chosen
     t0 = time.perf_counter()
-    offered: list[np.ndarray] = [chosen.x]
-    candidate: PlanResult | None = chosen
     rejected = 0
-    remaining = iter(fallbacks)
-    while True:
-        if candidate is not None:
-            if accept(candidate.T_ws_obj):
-                break
-            rejected += 1
-            if rejected >= MAX_OFFERED:
-                candidate = None
-                break
-        x, z = next(((x, z) for x, z in remaining if _distinct(np.asarray(x, np.float64), offered)), (None, None))
-        if x is None:
-            candidate = None
+    taken: PlanResult | None = None
+    for candidate in offers:
+        if accept(candidate.T_ws_obj):
+            taken = candidate
             break
-        offered.append(np.asarray(x, np.float64))
-        candidate = finish(objective, chosen.object_id, chosen.planner, x, 0.0, 0, 0, z=z)
-        candidate = candidate if candidate.feasible else None
-    out = candidate or chosen
-    if candidate is not None and candidate is not chosen:
-        # the search's effort and record, the taken pose
-        for name in ("generations", "evaluations", "history", "stability_relaxed", "candidates"):
-            setattr(out, name, getattr(chosen, name))
-    out.seconds, out.accept_seconds = chosen.seconds, time.perf_counter() - t0
-    out.rejected, out.reachable = rejected, candidate is not None
+        rejected += 1
+        if rejected >= MAX_OFFERED:
+            break
+    out = taken_as(chosen, taken) if taken is not None else chosen
+    out.accept_seconds = time.perf_counter() - t0
+    out.rejected, out.reachable = rejected, taken is not None
     return out
 
 

@@ -335,6 +335,7 @@ class PhysicsEpisode:
             seed=seed,
             progress=report,
             accept=reach,
+            coming=self.objects[k + 1 :],
         )
         a.scene_seconds += time.perf_counter() - t0 - a.plan.seconds
         a.body = objective.body

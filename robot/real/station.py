@@ -332,6 +332,7 @@ class RealStation:
             seed=seed,
             progress=report,
             accept=reach,
+            coming=self.objects[k + 1 :],
         )
         self._body = objective.body
         failure = plan_failure(self._plan)

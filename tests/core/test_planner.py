@@ -10,7 +10,7 @@ from core.catalog import top_down_grasp
 from core.geometry import transform_points
 from core.gripper import FinRayGripper
 from core.objective import TERMS, Evaluation, Objective
-from core.planner import MAX_OFFERED, finish, first_accepted, plan_cma, scan_starts, search_scale
+from core.planner import MAX_OFFERED, distinct_offers, finish, first_accepted, plan_cma, scan_starts, search_scale
 from core.scene import build_body, build_container_state
 
 
@@ -266,9 +266,10 @@ def test_a_fallback_a_whole_turn_from_the_choice_is_the_same_pose_and_not_offere
         offered.append(T.copy())
         return len(offered) > 1
 
-    res = first_accepted(objective, chosen, [(same, None), (moved, None)], refuse_the_first)
+    res = first_accepted(chosen, distinct_offers(objective, chosen, [(same, None), (moved, None)]), refuse_the_first)
     assert res.reachable and res.rejected == 1 and len(offered) == 2
     assert res.x[:2] == pytest.approx(moved[:2], abs=1e-6)  # `same` was passed over
+    assert res.search_rank == 1  # the first distinct fallback
 
 
 def test_a_plan_the_station_refuses_everywhere_is_marked_unreachable(printed, config):
