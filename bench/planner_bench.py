@@ -42,7 +42,8 @@ OTHER_Z = ("CMA other z*", "cma", "A0")
 #: CMA with the other restart start than the config's (scan or the paper's random means)
 OTHER_START = ("CMA other start", "cma", "A0")
 #: CMA-ES as the paper runs it: random means at sigma0, no early stops beyond patience, no
-#: infeasible retries (the defaults start from a grid scan and stop a converged restart early)
+#: infeasible retries, no lookahead (the defaults start from a grid scan, stop a converged restart
+#: early and choose among the best poses by what they leave for the coming objects)
 PAPER_CMA = ("CMA paper", "cma", "A0")
 
 
@@ -55,7 +56,8 @@ def row_config(label: str, config: DensepackConfig) -> tuple[DensepackConfig, st
         ), f"CMA {rule} z*"
     if label == PAPER_CMA[0]:
         exact = {"start": "random", "tol_fun": 0.0, "improvement_tol": 0.0, "infeasible_retries": 0}
-        return config.model_copy(update={"cma": config.cma.model_copy(update=exact)}), label
+        greedy = config.lookahead.model_copy(update={"objects": 0})
+        return config.model_copy(update={"cma": config.cma.model_copy(update=exact), "lookahead": greedy}), label
     if label == OTHER_START[0]:
         start = "random" if config.cma.start == "scan" else "scan"
         return config.model_copy(update={"cma": config.cma.model_copy(update={"start": start})}), f"CMA {start} start"

@@ -19,7 +19,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.spatial.transform import Rotation
 
 from core.config import DensepackConfig, HMGrid
-from core.heightmap import heightmap_from_points
+from core.heightmap import CELL_SLACK, heightmap_from_points
 from core.objective import Objective
 from core.planner import Accept, PlanResult, distinct_offers, finish, first_accepted
 from core.scene import ContainerState, upright_rotvecs
@@ -34,8 +34,9 @@ def object_heightmaps(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.n
     lo = points[:, :2].min(axis=0)
     rel = (points[:, :2] - lo) / cell
     # a part spanning a whole number of cells fills that many: the points on its far face belong
-    # to the last cell, not to one more (a 70 mm box on 5 mm cells is 14 wide, not 15)
-    fa, fb = np.maximum(np.ceil(rel.max(axis=0) - 1e-9).astype(np.int64), 1)
+    # to the last cell, not to one more (a 70 mm box on 5 mm cells is 14 wide, not 15), with a
+    # micron's slack for float noise (the printed L's float32 mesh spans 90.000004 mm: 18 cells)
+    fa, fb = np.maximum(np.ceil((rel.max(axis=0) * cell - CELL_SLACK) / cell).astype(np.int64), 1)
     ij = np.minimum(np.floor(rel).astype(np.int64), [fa - 1, fb - 1])
     Hb = np.full((fa, fb), np.inf)
     Ht = np.full((fa, fb), -np.inf)

@@ -8,6 +8,10 @@ from typing import Literal
 import numpy as np
 import torch
 
+#: metres of float noise allowed in counting the cells a part spans: a float32 mesh's 90 mm side
+#: reads 90.000004 mm, which is not a cell more
+CELL_SLACK = 1e-6
+
 
 def grid_shape(inner_xy: tuple[float, float], cell: float) -> tuple[int, int]:
     """Cells covering the container planform (the last row/column may be partial)."""

@@ -24,25 +24,22 @@ from scipy.spatial.transform import Rotation
 from core.catalog import CatalogObject
 from core.config import DensepackConfig
 from core.geometry import transform_points
-from core.heightmap import heightmap_from_points
+from core.heightmap import CELL_SLACK, heightmap_from_points
 from core.planner import PlanResult
 from core.push import consolidate
 from core.scene import ContainerState, PlanningBody, upright_rotvecs
-
-#: metres of slack in counting an object's cells
-_SLACK = 1e-6
 
 
 @dataclass(frozen=True)
 class FillShape:
     """One upright yaw of an object on the lookahead grid, anchored whole cells before the object's
     xy minimum so that the fingers fit: the cells' lowest object-or-finger z (inf where empty), the
-    cells' highest object z (-inf where empty), the object's own xy extent from the anchor and its top z."""
+    cells' highest object z (-inf where empty), how far object and fingers reach from the anchor,
+    and the object's top z."""
 
     bottom: np.ndarray  # (fa, fb)
     top: np.ndarray  # (fa, fb)
-    object_lo: np.ndarray  # (2,)
-    object_hi: np.ndarray  # (2,)
+    reach: np.ndarray  # (2,) the fingers' and the object's xy extent from the anchor
     object_top: float
 
 
@@ -58,13 +55,13 @@ def fill_shapes(body: PlanningBody, cloud: np.ndarray, cell: float, yaws: int) -
     for R in rotations:
         both, obj = body.surface @ R.T, cloud @ R.T
         o_lo, o_hi = obj[:, :2].min(axis=0), obj[:, :2].max(axis=0)
-        # a micron's slack: a float32 mesh's 200 mm side reads 200.000003 mm, which is not 21 cells
-        o_cells = np.maximum(np.ceil((o_hi - o_lo - _SLACK) / cell).astype(np.int64), 1)
-        shift = np.maximum(np.ceil((o_lo - both[:, :2].min(axis=0) - _SLACK) / cell).astype(np.int64), 0)
+        o_cells = np.maximum(np.ceil((o_hi - o_lo - CELL_SLACK) / cell).astype(np.int64), 1)
+        shift = np.maximum(np.ceil((o_lo - both[:, :2].min(axis=0) - CELL_SLACK) / cell).astype(np.int64), 0)
         o_ij = np.minimum(np.floor((obj[:, :2] - o_lo) / cell).astype(np.int64), o_cells - 1) + shift
-        b_ij = np.floor((both[:, :2] - o_lo) / cell).astype(np.int64) + shift
+        # (a sample within the slack of a whole cell before the object is in the first cell)
+        b_ij = np.maximum(np.floor((both[:, :2] - o_lo) / cell).astype(np.int64) + shift, 0)
         # a sample within the object's extent (a finger pad on its far face) shares its cells
-        within = (both[:, :2] >= o_lo - _SLACK) & (both[:, :2] <= o_hi + _SLACK)
+        within = (both[:, :2] >= o_lo - CELL_SLACK) & (both[:, :2] <= o_hi + CELL_SLACK)
         b_ij = np.where(within, np.minimum(b_ij, shift + o_cells - 1), b_ij)
         size = np.maximum(o_ij.max(axis=0), b_ij.max(axis=0)) + 1
         bottom = np.full(size, np.inf)
@@ -73,7 +70,7 @@ def fill_shapes(body: PlanningBody, cloud: np.ndarray, cell: float, yaws: int) -
         top = np.full(size, -np.inf)
         np.maximum.at(top, (o_ij[:, 0], o_ij[:, 1]), obj[:, 2])
         lo = o_lo - shift * cell
-        shapes.append(FillShape(bottom, top, o_lo - lo, o_hi - lo, float(obj[:, 2].max())))
+        shapes.append(FillShape(bottom, top, both[:, :2].max(axis=0) - lo, float(obj[:, 2].max())))
     return shapes
 
 
@@ -92,7 +89,9 @@ def fill_once(h: np.ndarray, shapes: list[FillShape], config: DensepackConfig, c
         raised = np.maximum(win, s.top + Z[:, :, None, None]).sum(axis=(2, 3)) - win.sum(axis=(2, 3))
         i, j = np.meshgrid(np.arange(Z.shape[0]), np.arange(Z.shape[1]), indexing="ij")
         ok = Z + s.object_top <= config.container.height_limit
-        ok &= (i * cell + s.object_hi[0] <= W) & (j * cell + s.object_hi[1] <= D)
+        # the fingers too stay inside the planform, not only inside its grid (whose last cells
+        # run past the walls): the search keeps the gripper inside the walls below the rim
+        ok &= (i * cell + s.reach[0] <= W) & (j * cell + s.reach[1] <= D)
         if not ok.any():
             continue
         score = np.where(ok, raised + config.hm.tie_break * (i + j), np.inf)

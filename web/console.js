@@ -205,7 +205,10 @@ async function act(action) {
 }
 
 function showPlan(plan) {
-  $("plan-object").textContent = plan.object_id ? `${plan.object_id} (${plan.planner}, ${plan.feasible ? "feasible" : "infeasible"})` : "";
+  // a pose other than the search's best: the lookahead preferred it, or the arm could not make those before it
+  const rank = plan.search_rank ? `, the search's pose ${plan.search_rank + 1} by score` : "";
+  $("plan-object").textContent = plan.object_id ? `${plan.object_id} (${plan.planner}, ${plan.feasible ? "feasible" : "infeasible"}${rank})` : "";
+  $("plan-object").title = plan.lookahead_volume == null ? "" : `lookahead: ${(plan.lookahead_volume * 1e6).toFixed(0)} cm3 of the next objects fit after this pose`;
   const rows = Object.entries(plan.terms || {}).map(([term, value]) => {
     const tr = document.createElement("tr");
     const a = document.createElement("td"); a.textContent = term;

@@ -66,6 +66,7 @@ def test_the_comparison_rows_run_under_the_other_setting_and_say_which(config):
     c = cfg.cma
     assert (c.start, c.sigma0, c.tol_fun, c.improvement_tol, c.infeasible_retries) == ("random", 1.0, 0.0, 0.0, 0)
     assert (c.population, c.max_generations, c.patience, c.restarts, label) == (128, 200, 50, 3, "CMA paper")
+    assert cfg.lookahead.objects == 0 and config.lookahead.objects > 0  # the paper's greedy choice
 
 
 def test_the_summary_names_the_papers_cma_beside_the_default_and_judges_the_default():

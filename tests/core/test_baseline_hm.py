@@ -33,6 +33,20 @@ def test_a_box_spanning_whole_cells_fills_that_many_and_no_more():
     assert Hb.shape == (1, 1)
 
 
+def test_float_noise_does_not_add_a_cell(printed):
+    # the printed L's float32 mesh spans 90 mm and 4 nm: HM counted 19 cells of 5 mm for it, and
+    # Random 1's HM_High packed 61.7 % instead of 74.6 %
+    pts = printed["l_2"].cloud
+    span = np.ptp(pts[:, :2], axis=0)
+    assert span[0] > 0.09 and span[0] - 0.09 < 1e-8  # the noise
+    Hb, _, _ = object_heightmaps(pts, 0.005)
+    assert Hb.shape == (18, 8) and not np.isnan(Hb[-1]).all()  # the last row holds the far face
+    stretched = pts.copy()
+    lo = pts[:, 0].min()
+    stretched[:, 0] = lo + (pts[:, 0] - lo) * (0.090002 / span[0])
+    assert object_heightmaps(stretched, 0.005)[0].shape == (19, 8)  # two microns over is a cell more
+
+
 def test_hm_puts_a_box_flush_in_the_corner(printed, config):
     obj = printed["support"]
     state = build_container_state(np.zeros((0, 3)), config)

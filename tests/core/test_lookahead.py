@@ -63,6 +63,23 @@ def test_the_fill_finds_no_place_above_the_height_limit_or_on_too_little_floor(b
     )
 
 
+def test_the_fingers_stay_inside_the_walls_not_only_inside_the_grid(boxes, config):
+    # the grid's last column runs 7.6 mm past the +x wall (16 cells of 10 mm over 152.4 mm): the
+    # fingers once used it, so the forecast found room the search never would
+    upright = BodyCache(config).fill_shapes(boxes["bar"], config)[:1]  # fingers along x, 20 mm a side
+    cell, W = config.lookahead.cell, config.container.inner[0]
+    assert upright[0].reach[0] == pytest.approx(0.10, abs=1e-4) and upright[0].bottom.shape[0] == 10
+    h = np.full((16, 31), 0.09)
+    h[6:] = 0.0  # 10 cells of floor from x = 60 mm, but only 92.4 mm to the wall
+    assert fill_once(h, upright, config, cell) is None
+    h[5:] = 0.0  # from 50 mm: object and fingers end at 150 mm
+    after = fill_once(h, upright, config, cell)
+    assert after is not None
+    raised = np.argwhere(after > h)[:, 0]
+    assert raised.min() == 7 and (raised.max() + 1) * cell <= W  # the bar's 6 cells, fingers beside
+    assert 5 * cell + upright[0].reach[0] <= W
+
+
 def test_the_lookahead_prefers_the_pose_that_leaves_room_for_what_comes(boxes, config):
     bodies = BodyCache(config)
     middle = _plan_at(boxes, config, (0.0762, 0.1524))  # splits the floor: the bar fits nowhere
