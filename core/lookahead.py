@@ -133,13 +133,15 @@ def rank_by_lookahead(
     consolidation push (None: no push), so the forecast starts where the object will end up."""
     W, D, _ = config.container.inner
     cell = config.lookahead.cell
+    # C_k's map once: a union's heightmap is the cellwise max of its parts'
+    placed = heightmap_from_points(state.cloud.reshape(-1, 3), (W, D), cell)
     volumes = []
     for plan in plans:
         T = plan.T_ws_obj
         if pushed_body is not None:
             T, _ = consolidate(pushed_body, T, state, config)
-        cloud = np.r_[state.cloud.reshape(-1, 3), transform_points(T, obj.cloud)]
-        volumes.append(fill_volume(heightmap_from_points(cloud, (W, D), cell), coming, config))
+        h = np.maximum(placed, heightmap_from_points(transform_points(T, obj.cloud), (W, D), cell))
+        volumes.append(fill_volume(h, coming, config))
         plan.lookahead_volume = volumes[-1]
     order = np.argsort(-np.asarray(volumes), kind="stable")  # ties keep the search's order
     return [plans[i] for i in order]

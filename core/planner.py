@@ -390,9 +390,9 @@ def distinct_offers(
 def taken_as(chosen: PlanResult, taken: PlanResult) -> PlanResult:
     """`taken` (one of `distinct_offers`) carrying the search's effort and record from `chosen`."""
     if taken is not chosen:
-        for name in ("seconds", "generations", "evaluations", "history", "stability_relaxed", "candidates"):
+        record = ("seconds", "lookahead_seconds", "generations", "evaluations", "history", "stability_relaxed")
+        for name in (*record, "candidates"):
             setattr(taken, name, getattr(chosen, name))
-        taken.lookahead_seconds = chosen.lookahead_seconds
     return taken
 
 
